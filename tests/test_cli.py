@@ -1,0 +1,38 @@
+"""The `wbc` command line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from wbc.cli import main
+
+
+def test_robots_json(capsys):
+    assert main(["robots", "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rows["g1"]["joints"] == 29 and rows["talos"]["joints"] == 32
+    assert rows["g1"]["mass_kg"] == pytest.approx(33.34, abs=0.01)
+
+
+def test_stand_json(capsys):
+    assert main(["stand", "--robot", "g1", "--seconds", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("base_height_drop_m", "min_cop_margin_m", "force_balance_error", "real_time_factor"):
+        assert key in out
+    assert out["real_time_factor"] > 1.0
+
+
+def test_unknown_robot_is_a_clean_error(capsys):
+    assert main(["stand", "--robot", "nao", "--seconds", "1"]) == 2
+    assert "unknown robot 'nao'; known robots: g1, talos" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("wbc") is None, reason="console script not installed")
+def test_console_script_help():
+    for args in (["--help"], ["robots", "--help"], ["stand", "--help"]):
+        out = subprocess.run(["wbc", *args], capture_output=True, text=True, check=True).stdout
+        assert "usage: wbc" in out

@@ -1,0 +1,100 @@
+"""Robot configs: loading and the errors for bad configs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from robots import CONFIG_DIR, available_robots, load_config
+from wbc.errors import ConfigError, ModelError, UnknownRobotError
+from wbc.model import RobotModel
+
+
+def _variant(tmp_path: Path, old: str, new: str, count: int = 1) -> Path:
+    text = (CONFIG_DIR / "g1.toml").read_text()
+    assert old in text
+    path = tmp_path / "variant.toml"
+    path.write_text(text.replace(old, new, count))
+    return path
+
+
+def test_available_robots():
+    assert {"g1", "talos"} <= set(available_robots())
+
+
+def test_unknown_robot_lists_known_ones():
+    with pytest.raises(UnknownRobotError, match=r"unknown robot 'nao'; known robots: .*g1.*talos"):
+        load_config("nao")
+
+
+def test_frame_not_in_urdf_names_it_and_the_file(tmp_path):
+    path = _variant(tmp_path, 'parent = "left_ankle_roll_link"', 'parent = "left_foot_plate"')
+    with pytest.raises(ConfigError, match=r"variant\.toml.*'left_foot_plate' is not a link of the URDF"):
+        RobotModel(path)
+
+
+def test_existing_frame_name_not_in_urdf(tmp_path):
+    text = (
+        (CONFIG_DIR / "talos.toml").read_text().replace('frame = "left_sole_link"', 'frame = "left_sole"', 1)
+    )
+    path = tmp_path / "t.toml"
+    path.write_text(text)
+    with pytest.raises(
+        ConfigError, match=r"t\.toml.*frame 'left_sole' is not in the URDF talos_reduced\.urdf"
+    ):
+        RobotModel(path)
+
+
+def test_joint_not_in_urdf_names_it_and_the_file(tmp_path):
+    path = _variant(tmp_path, "left_knee_joint", "left_knee", count=-1)
+    with pytest.raises(ConfigError, match=r"variant\.toml: joints \['left_knee'\] are not in the URDF"):
+        RobotModel(path)
+
+
+def test_joint_order_must_match_urdf(tmp_path):
+    path = _variant(
+        tmp_path,
+        '"left_hip_pitch_joint", "left_hip_roll_joint"',
+        '"left_hip_roll_joint", "left_hip_pitch_joint"',
+    )
+    with pytest.raises(ConfigError, match=r"must list every actuated URDF joint in URDF order"):
+        RobotModel(path)
+
+
+def test_urdf_path_that_does_not_exist(tmp_path):
+    path = _variant(tmp_path, "g1_29dof_rev_1_0.urdf", "g1_missing.urdf")
+    with pytest.raises(ModelError, match=r"URDF file .*g1_missing\.urdf does not exist"):
+        load_config(path)
+
+
+def test_config_file_that_does_not_exist(tmp_path):
+    with pytest.raises(UnknownRobotError, match=r"robot config file .*nothere\.toml does not exist"):
+        load_config(tmp_path / "nothere.toml")
+
+
+def test_nominal_unknown_joint(tmp_path):
+    path = _variant(tmp_path, "left_elbow_joint = 0.3", "left_elbow = 0.3")
+    with pytest.raises(ConfigError, match=r"\[nominal\] names joints not in `joints`: \['left_elbow'\]"):
+        load_config(path)
+
+
+def test_invalid_toml(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("name = ")
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
+        load_config(path)
+
+
+def test_limits_and_groups(robot):
+    assert robot.nj == len(robot.joint_names) == robot.nq - 7 == robot.nv - 6
+    assert (robot.q_lower < robot.q_upper).all()
+    assert (robot.v_max > 0).all()
+    groups = robot.config.groups
+    covered = set(groups["left_leg"]) | set(groups["right_leg"]) | set(groups["upper_body"])
+    assert covered == set(robot.joint_names)
+
+
+def test_workload_model_facts(g1):
+    assert (g1.nq, g1.nv, g1.nj) == (36, 35, 29)
+    assert g1.mass == pytest.approx(33.34, abs=0.01)

@@ -1,0 +1,113 @@
+"""The MuJoCo plant against the pinocchio model, standing, and the pressure sensors (Eq. 1)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from robots import SIDES
+from wbc.sim import GRAVITY, Plant
+from wbc.standing import stand
+
+
+@pytest.fixture(scope="module")
+def plants(g1, talos):
+    return {"g1": Plant(g1), "talos": Plant(talos)}
+
+
+def test_models_agree_at_random_configurations(robot, plants):
+    plant = plants[robot.config.name]
+    assert plant.model.body_subtreemass[plant.root_body] == pytest.approx(robot.mass, abs=1e-9)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = robot.random_configuration(rng)
+        robot.update(q)
+        plant.data.qpos[:] = plant.map.qpos_from_q(q)
+        mujoco.mj_kinematics(plant.model, plant.data)
+        mujoco.mj_comPos(plant.model, plant.data)
+        assert np.linalg.norm(robot.p_world_com() - plant.p_world_com()) < 1e-6
+        for side in SIDES:
+            T = robot.T_world_frame(robot.sole_frame_id[side])
+            site = plant.sole_site[side]
+            assert np.linalg.norm(T.translation - plant.data.site_xpos[site]) < 1e-6
+            R_mj = plant.data.site_xmat[site].reshape(3, 3)
+            assert np.linalg.norm(pin.log3(T.rotation.T @ R_mj)) < 1e-6
+
+
+def test_state_conversion_round_trips(robot, plants):
+    smap = plants[robot.config.name].map
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = robot.random_configuration(rng)
+        qpos = smap.qpos_from_q(q)
+        assert np.array_equal(smap.q_from_qpos(qpos), q)
+        assert np.array_equal(qpos[3:7], [q[6], q[3], q[4], q[5]])  # MuJoCo w, x, y, z
+        v = rng.normal(size=robot.nv)
+        np.testing.assert_allclose(smap.v_from_qvel(qpos, smap.qvel_from_v(qpos, v)), v, atol=1e-12)
+
+
+def test_velocity_conversion_matches_mujoco_kinematics(robot, plants):
+    """A base twist set through the map gives MuJoCo the sole velocity pinocchio predicts."""
+    plant = plants[robot.config.name]
+    rng = np.random.default_rng(5)
+    q = robot.random_configuration(rng)
+    v = rng.normal(size=robot.nv)
+    plant.data.qpos[:] = plant.map.qpos_from_q(q)
+    plant.data.qvel[:] = plant.map.qvel_from_v(plant.data.qpos, v)
+    mujoco.mj_forward(plant.model, plant.data)
+    robot.update(q)
+    fid = robot.sole_frame_id["left"]
+    v_pin = robot.J_frame(fid) @ v
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(
+        plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, plant.sole_site["left"], vel, 0
+    )
+    np.testing.assert_allclose(vel[3:], v_pin[:3], atol=1e-9)  # mj: [angular; linear], world axes
+    np.testing.assert_allclose(vel[:3], v_pin[3:], atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["g1", "talos"])
+def test_stands_ten_seconds(name):
+    result = stand(name, seconds=10.0)
+    assert result["base_height_drop_m"] < 0.02
+    assert result["min_cop_margin_m"] >= 0.01
+    assert result["force_balance_error"] < 0.02
+    assert not result["fell"]
+
+
+@pytest.mark.parametrize(("name", "push_n"), [("g1", 40.0), ("talos", 120.0)])
+def test_sensor_cop_equals_contact_wrench_cop(name, push_n):
+    """Standing and while the base is pushed sideways for 0.2 s, per foot, < 1 mm."""
+    quiet = stand(name, seconds=1.0, check_wrench=True)
+    assert quiet["max_cop_vs_wrench_m"] < 1e-3
+    pushed = stand(
+        name, seconds=2.0, check_wrench=True, push_force=np.array([0.0, push_n, 0.0]), push_window=(0.5, 0.7)
+    )
+    assert pushed["max_cop_vs_wrench_m"] < 1e-3
+    assert not pushed["fell"]
+
+
+def test_push_moves_the_cop(g1):
+    """The sensors see the push: the CoP shifts sideways while the base is pushed."""
+    plant = Plant(g1)
+    plant.step(250)
+    y0 = plant.cop()[1]
+    plant.push(np.array([0.0, 40.0, 0.0]))
+    plant.step(100)
+    y1 = plant.cop()[1]
+    plant.push(np.zeros(3))
+    assert abs(y1 - y0) > 0.005
+
+
+def test_sensor_forces_carry_the_weight(g1):
+    plant = Plant(g1)
+    plant.step(500)
+    total = sum(plant.foot(s).total for s in SIDES)
+    assert total == pytest.approx(g1.mass * GRAVITY, rel=0.02)
+    for side in SIDES:
+        assert (plant.foot(side).forces > 0).all()  # all four sensors loaded when standing
+    polygon = plant.support_polygon()
+    assert polygon is not None and len(polygon.vertices) >= 4
+    assert polygon.distance(plant.cop()) > 0.01

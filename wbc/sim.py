@@ -1,0 +1,340 @@
+"""The simulated plant: a MuJoCo scene generated from the robot's URDF and config with `mujoco.MjSpec`.
+
+The scene has a floor, a free joint on the root link, one position servo per joint (kp, kd, armature and
+damping from the config, torque limited by the URDF effort), and per sole four contact spheres, each with
+a touch sensor: the four pressure sensors of paper Eq. 1. The URDF's own collision geometry is dropped, so
+the feet touch the floor only at the sensors, as on a robot whose soles carry four load cells.
+
+`StateMap` is the one place where pinocchio's q/v and MuJoCo's qpos/qvel are converted
+(quaternion x, y, z, w vs w, x, y, z; base linear velocity in the base frame vs the world frame;
+URDF joint order vs MuJoCo's joint order).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from robots import SIDES
+from wbc.balance import SupportPolygon
+from wbc.errors import ModelError
+from wbc.model import RobotModel
+
+log = logging.getLogger(__name__)
+
+GRAVITY = 9.81
+# Collision bits: robot contact spheres (2) touch only the floor (1), never each other.
+_FLOOR_BITS = (1, 2)
+_SPHERE_BITS = (2, 1)
+
+
+def _resolve_package(filename: str, package_dirs: tuple[Path, ...], urdf_dir: Path) -> str:
+    m = re.match(r"package://([^/]+)/(.*)", filename)
+    if m is None:
+        path = Path(filename)
+        return str(path if path.is_absolute() else urdf_dir / path)
+    for base in package_dirs:
+        candidate = base / m.group(1) / m.group(2)
+        if candidate.exists():
+            return str(candidate)
+    raise ModelError(
+        f"cannot resolve mesh {filename!r}: no folder {m.group(1)!r} in {list(map(str, package_dirs))}"
+    )
+
+
+def urdf_for_mujoco(robot: RobotModel, visual: bool) -> str:
+    """The URDF text prepared for MuJoCo: collision geometry and transmissions dropped, mesh paths absolute."""
+    cfg = robot.config
+    tree = ET.parse(cfg.urdf_path)
+    root = tree.getroot()
+    for tag in ("transmission", "gazebo"):
+        for el in root.findall(tag):
+            root.remove(el)
+    for link in root.findall("link"):
+        for el in link.findall("collision"):
+            link.remove(el)
+        for el in link.findall("visual"):
+            mesh = el.find("geometry/mesh")
+            if not visual:
+                link.remove(el)
+            elif mesh is not None:
+                mesh.set(
+                    "filename",
+                    _resolve_package(mesh.get("filename", ""), cfg.package_dirs, cfg.urdf_path.parent),
+                )
+    ext = ET.SubElement(root, "mujoco")
+    ET.SubElement(
+        ext,
+        "compiler",
+        strippath="false",
+        fusestatic="false",
+        discardvisual="false",
+        balanceinertia="false",
+        inertiafromgeom="false",
+        angle="radian",
+    )
+    return ET.tostring(root, encoding="unicode")
+
+
+def build_spec(robot: RobotModel, visual: bool = False, timestep: float = 0.002) -> mujoco.MjSpec:
+    """The MuJoCo scene (floor, free joint, servos, sole contact spheres and pressure sensors) as an MjSpec."""
+    cfg = robot.config
+    try:
+        spec = mujoco.MjSpec.from_string(urdf_for_mujoco(robot, visual))
+    except ValueError as exc:
+        raise ModelError(f"{cfg.urdf_path}: MuJoCo could not load the URDF: {exc}") from exc
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    for geom in spec.geoms:  # what is left from the URDF is visual only
+        geom.contype, geom.conaffinity, geom.group = 0, 0, 2
+
+    spec.body(cfg.root_link).add_freejoint(name="root")
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0.0, 0.0, 0.05],
+        contype=_FLOOR_BITS[0],
+        conaffinity=_FLOOR_BITS[1],
+        friction=[1.0, 0.005, 0.0001],
+        rgba=[0.55, 0.6, 0.65, 1.0],
+    )
+    spec.worldbody.add_light(pos=[0, 0, 3.0], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+
+    for side in SIDES:
+        sole = cfg.soles[side]
+        if sole.parent is not None:
+            body_name, offset = sole.parent, sole.offset
+        else:
+            body_name, offset = sole.frame, np.zeros(3)
+        body = spec.body(body_name)
+        if body is None:
+            raise ModelError(
+                f"{cfg.source}: [soles.{side}] frame {sole.frame!r} must be a URDF link or have a `parent` link"
+            )
+        body.add_site(name=f"{side}_sole", pos=offset.tolist(), size=[0.005, 0.005, 0.005], group=3)
+        r = sole.sensor_radius
+        for k, p in enumerate(sole.sensors):
+            centre = (offset + p + np.array([0.0, 0.0, r])).tolist()
+            body.add_geom(
+                name=f"{side}_sensor_{k}",
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[r, 0, 0],
+                pos=centre,
+                contype=_SPHERE_BITS[0],
+                conaffinity=_SPHERE_BITS[1],
+                condim=3,
+                friction=[1.0, 0.005, 0.0001],
+                rgba=[0.9, 0.3, 0.2, 1.0],
+                group=1,
+            )
+            body.add_site(name=f"{side}_sensor_{k}", pos=centre, size=[1.6 * r, 0, 0], group=3)
+            spec.add_sensor(
+                name=f"{side}_pressure_{k}",
+                type=mujoco.mjtSensor.mjSENS_TOUCH,
+                objtype=mujoco.mjtObj.mjOBJ_SITE,
+                objname=f"{side}_sensor_{k}",
+            )
+
+    for name in robot.joint_names:
+        servo = cfg.servos[name]
+        joint = spec.joint(name)
+        joint.armature = servo.armature
+        joint.damping = [servo.damping, 0.0, 0.0]  # MuJoCo 4: linear coefficient first
+        act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=servo.kp, kv=servo.kd)
+        i = robot.joint_index[name]
+        act.ctrlrange = [robot.q_lower[i], robot.q_upper[i]]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        if robot.tau_max[i] > 0:
+            act.forcerange = [-robot.tau_max[i], robot.tau_max[i]]
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    return spec
+
+
+class StateMap:
+    """The one place that converts pinocchio q/v to MuJoCo qpos/qvel and back, and joint order for ctrl."""
+
+    def __init__(self, robot: RobotModel, mj_model: mujoco.MjModel):
+        root = mj_model.joint("root")
+        if root.type[0] != mujoco.mjtJoint.mjJNT_FREE or mj_model.jnt_qposadr[root.id] != 0:
+            raise ModelError("the MuJoCo scene must have the free joint 'root' first")
+        ids = [mj_model.joint(name).id for name in robot.joint_names]
+        self.qpos_index = mj_model.jnt_qposadr[ids].copy()  # qpos[qpos_index[i]] is pinocchio joint i
+        self.qvel_index = mj_model.jnt_dofadr[ids].copy()
+        act = [mj_model.actuator(name).id for name in robot.joint_names]
+        self.ctrl_index = np.array(act, dtype=int)
+        self.nq_mj, self.nv_mj = mj_model.nq, mj_model.nv
+
+    def qpos_from_q(self, q: np.ndarray) -> np.ndarray:
+        qpos = np.empty(self.nq_mj)
+        qpos[:3] = q[:3]
+        qpos[3] = q[6]
+        qpos[4:7] = q[3:6]
+        qpos[self.qpos_index] = q[7:]
+        return qpos
+
+    def q_from_qpos(self, qpos: np.ndarray) -> np.ndarray:
+        q = np.empty(len(self.qpos_index) + 7)
+        q[:3] = qpos[:3]
+        q[3:6] = qpos[4:7]
+        q[6] = qpos[3]
+        q[7:] = qpos[self.qpos_index]
+        return q
+
+    @staticmethod
+    def _R_world_base(quat_wxyz: np.ndarray) -> np.ndarray:
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, quat_wxyz)
+        return R.reshape(3, 3)
+
+    def qvel_from_v(self, qpos: np.ndarray, v: np.ndarray) -> np.ndarray:
+        qvel = np.empty(self.nv_mj)
+        qvel[:3] = self._R_world_base(qpos[3:7]) @ v[:3]  # MuJoCo: world-frame linear velocity
+        qvel[3:6] = v[3:6]  # both: angular velocity in the base frame
+        qvel[self.qvel_index] = v[6:]
+        return qvel
+
+    def v_from_qvel(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        v = np.empty(len(self.qvel_index) + 6)
+        v[:3] = self._R_world_base(qpos[3:7]).T @ qvel[:3]
+        v[3:6] = qvel[3:6]
+        v[6:] = qvel[self.qvel_index]
+        return v
+
+
+@dataclass(frozen=True)
+class FootReading:
+    """Pressure-sensor read-out of one sole: normal forces [N] at the 4 sensors and their world points [m]."""
+
+    forces: np.ndarray  # (4,)
+    points: np.ndarray  # (4, 3)
+
+    @property
+    def total(self) -> float:
+        return float(self.forces.sum())
+
+    def cop(self) -> np.ndarray | None:
+        """CoP (Eq. 1) on the ground plane (2,) [m], or None if the foot carries no load."""
+        f = self.total
+        if f <= 1e-9:
+            return None
+        return self.forces @ self.points[:, :2] / f
+
+
+class Plant:
+    """MuJoCo simulation of one robot, stepped at `timestep` [s], commanded with joint position targets."""
+
+    def __init__(self, robot: RobotModel, visual: bool = False, timestep: float = 0.002):
+        self.robot = robot
+        self.spec = build_spec(robot, visual=visual, timestep=timestep)
+        try:
+            self.model = self.spec.compile()
+        except ValueError as exc:
+            raise ModelError(f"MuJoCo could not compile the scene for {robot.config.name}: {exc}") from exc
+        self.data = mujoco.MjData(self.model)
+        self.map = StateMap(robot, self.model)
+        self.dt = timestep
+        m = self.model
+        self.sensor_adr = {
+            s: np.array([m.sensor_adr[m.sensor(f"{s}_pressure_{k}").id] for k in range(4)]) for s in SIDES
+        }
+        self.sensor_site = {s: np.array([m.site(f"{s}_sensor_{k}").id for k in range(4)]) for s in SIDES}
+        self.sole_site = {s: m.site(f"{s}_sole").id for s in SIDES}
+        self.foot_geoms = {s: {m.geom(f"{s}_sensor_{k}").id for k in range(4)} for s in SIDES}
+        self.root_body = m.body(robot.config.root_link).id
+        self.reset()
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Put the robot at q (default: nominal standing pose) at rest, servos holding its joint angles."""
+        q = self.robot.q_nominal if q is None else q
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.map.qpos_from_q(q)
+        self.set_targets(q[7:])
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_targets(self, theta: np.ndarray) -> None:
+        """Servo position targets (nj,) [rad] in the robot's joint order."""
+        self.data.ctrl[self.map.ctrl_index] = theta
+
+    def step(self, n: int = 1) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=n)
+
+    def q(self) -> np.ndarray:
+        return self.map.q_from_qpos(self.data.qpos)
+
+    def v(self) -> np.ndarray:
+        return self.map.v_from_qvel(self.data.qpos, self.data.qvel)
+
+    def p_world_com(self) -> np.ndarray:
+        return self.data.subtree_com[self.root_body].copy()
+
+    def base_height(self) -> float:
+        return float(self.data.qpos[2])
+
+    # -- pressure sensors (paper Eq. 1) ---------------------------------------------------------
+
+    def foot(self, side: str) -> FootReading:
+        return FootReading(
+            forces=self.data.sensordata[self.sensor_adr[side]].copy(),
+            points=self.data.site_xpos[self.sensor_site[side]].copy(),
+        )
+
+    def cop(self, threshold: float = 1e-6) -> np.ndarray | None:
+        """CoP of both feet together (Eq. 1) (2,) [m], or None in flight."""
+        feet = [self.foot(s) for s in SIDES]
+        total = sum(f.total for f in feet)
+        if total <= threshold:
+            return None
+        return sum(f.forces @ f.points[:, :2] for f in feet) / total
+
+    def feet_in_contact(self, min_force: float | None = None) -> list[str]:
+        """Sides whose sensors carry more than `min_force` [N] (default 2 % of the robot's weight)."""
+        if min_force is None:
+            min_force = 0.02 * self.robot.mass * GRAVITY
+        return [s for s in SIDES if self.foot(s).total > min_force]
+
+    def support_polygon(self, sides: list[str] | None = None) -> SupportPolygon | None:
+        """Convex hull of the sensor points of the feet in contact (or of `sides`), or None if none."""
+        sides = self.feet_in_contact() if sides is None else sides
+        if not sides:
+            return None
+        return SupportPolygon.from_points(np.vstack([self.foot(s).points[:, :2] for s in sides]))
+
+    def contact_wrench_cop(self, side: str) -> np.ndarray | None:
+        """CoP of one foot (2,) [m] from MuJoCo's full contact wrench (all contacts, forces and moments)."""
+        force, moment = np.zeros(3), np.zeros(3)
+        f6 = np.zeros(6)
+        geoms = self.foot_geoms[side]
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if c.geom1 in geoms:
+                sign = -1.0  # the contact force acts on geom2; the foot is geom1
+            elif c.geom2 in geoms:
+                sign = 1.0
+            else:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            frame = c.frame.reshape(3, 3)
+            f_world = sign * frame.T @ f6[:3]
+            force += f_world
+            moment += np.cross(c.pos, f_world) + sign * frame.T @ f6[3:]
+        if force[2] <= 1e-9:
+            return None
+        # Point on z = 0 where the horizontal moment vanishes.
+        return np.array([-moment[1] / force[2], moment[0] / force[2]])
+
+    def push(self, force: np.ndarray, body: str | None = None) -> None:
+        """Apply an external force [N] at a body's CoM (default the root) until changed; zeros to release."""
+        bid = self.root_body if body is None else self.model.body(body).id
+        self.data.xfrc_applied[bid, :3] = force
