@@ -1,0 +1,59 @@
+"""Task and constraint protocols.
+
+A task holds parameters and a target, never robot state. Given a `KinematicState` it returns rows over the
+generalized velocity v (nv): an error e (m,) and its Jacobian J (m, nv) with ė = J v, and from them the
+residual (A, b) = (J, −gain·e + feed-forward): the velocity-level task is A v ≈ b. Priority and weight
+belong to the stack that holds the task, so the same task object serves the weighted QP, the strict
+hierarchy and the analytic (pseudoinverse) path.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from wbc.state import KinematicState
+
+
+class Task(ABC):
+    """A velocity-level task A v ≈ b."""
+
+    name: str = "task"
+    gain: float = 0.0  # [1/s], error feedback
+
+    @abstractmethod
+    def error(self, state: KinematicState) -> np.ndarray:
+        """e (m,): current value minus target, in the task's units."""
+
+    @abstractmethod
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        """J (m, nv) with ė = J v."""
+
+    def feedforward(self, state: KinematicState) -> np.ndarray | float:
+        """Desired ė of the target's own motion (m,), or 0."""
+        return 0.0
+
+    def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b): rows of the task A v ≈ b, with b = −gain·e + feed-forward."""
+        return self.jacobian(state), self.feedforward(state) - self.gain * self.error(state)
+
+
+class Bounds(ABC):
+    """A constraint lb ≤ v_j ≤ ub on the joint rates (the last nj entries of v)."""
+
+    name: str = "bounds"
+
+    @abstractmethod
+    def joint_rate_bounds(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        """(lb, ub), each (nj,) [rad/s]."""
+
+
+class Inequality(ABC):
+    """A constraint G v ≤ h."""
+
+    name: str = "inequality"
+
+    @abstractmethod
+    def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        """(G (m, nv), h (m,))."""

@@ -1,0 +1,122 @@
+"""The whole-body tasks: CoG, foot contact, posture (imitation θ_K), frame pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from tasks.base import Task
+from wbc.errors import ConfigError
+from wbc.model import RobotModel
+from wbc.state import KinematicState
+
+LOCAL = pin.ReferenceFrame.LOCAL
+
+
+class CoGTask(Task):
+    """CoG tracking (Eqs. 2, 8-9): e = p_world_com − p_des [m], J = J_com (3, nv); b = v_des − gain·e.
+
+    `axes` selects rows (e.g. (0, 1) for the horizontal CoG only). `v_des` [m/s] is the balance
+    reference's desired CoG velocity (Eqs. 3-7), fed forward.
+    """
+
+    def __init__(self, gain: float = 10.0, axes: tuple[int, ...] = (0, 1, 2), name: str = "cog"):
+        self.name, self.gain, self.axes = name, gain, np.asarray(axes, dtype=int)
+        self.p_des = np.zeros(3)
+        self.v_des = np.zeros(3)
+
+    def set_target(self, p_des: np.ndarray, v_des: np.ndarray | None = None) -> None:
+        self.p_des = np.asarray(p_des, dtype=float)
+        self.v_des = np.zeros(3) if v_des is None else np.asarray(v_des, dtype=float)
+
+    def error(self, state: KinematicState) -> np.ndarray:
+        return (state.p_world_com - self.p_des)[self.axes]
+
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        return state.J_com[self.axes]
+
+    def feedforward(self, state: KinematicState) -> np.ndarray:
+        return self.v_des[self.axes]
+
+
+class FrameTask(Task):
+    """6-D pose of a frame: e = log6(T_des⁻¹ T) in the frame (local) [m, rad]; J = Jlog6 · J_local."""
+
+    def __init__(self, robot: RobotModel, frame: str | int, gain: float = 100.0, name: str | None = None):
+        if isinstance(frame, str):
+            if not robot.model.existFrame(frame):
+                raise ConfigError(f"unknown frame {frame!r} for robot {robot.config.name}")
+            frame = robot.model.getFrameId(frame)
+        self.frame_id = int(frame)
+        self.name = name or robot.model.frames[self.frame_id].name
+        self.gain = gain
+        self.T_des = pin.SE3.Identity()
+        self.mask = np.ones(6, dtype=bool)  # rows kept: [linear xyz, angular xyz]
+
+    def set_target(self, T_des: pin.SE3) -> None:
+        self.T_des = pin.SE3(T_des)
+
+    def hold(self, state: KinematicState) -> None:
+        """Target = where the frame is now."""
+        self.T_des = pin.SE3(state.T_world_frame(self.frame_id))
+
+    def _delta(self, state: KinematicState) -> pin.SE3:
+        return self.T_des.actInv(state.T_world_frame(self.frame_id))
+
+    def error(self, state: KinematicState) -> np.ndarray:
+        return pin.log6(self._delta(state)).vector[self.mask]
+
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        J_local = state.J_frame(self.frame_id, LOCAL)
+        return (pin.Jlog6(self._delta(state)) @ J_local)[self.mask]
+
+
+class FootContactTask(FrameTask):
+    """A sole held still where it touches the ground (Eq. 10: J_F v = 0, with drift feedback)."""
+
+    def __init__(self, robot: RobotModel, side: str, gain: float = 100.0):
+        if side not in robot.sole_frame_id:
+            raise ConfigError(f"unknown side {side!r}; valid: {sorted(robot.sole_frame_id)}")
+        super().__init__(robot, robot.sole_frame_id[side], gain=gain, name=f"contact_{side}")
+        self.side = side
+
+
+class PostureTask(Task):
+    """Imitation θ_K over a joint subset: e = θ − θ_K [rad], J = selection (m, nv), b = θ̇_K,ref − gain·e.
+
+    This is the paper's feedback imitation θ̇_K = K(θ_K − θ) + θ̇_K,ref with K = `gain` [1/s].
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        joints: list[str] | tuple[str, ...] | None = None,
+        gain: float = 10.0,
+        name: str = "posture",
+    ):
+        self.name, self.gain = name, gain
+        names = robot.joint_names if joints is None else tuple(joints)
+        self.joint_ids = robot.indices(names)  # into the joint arrays (nj,)
+        self.nv = robot.nv
+        self._J = np.zeros((len(self.joint_ids), robot.nv))
+        self._J[np.arange(len(self.joint_ids)), 6 + self.joint_ids] = 1.0
+        self.theta_des = robot.q_nominal[7:][self.joint_ids].copy()
+        self.theta_dot_des = np.zeros(len(self.joint_ids))
+
+    def set_target(self, theta_all: np.ndarray, theta_dot_all: np.ndarray | None = None) -> None:
+        """Targets given for all joints (nj,), the task keeps its subset."""
+        self.theta_des = np.asarray(theta_all, dtype=float)[self.joint_ids]
+        self.theta_dot_des = (
+            np.zeros(len(self.joint_ids))
+            if theta_dot_all is None
+            else np.asarray(theta_dot_all)[self.joint_ids]
+        )
+
+    def error(self, state: KinematicState) -> np.ndarray:
+        return state.q[7 + self.joint_ids] - self.theta_des
+
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        return self._J
+
+    def feedforward(self, state: KinematicState) -> np.ndarray:
+        return self.theta_dot_des

@@ -1,0 +1,61 @@
+"""Constraints: joint position limits (as rate bounds over dt), joint velocity limits, CoG in support polygon."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks.base import Bounds, Inequality
+from wbc.balance import SupportPolygon
+from wbc.model import RobotModel
+from wbc.state import KinematicState
+
+
+class JointPositionLimits(Bounds):
+    """(q_lower − θ)/dt ≤ θ̇ ≤ (q_upper − θ)/dt, so that θ + θ̇·dt stays within the URDF limits [rad/s]."""
+
+    name = "joint_position_limits"
+
+    def __init__(self, robot: RobotModel, dt: float):
+        self.q_lower, self.q_upper, self.dt = robot.q_lower, robot.q_upper, dt
+
+    def joint_rate_bounds(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        theta = state.q[7:]
+        lb = (self.q_lower - theta) / self.dt
+        ub = (self.q_upper - theta) / self.dt
+        # A joint already outside a limit (e.g. after a disturbance) may return but not go further.
+        return np.minimum(lb, 0.0), np.maximum(ub, 0.0)
+
+
+class JointVelocityLimits(Bounds):
+    """|θ̇| ≤ scale · v_max (URDF velocity limits) [rad/s]."""
+
+    name = "joint_velocity_limits"
+
+    def __init__(self, robot: RobotModel, scale: float = 1.0):
+        self.v_max = scale * robot.v_max
+
+    def joint_rate_bounds(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        return -self.v_max, self.v_max
+
+
+class CoGInPolygon(Inequality):
+    """The CoG ground projection after one step stays `margin` [m] inside the support polygon:
+    n_k · (c_xy + J_com,xy v dt − a_k) ≥ margin for every edge k (inward normal n_k, vertex a_k)."""
+
+    name = "cog_in_polygon"
+
+    def __init__(self, polygon: SupportPolygon, dt: float, margin: float = 0.01):
+        self.dt, self.margin = dt, margin
+        self.set_polygon(polygon)
+
+    def set_polygon(self, polygon: SupportPolygon) -> None:
+        v = polygon.vertices
+        e = np.roll(v, -1, axis=0) - v
+        self.normals = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+        self.offsets = np.einsum("kd,kd->k", self.normals, v)
+
+    def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        c = state.p_world_com[:2]
+        G = -self.dt * self.normals @ state.J_com[:2]
+        h = self.normals @ c - self.offsets - self.margin
+        return G, h

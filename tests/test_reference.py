@@ -1,0 +1,263 @@
+"""The analytic reference controller (Eqs. 8-19): Jacobians by finite differences, Eq. 9 by two routes,
+null-space properties, λ, and a kinematic closed loop on G1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tasks.kinematic import CoGTask, FootContactTask, PostureTask
+from wbc.balance import SupportPolygon, blend_lambda
+from wbc.reference import (
+    AnalyticConfig,
+    AnalyticController,
+    Reference,
+    SupportBasis,
+    cog_jacobian_base,
+    cog_jacobian_eq9,
+    pinv,
+)
+from wbc.state import KinematicState
+
+EPS = 1e-6
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12))
+
+
+def _configs(robot, n=5, seed=11):
+    rng = np.random.default_rng(seed)
+    return [robot.random_configuration(rng) for _ in range(n)]
+
+
+def _fd_manifold(robot, q, fun):
+    """Central differences of fun(q) along every tangent direction, stepping with pinocchio.integrate."""
+    cols = []
+    for i in range(robot.nv):
+        dv = np.zeros(robot.nv)
+        dv[i] = EPS
+        plus, minus = fun(pin.integrate(robot.model, q, dv)), fun(pin.integrate(robot.model, q, -dv))
+        cols.append((plus - minus) / (2 * EPS))
+    return np.stack(cols, axis=1)
+
+
+def test_frame_jacobians_by_finite_differences(robot):
+    state = KinematicState(robot)
+    for q in _configs(robot):
+        for side in ("left", "right"):
+            fid = robot.sole_frame_id[side]
+            state.update(q)
+            J = state.J_frame(fid).copy()
+            R0 = state.T_world_sole(side).rotation.copy()
+
+            def pos(qq, fid=fid):
+                state.update(qq)
+                return state.T_world_frame(fid).translation.copy()
+
+            def rot(qq, fid=fid, R0=R0):
+                state.update(qq)
+                return pin.log3(state.T_world_frame(fid).rotation @ R0.T)  # world-axes rotation
+
+            assert _rel(J[:3], _fd_manifold(robot, q, pos)) < 1e-6
+            assert _rel(J[3:], _fd_manifold(robot, q, rot)) < 1e-6
+
+
+def test_task_jacobians_by_finite_differences(robot):
+    """ė = J v for the CoG, contact (log6 pose error) and posture tasks, stepping on the manifold."""
+    state = KinematicState(robot)
+    cog, foot, posture = CoGTask(), FootContactTask(robot, "left"), PostureTask(robot)
+    rng = np.random.default_rng(2)
+    for q in _configs(robot):
+        state.update(pin.integrate(robot.model, q, 0.05 * rng.normal(size=robot.nv)))
+        foot.hold(state)  # a target near q, so the log6 error is not zero
+        cog.set_target(state.p_world_com + 0.01)
+        posture.set_target(q[7:] + 0.1)
+        for task in (cog, foot, posture):
+            state.update(q)
+            J = task.jacobian(state).copy()
+
+            def err(qq, task=task):
+                state.update(qq)
+                return task.error(state).copy()
+
+            assert _rel(J, _fd_manifold(robot, q, err)) < 1e-6, task.name
+
+
+def test_cog_jacobian_base_coordinates_eq8(robot):
+    """⁰J_CoG: the CoG in base coordinates differentiated over the joint angles (base fixed)."""
+    state = KinematicState(robot)
+    for q in _configs(robot):
+        state.update(q)
+        J = cog_jacobian_base(state).copy()
+
+        def x0(qq):
+            state.update(qq)
+            return state.R_world_base.T @ (state.p_world_com - state.p_world_base)
+
+        fd = np.stack([(x0(q + EPS * e) - x0(q - EPS * e)) / (2 * EPS) for e in np.eye(robot.nq)[7:]], axis=1)
+        assert _rel(J, fd) < 1e-6
+
+
+def _fixed_foot_cog(robot, state, q, theta, side):
+    """World CoG with joint angles theta and the base placed so the `side` sole keeps its pose at q."""
+    state.update(q)
+    T_sole = pin.SE3(state.T_world_sole(side))
+    qq = q.copy()
+    qq[7:] = theta
+    state.update(qq)
+    T_base_sole = state.data.oMi[1].actInv(state.T_world_sole(side))
+    T_base = T_sole * T_base_sole.inverse()
+    qq[:7] = pin.SE3ToXYZQUAT(T_base)
+    state.update(qq)
+    return state.p_world_com.copy()
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_cog_jacobian_eq9_by_finite_differences(robot, side):
+    state = KinematicState(robot)
+    for q in _configs(robot):
+        state.update(q)
+        J = cog_jacobian_eq9(state, side)
+        fd = np.stack(
+            [
+                (
+                    _fixed_foot_cog(robot, state, q, q[7:] + EPS * e, side)
+                    - _fixed_foot_cog(robot, state, q, q[7:] - EPS * e, side)
+                )
+                / (2 * EPS)
+                for e in np.eye(robot.nj)
+            ],
+            axis=1,
+        )
+        assert _rel(J, fd) < 1e-6
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_eq9_equals_free_flyer_route(robot, side):
+    """Eq. 9 = the free-flyer CoG Jacobian restricted to velocities that keep the foot still (< 1e-8)."""
+    state = KinematicState(robot)
+    foot = FootContactTask(robot, side, gain=0.0)
+    for q in _configs(robot, n=10, seed=4):
+        state.update(q)
+        foot.hold(state)
+        basis = SupportBasis.compute(state, foot)
+        np.testing.assert_allclose(state.J_com @ basis.S, cog_jacobian_eq9(state, side), atol=1e-8, rtol=0)
+        # and the foot indeed does not move: its world Jacobian times S is zero
+        fid = robot.sole_frame_id[side]
+        np.testing.assert_allclose(state.J_frame(fid) @ basis.S, 0.0, atol=1e-10)
+
+
+def test_null_space_properties(robot):
+    """N = I − J⁺J is symmetric, idempotent (< 1e-10), 0 <= diag(N) <= 1 (Eqs. 17-18)."""
+    state = KinematicState(robot)
+    for q in _configs(robot, n=5, seed=9):
+        state.update(q)
+        J_U = cog_jacobian_eq9(state, "left")[:, robot.indices(robot.config.upper_body)]
+        N = np.eye(J_U.shape[1]) - pinv(J_U) @ J_U
+        assert np.abs(N - N.T).max() < 1e-10
+        assert np.abs(N @ N - N).max() < 1e-10
+        d = np.diag(N)
+        assert (d >= -1e-12).all() and (d <= 1 + 1e-12).all()
+        assert np.abs(J_U @ N).max() < 1e-10
+
+
+def test_lambda_eq16():
+    poly = SupportPolygon.from_points(np.array([[-0.1, -0.15], [0.1, -0.15], [0.1, 0.15], [-0.1, 0.15]]))
+    d_c = poly.distance(poly.centre)
+    assert d_c == pytest.approx(0.1)
+    d_min = 0.02
+    assert blend_lambda(poly.distance(poly.centre), d_c, d_min) == 0.0
+    assert blend_lambda(d_min, d_c, d_min) == 1.0
+    assert blend_lambda(0.005, d_c, d_min) == 1.0
+    assert blend_lambda(-0.05, d_c, d_min) == 1.0  # outside the polygon
+    rng = np.random.default_rng(0)
+    lams = [blend_lambda(poly.distance(x), d_c, d_min) for x in rng.uniform(-0.2, 0.2, size=(500, 2))]
+    assert min(lams) >= 0.0 and max(lams) <= 1.0
+    assert blend_lambda(0.06, d_c, d_min) == pytest.approx((0.1 - 0.06) / (0.1 - 0.02))
+
+
+def _wave(robot, t, amp=0.5, f=0.5):
+    th = robot.q_nominal[7:].copy()
+    thd = np.zeros(robot.nj)
+    arms = robot.indices([j for j in robot.joint_names if "shoulder" in j or "elbow" in j])
+    th[arms] += amp * np.sin(2 * np.pi * f * t)
+    thd[arms] = amp * 2 * np.pi * f * np.cos(2 * np.pi * f * t)
+    return th, thd
+
+
+def _closed_loop(robot, config, seconds=2.0, lam=None, dt=0.002):
+    ctrl = AnalyticController(robot, config)
+    state = KinematicState(robot)
+    q = robot.q_nominal.copy()
+    state.update(q)
+    feet0 = {s: state.T_world_sole(s).translation.copy() for s in ("left", "right")}
+    log = {"cog_err": [], "drift": [], "theta": [], "induced": []}
+    for k in range(int(seconds / dt)):
+        th, thd = _wave(robot, k * dt)
+        v = ctrl.step(state, Reference(theta_K=th, theta_dot_K=thd, lam=lam))
+        # CoG velocity induced by the upper body's imitation term N_λ θ̇_K (Eq. 14)
+        U = ctrl.idx_upper
+        _, theta_dot_K = ctrl.posture.residual(state)
+        J_U = cog_jacobian_eq9(state, "left")[:, U]
+        N = np.eye(len(U)) - pinv(J_U) @ J_U
+        lam_n = ctrl.info["lambda_n"]
+        N_lam = (1 - lam_n) * np.eye(len(U)) + lam_n * N
+        log["induced"].append(np.linalg.norm(J_U @ N_lam @ theta_dot_K[U]))
+        q = robot.integrate(q, v, dt)
+        state.update(q)
+        log["cog_err"].append(np.linalg.norm(state.p_world_com - ctrl.cog.p_des))
+        log["drift"].append(max(np.linalg.norm(state.T_world_sole(s).translation - feet0[s]) for s in feet0))
+        log["theta"].append(q[7:].copy())
+    return {k: np.asarray(v) for k, v in log.items()}
+
+
+@pytest.mark.parametrize("mode", ["eq15", "eq19", "eq13"])
+def test_kinematic_closed_loop_feet_and_cog(g1, mode):
+    seconds = 2.0
+    log = _closed_loop(g1, AnalyticConfig(mode=mode), seconds=seconds)
+    assert log["drift"].max() / seconds < 1e-6  # support feet drift per simulated second [m/s]
+    assert np.sqrt(np.mean(log["cog_err"] ** 2)) < 1e-4  # CoG follows the desired CoG [m RMS]
+
+
+def test_eq19_lambda0_is_free_imitation(g1):
+    """λ = 0 with Eq. 19: the upper body integrates θ̇ = K(θ_K − θ) + θ̇_K,ref exactly, as free imitation."""
+    dt, gain = 0.002, AnalyticConfig().posture_gain
+    log = _closed_loop(g1, AnalyticConfig(mode="eq19"), seconds=1.0, lam=0.0)
+    U = g1.indices(g1.config.upper_body)
+    theta = g1.q_nominal[7:][U].copy()
+    free = []
+    for k in range(len(log["theta"])):
+        th, thd = _wave(g1, k * dt)
+        theta = theta + dt * (gain * (th[U] - theta) + thd[U])
+        free.append(theta.copy())
+    np.testing.assert_allclose(log["theta"][:, U], np.array(free), atol=1e-9)
+
+
+def test_eq19_lambda1_is_null_space_imitation(g1):
+    """λ = 1 with Eq. 19: the upper body's imitation induces no CoG velocity (< 1e-9 m/s)."""
+    log = _closed_loop(g1, AnalyticConfig(mode="eq19"), seconds=0.5, lam=1.0)
+    assert log["induced"].max() < 1e-9
+    log0 = _closed_loop(g1, AnalyticConfig(mode="eq19"), seconds=0.5, lam=0.0)
+    assert log0["induced"].max() > 1e-3  # the same motion, imitated freely, does move the CoG
+
+
+def test_damping_is_reported(g1):
+    ctrl = AnalyticController(g1, AnalyticConfig(damping=1e-3))
+    state = KinematicState(g1)
+    ctrl.step(state, Reference(theta_K=g1.q_nominal[7:]))
+    assert ctrl.info["damping"] == 1e-3
+    assert AnalyticController(g1).config.damping == 0.0
+
+
+def test_single_support_swing_leg_follows_theta_K(g1):
+    ctrl = AnalyticController(g1)
+    state = KinematicState(g1)
+    th = g1.q_nominal[7:].copy()
+    swing = g1.indices(g1.config.groups["right_leg"])
+    th[swing[3]] += 0.3  # right knee
+    v = ctrl.step(state, Reference(theta_K=th, support="left"))
+    np.testing.assert_allclose(v[6:][swing], ctrl.config.posture_gain * (th - state.q[7:])[swing], atol=1e-12)
+    fid = g1.sole_frame_id["left"]
+    assert np.abs(state.J_frame(fid) @ v).max() < 1e-9  # the stance foot stays

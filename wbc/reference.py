@@ -1,0 +1,261 @@
+"""The analytic reference controller: the paper's exact pseudoinverse / null-space formulation (Eqs. 8-19).
+
+Variables are the joint rates θ̇ (nj,). The base is not actuated: it moves so that the main support foot F
+stays still, v = S θ̇ + s₀ with S = [−A_b⁻¹ A_j; I] from the foot's 6-D contact rows J_F = [A_b, A_j]
+(s₀ carries the foot's drift feedback). Mapping a task's rows through S gives exactly the paper's fixed-foot
+Jacobians: the CoG rows become Eq. 9 and the other foot's rows Eq. 10 (`cog_jacobian_eq9` computes Eq. 9
+literally from base coordinates; the tests check the two agree).
+
+Lower body (legs in contact): Eq. 13, θ̇ = J̃⁺ x̃̇ + N θ̇_K, with J̃ = J_CoG (single support) or
+[J_CoG; J_R] (double support, Eq. 12). Upper body: the smooth transition of Eq. 14 with λ from Eq. 16 and
+N_λ from Eq. 15 (diag N) or Eq. 19 (I). The legs take what the upper body leaves of the desired CoG
+velocity, x̃̇ − J̃_U θ̇_U, so balance stays strictly first. In single support the swing leg follows θ̇_K
+and its columns are excluded from J̃ (the note after Eq. 13); its effect on the CoG is compensated by
+the stance leg (a known term moved to the right-hand side). Mode "eq13" applies Eq. 13 to the whole body.
+θ̇_K is feedback imitation, θ̇_K = K(θ_K − θ) + θ̇_K,ref (Section III).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tasks.kinematic import CoGTask, FootContactTask, PostureTask
+from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, blend_lambda
+from wbc.errors import ConfigError
+from wbc.model import RobotModel
+from wbc.state import KinematicState
+
+SUPPORTS = ("double", "left", "right")
+MODES = ("eq15", "eq19", "eq13")
+
+
+def skew(x: np.ndarray) -> np.ndarray:
+    """Ω(x) of Eq. 9: the cross-product matrix, Ω(x) y = x × y."""
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+def pinv(J: np.ndarray, damping: float = 0.0) -> np.ndarray:
+    """J⁺: exact Moore-Penrose (SVD) when damping = 0, else Jᵀ (J Jᵀ + μ² I)⁻¹ with μ = damping."""
+    if damping == 0.0:
+        return np.linalg.pinv(J, rcond=1e-10)
+    m = J.shape[0]
+    return J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(m), np.eye(m))
+
+
+def cog_jacobian_base(state: KinematicState) -> np.ndarray:
+    """⁰J_CoG (3, nj) of Eq. 8: CoG velocity in base coordinates per joint rate (base held fixed)."""
+    return state.R_world_base.T @ state.J_com[:, 6:]
+
+
+def cog_jacobian_eq9(state: KinematicState, side: str) -> np.ndarray:
+    """J_CoG (3, nj) of Eq. 9: world CoG velocity per joint rate with the `side` sole fixed in the world.
+
+    J_CoG = R (⁰J_CoG − ⁰J_F + Ω(⁰x_CoG − ⁰x_F) ⁰J_ωF), all in base coordinates.
+    """
+    R = state.R_world_base
+    fid = state.robot.sole_frame_id[side]
+    J_F = state.J_frame(fid)  # world axes, origin at the sole
+    J0_F, J0_wF = R.T @ J_F[:3, 6:], R.T @ J_F[3:, 6:]
+    x0_cog = R.T @ (state.p_world_com - state.p_world_base)
+    x0_F = R.T @ (state.T_world_sole(side).translation - state.p_world_base)
+    return R @ (cog_jacobian_base(state) - J0_F + skew(x0_cog - x0_F) @ J0_wF)
+
+
+@dataclass
+class SupportBasis:
+    """v = S θ̇ + s₀ keeps the main support foot F still (with drift feedback); S (nv, nj), s₀ (nv,)."""
+
+    side: str
+    S: np.ndarray
+    s0: np.ndarray
+
+    @classmethod
+    def compute(cls, state: KinematicState, contact: FootContactTask) -> SupportBasis:
+        A, b = contact.residual(state)
+        A_b, A_j = A[:, :6], A[:, 6:]
+        nj = A_j.shape[1]
+        S = np.empty((6 + nj, nj))
+        S[:6] = -np.linalg.solve(A_b, A_j)
+        S[6:] = np.eye(nj)
+        s0 = np.zeros(6 + nj)
+        s0[:6] = np.linalg.solve(A_b, b)
+        return cls(contact.side, S, s0)
+
+    def reduce(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Task rows over v → rows over θ̇: A v ≈ b becomes (A S) θ̇ ≈ b − A s₀."""
+        return A @ self.S, b - A @ self.s0
+
+    def velocity(self, theta_dot: np.ndarray) -> np.ndarray:
+        return self.S @ theta_dot + self.s0
+
+
+@dataclass
+class Reference:
+    """What the controller is asked to do this tick.
+
+    `theta_K`, `theta_dot_K` (nj,) [rad, rad/s]: observed (retargeted) joint angles and rates.
+    `support`: "double", "left" or "right" (the foot on the ground in single support).
+    `main_foot`: F of Eq. 9 in double support (default "left").
+    `p_com_des`, `v_com_des` (3,): a CoG target; when None the balance reference (Eqs. 3-7) gives it.
+    `zmp` (2,) [m]: the measured ZMP (pressure sensors, Eq. 1); when None the CoG ground projection.
+    `lam`: force λ(x_ZMP) (e.g. 0 or 1); when None it is computed from Eq. 16.
+    `height`: CoG height target for the height regulator [m]; when None the height at reset.
+    """
+
+    theta_K: np.ndarray
+    theta_dot_K: np.ndarray | None = None
+    support: str = "double"
+    main_foot: str = "left"
+    p_com_des: np.ndarray | None = None
+    v_com_des: np.ndarray | None = None
+    zmp: np.ndarray | None = None
+    lam: float | None = None
+    height: float | None = None
+
+
+@dataclass
+class AnalyticConfig:
+    """Gains [1/s] and options of the analytic controller."""
+
+    mode: str = "eq15"  # "eq15" (Eq. 14 with Eq. 15), "eq19" (Eq. 14 with Eq. 19), "eq13" (whole body)
+    n: float = 3.0  # exponent of λ (Eq. 15)
+    d_min: float = 0.02  # [m] distance to the polygon edge below which λ = 1 (Eq. 16)
+    posture_gain: float = 10.0  # K of θ̇_K = K(θ_K − θ) + θ̇_K,ref
+    cog_gain: float = 10.0
+    foot_gain: float = 200.0
+    damping: float = 0.0  # pseudoinverse damping μ (0: exact)
+    dt: float = 0.002  # [s] control period, used by the balance reference
+    balance: BalanceConfig = field(default_factory=BalanceConfig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"unknown analytic mode {self.mode!r}; valid: {', '.join(MODES)}")
+        if self.damping < 0 or self.n <= 0 or self.dt <= 0:
+            raise ConfigError("damping must be >= 0, n > 0 and dt > 0")
+
+
+class AnalyticController:
+    """`step(state, reference) -> v` (nv,): the base twist follows from the fixed support foot; the joint
+    rates θ̇ are `v[6:]`. `info` reports λ, the damping used, the support, and the desired CoG."""
+
+    def __init__(self, robot: RobotModel, config: AnalyticConfig | None = None):
+        self.robot = robot
+        self.config = config or AnalyticConfig()
+        cfg = self.config
+        self.cog = CoGTask(gain=cfg.cog_gain)
+        self.contacts = {s: FootContactTask(robot, s, gain=cfg.foot_gain) for s in ("left", "right")}
+        self.posture = PostureTask(robot, gain=cfg.posture_gain)
+        self.balance = BalanceReference(cfg.balance)
+        self.idx_upper = robot.indices(robot.config.upper_body)
+        self.idx_leg = {
+            "left": robot.indices(robot.config.groups["left_leg"]),
+            "right": robot.indices(robot.config.groups["right_leg"]),
+        }
+        self.info: dict = {"damping": cfg.damping}
+        self._support: str | None = None
+
+    # -- per-tick pieces shared with the QP controller ---------------------------------------------
+
+    def hold_feet(self, state: KinematicState) -> None:
+        """Targets of both contact tasks = where the soles are now (call at start and on touch-down)."""
+        for c in self.contacts.values():
+            c.hold(state)
+
+    def polygon(self, state: KinematicState, support: str) -> SupportPolygon:
+        sides = ("left", "right") if support == "double" else (support,)
+        pts = np.vstack([self.robot.sole_sensors_world(s)[:, :2] for s in sides])
+        return SupportPolygon.from_points(pts)
+
+    def prepare(self, state: KinematicState, ref: Reference) -> tuple[SupportPolygon, np.ndarray, float]:
+        """Set the task targets for this tick; returns (polygon, ZMP, λ)."""
+        if ref.support not in SUPPORTS:
+            raise ConfigError(f"unknown support {ref.support!r}; valid: {', '.join(SUPPORTS)}")
+        if ref.support != self._support:
+            if self._support is None:
+                self.hold_feet(state)
+            elif ref.support == "double":
+                # touch-down: the landing foot is held where it landed
+                self.contacts["left" if self._support == "right" else "right"].hold(state)
+            self._support = ref.support
+        polygon = self.polygon(state, ref.support)
+        zmp = state.p_world_com[:2].copy() if ref.zmp is None else np.asarray(ref.zmp, dtype=float)
+        if not self.balance.initialized:
+            self.balance.reset(state.p_world_com, zmp)
+        if ref.height is not None:
+            self.balance.height_target = ref.height
+        if ref.p_com_des is None:
+            p_des, v_des = self.balance.step(self.config.dt, polygon, zmp)
+        else:
+            p_des = np.asarray(ref.p_com_des, dtype=float)
+            v_des = np.zeros(3) if ref.v_com_des is None else np.asarray(ref.v_com_des, dtype=float)
+        self.cog.set_target(p_des, v_des)
+        self.posture.set_target(ref.theta_K, ref.theta_dot_K)
+        if ref.lam is None:
+            lam = blend_lambda(polygon.distance(zmp), polygon.distance(polygon.centre), self.config.d_min)
+        else:
+            lam = float(np.clip(ref.lam, 0.0, 1.0))
+        return polygon, zmp, lam
+
+    def main_foot(self, ref: Reference) -> str:
+        return ref.main_foot if ref.support == "double" else ref.support
+
+    # -- the control law -------------------------------------------------------------------------
+
+    def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
+        cfg = self.config
+        _, _, lam = self.prepare(state, ref)
+        F = self.main_foot(ref)
+        basis = SupportBasis.compute(state, self.contacts[F])
+        nj = self.robot.nj
+        A_cog, b_cog = basis.reduce(*self.cog.residual(state))
+        rows_A, rows_b = [A_cog], [b_cog]
+        if ref.support == "double":
+            other = "right" if F == "left" else "left"
+            A_o, b_o = basis.reduce(*self.contacts[other].residual(state))
+            rows_A.append(A_o)
+            rows_b.append(b_o)
+        J_t = np.vstack(rows_A)  # J̃ (Eq. 12)
+        x_t = np.concatenate(rows_b)  # x̃̇
+        _, theta_dot_K = self.posture.residual(state)  # θ̇_K = K(θ_K − θ) + θ̇_K,ref (all joints)
+
+        theta_dot = np.zeros(nj)
+        free = np.ones(nj, dtype=bool)
+        if ref.support != "double":
+            swing = self.idx_leg["left" if ref.support == "right" else "right"]
+            theta_dot[swing] = theta_dot_K[swing]
+            free[swing] = False
+            x_t = x_t - J_t[:, swing] @ theta_dot[swing]
+
+        lam_n = lam**cfg.n
+        if cfg.mode == "eq13":
+            idx = np.flatnonzero(free)
+            theta_dot[idx] = self._prioritized(J_t[:, idx], x_t, theta_dot_K[idx])
+        else:
+            U = self.idx_upper
+            L = np.flatnonzero(free & ~np.isin(np.arange(nj), U))
+            J_U = J_t[:3, U]  # CoG rows over the upper body ("pelvis as the base link")
+            J_U_pinv = pinv(J_U, cfg.damping)
+            N = np.eye(len(U)) - J_U_pinv @ J_U
+            if cfg.mode == "eq15":
+                N_lam = (1.0 - lam_n) * np.diag(np.diag(N)) + lam_n * N  # Eq. 15
+            else:
+                N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
+            theta_dot[U] = lam_n * J_U_pinv @ x_t[:3] + N_lam @ theta_dot_K[U]  # Eq. 14
+            theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
+        self.info = {
+            "lambda": lam,
+            "lambda_n": lam_n,
+            "damping": cfg.damping,
+            "support": ref.support,
+            "main_foot": F,
+            "p_com_des": self.cog.p_des.copy(),
+            "v_com_des": self.cog.v_des.copy(),
+        }
+        return basis.velocity(theta_dot)
+
+    def _prioritized(self, J: np.ndarray, x: np.ndarray, theta_dot_K: np.ndarray) -> np.ndarray:
+        """Eq. 13: θ̇ = J⁺ x + (I − J⁺J) θ̇_K."""
+        J_pinv = pinv(J, self.config.damping)
+        return J_pinv @ x + theta_dot_K - J_pinv @ (J @ theta_dot_K)
