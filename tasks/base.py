@@ -21,6 +21,7 @@ class Task(ABC):
 
     name: str = "task"
     gain: float = 0.0  # [1/s], error feedback
+    selection: np.ndarray | None = None  # joint indices when J is a plain selection of joint rates
 
     @abstractmethod
     def error(self, state: KinematicState) -> np.ndarray:

@@ -17,13 +17,22 @@ class CoGTask(Task):
     """CoG tracking (Eqs. 2, 8-9): e = p_world_com − p_des [m], J = J_com (3, nv); b = v_des − gain·e.
 
     `axes` selects rows (e.g. (0, 1) for the horizontal CoG only). `v_des` [m/s] is the balance
-    reference's desired CoG velocity (Eqs. 3-7), fed forward.
+    reference's desired CoG velocity (Eqs. 3-7), fed forward. `joints` (indices into the joint arrays)
+    restricts J to those joints' columns (base and other joints zero): the upper-body CoG Jacobian of
+    Eq. 14, "with pelvis as the base link", which equals Eq. 9's columns for joints that do not move the feet.
     """
 
-    def __init__(self, gain: float = 10.0, axes: tuple[int, ...] = (0, 1, 2), name: str = "cog"):
+    def __init__(
+        self,
+        gain: float = 10.0,
+        axes: tuple[int, ...] = (0, 1, 2),
+        name: str = "cog",
+        joints: np.ndarray | None = None,
+    ):
         self.name, self.gain, self.axes = name, gain, np.asarray(axes, dtype=int)
         self.p_des = np.zeros(3)
         self.v_des = np.zeros(3)
+        self.columns = None if joints is None else 6 + np.asarray(joints, dtype=int)
 
     def set_target(self, p_des: np.ndarray, v_des: np.ndarray | None = None) -> None:
         self.p_des = np.asarray(p_des, dtype=float)
@@ -33,16 +42,31 @@ class CoGTask(Task):
         return (state.p_world_com - self.p_des)[self.axes]
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
-        return state.J_com[self.axes]
+        if self.columns is None:
+            return state.J_com[self.axes]
+        J = np.zeros((len(self.axes), state.J_com.shape[1]))
+        J[:, self.columns] = state.J_com[np.ix_(self.axes, self.columns)]
+        return J
 
     def feedforward(self, state: KinematicState) -> np.ndarray:
         return self.v_des[self.axes]
+
+    def follow(self, other: CoGTask) -> None:
+        """Share another CoG task's target (the upper-body CoG task follows the balance task)."""
+        self.p_des, self.v_des = other.p_des, other.v_des
 
 
 class FrameTask(Task):
     """6-D pose of a frame: e = log6(T_des⁻¹ T) in the frame (local) [m, rad]; J = Jlog6 · J_local."""
 
-    def __init__(self, robot: RobotModel, frame: str | int, gain: float = 100.0, name: str | None = None):
+    def __init__(
+        self,
+        robot: RobotModel,
+        frame: str | int,
+        gain: float = 100.0,
+        name: str | None = None,
+        log_jacobian: bool = True,
+    ):
         if isinstance(frame, str):
             if not robot.model.existFrame(frame):
                 raise ConfigError(f"unknown frame {frame!r} for robot {robot.config.name}")
@@ -50,34 +74,60 @@ class FrameTask(Task):
         self.frame_id = int(frame)
         self.name = name or robot.model.frames[self.frame_id].name
         self.gain = gain
+        # Jlog6 makes J the exact derivative of the log6 error; at zero error Jlog6 = I, so a task held at
+        # its target (a contact) may skip it (log_jacobian=False) and use the local frame Jacobian.
+        self.log_jacobian = log_jacobian
         self.T_des = pin.SE3.Identity()
-        self.mask = np.ones(6, dtype=bool)  # rows kept: [linear xyz, angular xyz]
+        self.set_mask(np.ones(6, dtype=bool))
 
     def set_target(self, T_des: pin.SE3) -> None:
         self.T_des = pin.SE3(T_des)
 
     def hold(self, state: KinematicState) -> None:
         """Target = where the frame is now."""
-        self.T_des = pin.SE3(state.T_world_frame(self.frame_id))
+        self.set_target(state.T_world_frame(self.frame_id))
 
     def _delta(self, state: KinematicState) -> pin.SE3:
-        return self.T_des.actInv(state.T_world_frame(self.frame_id))
+        return self.T_des.actInv(state.data.oMf[self.frame_id])
 
     def error(self, state: KinematicState) -> np.ndarray:
-        return pin.log6(self._delta(state)).vector[self.mask]
+        e = pin.log6(self._delta(state)).vector
+        return e if self._all else e[self.mask]
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
-        J_local = state.J_frame(self.frame_id, LOCAL)
-        return (pin.Jlog6(self._delta(state)) @ J_local)[self.mask]
+        J = pin.getFrameJacobian(state.model, state.data, self.frame_id, LOCAL)
+        if self.log_jacobian:
+            J = pin.Jlog6(self._delta(state)) @ J
+        return J if self._all else J[self.mask]
+
+    def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        delta = self._delta(state)  # once for both e and J
+        J = pin.getFrameJacobian(state.model, state.data, self.frame_id, LOCAL)
+        if self.log_jacobian:
+            J = pin.Jlog6(delta) @ J
+        b = pin.log6(delta).vector
+        b *= -self.gain
+        return (J, b) if self._all else (J[self.mask], b[self.mask])
+
+    def set_mask(self, mask: np.ndarray) -> None:
+        """Rows kept, [linear xyz, angular xyz] (e.g. orientation only: [0, 0, 0, 1, 1, 1])."""
+        self.mask = np.asarray(mask, dtype=bool)
+        self._all = bool(self.mask.all())
 
 
 class FootContactTask(FrameTask):
-    """A sole held still where it touches the ground (Eq. 10: J_F v = 0, with drift feedback)."""
+    """A sole held still where it touches the ground (Eq. 10: J_F v = 0, with drift feedback).
 
-    def __init__(self, robot: RobotModel, side: str, gain: float = 100.0):
+    Held at (near) zero error, so by default it uses the local frame Jacobian without Jlog6
+    (`log_jacobian=False`); the difference is of the order of the drift error (~1e-8).
+    """
+
+    def __init__(self, robot: RobotModel, side: str, gain: float = 100.0, log_jacobian: bool = False):
         if side not in robot.sole_frame_id:
             raise ConfigError(f"unknown side {side!r}; valid: {sorted(robot.sole_frame_id)}")
-        super().__init__(robot, robot.sole_frame_id[side], gain=gain, name=f"contact_{side}")
+        super().__init__(
+            robot, robot.sole_frame_id[side], gain=gain, name=f"contact_{side}", log_jacobian=log_jacobian
+        )
         self.side = side
 
 
@@ -100,6 +150,7 @@ class PostureTask(Task):
         self.nv = robot.nv
         self._J = np.zeros((len(self.joint_ids), robot.nv))
         self._J[np.arange(len(self.joint_ids)), 6 + self.joint_ids] = 1.0
+        self.selection = self.joint_ids  # a pure selection task: the solver adds it as a diagonal
         self.theta_des = robot.q_nominal[7:][self.joint_ids].copy()
         self.theta_dot_des = np.zeros(len(self.joint_ids))
 

@@ -67,7 +67,7 @@ def test_frame_jacobians_by_finite_differences(robot):
 def test_task_jacobians_by_finite_differences(robot):
     """ė = J v for the CoG, contact (log6 pose error) and posture tasks, stepping on the manifold."""
     state = KinematicState(robot)
-    cog, foot, posture = CoGTask(), FootContactTask(robot, "left"), PostureTask(robot)
+    cog, foot, posture = CoGTask(), FootContactTask(robot, "left", log_jacobian=True), PostureTask(robot)
     rng = np.random.default_rng(2)
     for q in _configs(robot):
         state.update(pin.integrate(robot.model, q, 0.05 * rng.normal(size=robot.nv)))

@@ -20,10 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dgesv
 
+from tasks.base import Task
 from tasks.kinematic import CoGTask, FootContactTask, PostureTask
 from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, blend_lambda
-from wbc.errors import ConfigError
+from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
 
@@ -63,32 +65,47 @@ def cog_jacobian_eq9(state: KinematicState, side: str) -> np.ndarray:
     return R @ (cog_jacobian_base(state) - J0_F + skew(x0_cog - x0_F) @ J0_wF)
 
 
-@dataclass
 class SupportBasis:
-    """v = S θ̇ + s₀ keeps the main support foot F still (with drift feedback); S (nv, nj), s₀ (nv,)."""
+    """v = S θ̇ + s₀ keeps the main support foot F still (with drift feedback); S (nv, nj), s₀ (nv,).
 
-    side: str
-    S: np.ndarray
-    s0: np.ndarray
+    Only the base block is stored: S = [S_b; I], s₀ = [s0_b; 0], with S_b = −A_b⁻¹ A_j and s0_b = A_b⁻¹ b
+    from the contact rows [A_b, A_j] v = b.
+    """
+
+    __slots__ = ("side", "S_b", "s0_b", "nj")
+
+    def __init__(self, side: str, S_b: np.ndarray, s0_b: np.ndarray):
+        self.side, self.S_b, self.s0_b, self.nj = side, S_b, s0_b, S_b.shape[1]
 
     @classmethod
-    def compute(cls, state: KinematicState, contact: FootContactTask) -> SupportBasis:
+    def compute(cls, state: KinematicState, contact: Task) -> SupportBasis:
         A, b = contact.residual(state)
-        A_b, A_j = A[:, :6], A[:, 6:]
-        nj = A_j.shape[1]
-        S = np.empty((6 + nj, nj))
-        S[:6] = -np.linalg.solve(A_b, A_j)
-        S[6:] = np.eye(nj)
-        s0 = np.zeros(6 + nj)
-        s0[:6] = np.linalg.solve(A_b, b)
-        return cls(contact.side, S, s0)
+        rhs = np.empty((6, A.shape[1] - 5))
+        rhs[:, :-1] = A[:, 6:]
+        rhs[:, -1] = b
+        _, _, sol, info = dgesv(A[:, :6], rhs)
+        if info != 0:
+            raise SolverError(f"the contact Jacobian of {contact.name} has a singular base block")
+        return cls(getattr(contact, "side", contact.name), -sol[:, :-1], sol[:, -1])
+
+    @property
+    def S(self) -> np.ndarray:
+        return np.vstack([self.S_b, np.eye(self.nj)])
+
+    @property
+    def s0(self) -> np.ndarray:
+        return np.concatenate([self.s0_b, np.zeros(self.nj)])
 
     def reduce(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Task rows over v → rows over θ̇: A v ≈ b becomes (A S) θ̇ ≈ b − A s₀."""
-        return A @ self.S, b - A @ self.s0
+        A_b = A[:, :6]
+        return A_b @ self.S_b + A[:, 6:], b - A_b @ self.s0_b
 
     def velocity(self, theta_dot: np.ndarray) -> np.ndarray:
-        return self.S @ theta_dot + self.s0
+        v = np.empty(6 + self.nj)
+        v[:6] = self.S_b @ theta_dot + self.s0_b
+        v[6:] = theta_dot
+        return v
 
 
 @dataclass
@@ -136,14 +153,14 @@ class AnalyticConfig:
             raise ConfigError("damping must be >= 0, n > 0 and dt > 0")
 
 
-class AnalyticController:
-    """`step(state, reference) -> v` (nv,): the base twist follows from the fixed support foot; the joint
-    rates θ̇ are `v[6:]`. `info` reports λ, the damping used, the support, and the desired CoG."""
+class ControllerBase:
+    """What the analytic and the QP controllers share: the tasks (CoG, contacts, posture), the balance
+    reference, support switching and λ. `config` needs the gains, `n`, `d_min`, `dt` and `balance`."""
 
-    def __init__(self, robot: RobotModel, config: AnalyticConfig | None = None):
+    def __init__(self, robot: RobotModel, config):
         self.robot = robot
-        self.config = config or AnalyticConfig()
-        cfg = self.config
+        self.config = config
+        cfg = config
         self.cog = CoGTask(gain=cfg.cog_gain)
         self.contacts = {s: FootContactTask(robot, s, gain=cfg.foot_gain) for s in ("left", "right")}
         self.posture = PostureTask(robot, gain=cfg.posture_gain)
@@ -153,8 +170,13 @@ class AnalyticController:
             "left": robot.indices(robot.config.groups["left_leg"]),
             "right": robot.indices(robot.config.groups["right_leg"]),
         }
-        self.info: dict = {"damping": cfg.damping}
+        self.info: dict = {}
         self._support: str | None = None
+
+    def reset(self) -> None:
+        """Forget the support phase and the balance reference (the next step re-initializes both)."""
+        self._support = None
+        self.balance.initialized = False
 
     # -- per-tick pieces shared with the QP controller ---------------------------------------------
 
@@ -201,7 +223,14 @@ class AnalyticController:
     def main_foot(self, ref: Reference) -> str:
         return ref.main_foot if ref.support == "double" else ref.support
 
-    # -- the control law -------------------------------------------------------------------------
+
+class AnalyticController(ControllerBase):
+    """`step(state, reference) -> v` (nv,): the base twist follows from the fixed support foot; the joint
+    rates θ̇ are `v[6:]`. `info` reports λ, the damping used, the support, and the desired CoG."""
+
+    def __init__(self, robot: RobotModel, config: AnalyticConfig | None = None):
+        super().__init__(robot, config or AnalyticConfig())
+        self.info = {"damping": self.config.damping}
 
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
@@ -222,6 +251,7 @@ class AnalyticController:
 
         theta_dot = np.zeros(nj)
         free = np.ones(nj, dtype=bool)
+        x_cog = b_cog  # the desired CoG rows before the swing leg's share is moved to the right-hand side
         if ref.support != "double":
             swing = self.idx_leg["left" if ref.support == "right" else "right"]
             theta_dot[swing] = theta_dot_K[swing]
@@ -242,7 +272,7 @@ class AnalyticController:
                 N_lam = (1.0 - lam_n) * np.diag(np.diag(N)) + lam_n * N  # Eq. 15
             else:
                 N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
-            theta_dot[U] = lam_n * J_U_pinv @ x_t[:3] + N_lam @ theta_dot_K[U]  # Eq. 14
+            theta_dot[U] = lam_n * J_U_pinv @ x_cog + N_lam @ theta_dot_K[U]  # Eq. 14
             theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
         self.info = {
             "lambda": lam,

@@ -22,6 +22,7 @@ class KinematicState:
         self.q = robot.q_nominal.copy()
         self._jac: dict[tuple[int, pin.ReferenceFrame], np.ndarray] = {}
         self.zmp_measured: np.ndarray | None = None  # (2,) [m], set by the plant interface when known
+        self.tick = 0  # incremented by every update; tasks key their per-tick caches on it
         self.update(self.q)
 
     def update(self, q: np.ndarray) -> None:
@@ -32,6 +33,7 @@ class KinematicState:
         self.R_world_base = self.data.oMi[1].rotation
         self.p_world_base = self.data.oMi[1].translation
         self._jac.clear()
+        self.tick += 1
 
     def T_world_frame(self, frame_id: int) -> pin.SE3:
         return self.data.oMf[frame_id]

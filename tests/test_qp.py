@@ -1,0 +1,232 @@
+"""The QP controller: equivalence with the analytic path, weighted → strict convergence, joint limits,
+the placo cross-check, solution checks, the fallback and backend errors."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from wbc.controller import QPConfig, QPController
+from wbc.errors import ConfigError, SolverError
+from wbc.qp import check_backend
+from wbc.reference import AnalyticConfig, AnalyticController, Reference
+from wbc.state import KinematicState
+
+BACKENDS = ["daqp", "proxqp", "osqp"]
+SUPPORTS = ["double", "left", "right"]
+
+
+def _cases(robot, n=10, seed=21):
+    """Random configurations with a nearby imitation target and an explicit CoG target."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        q = robot.random_configuration(rng, margin=0.2)
+        out.append((q, q[7:] + 0.05 * rng.normal(size=robot.nj), 0.1 * rng.normal(size=robot.nj)))
+    return out
+
+
+def _ref(state, th, thd, support, lam=None):
+    return Reference(
+        theta_K=th,
+        theta_dot_K=thd,
+        support=support,
+        p_com_des=state.p_world_com + np.array([0.01, -0.005, 0.002]),
+        v_com_des=np.array([0.02, -0.01, 0.0]),
+        lam=lam,
+    )
+
+
+TOLERANCE = {"daqp": 1e-11, "proxqp": 1e-11, "osqp": 1e-9}  # OSQP does not converge to 1e-11
+
+
+def _unconstrained(backend: str = "daqp", **kw) -> QPConfig:
+    """Strict, no damping, no limits; tolerances passed explicitly, tight enough for a 1e-8 comparison."""
+    return QPConfig(
+        mode="strict",
+        damping=0.0,
+        joint_limits=False,
+        velocity_limits=False,
+        backend=backend,
+        tolerance=TOLERANCE[backend],
+        **kw,
+    )
+
+
+@pytest.mark.parametrize("support", SUPPORTS)
+def test_strict_equals_analytic_eq13(robot, support):
+    """No inequality: the strict hierarchy (contacts > swing > CoG > posture) is Eq. 13, < 1e-8.
+
+    With the shortcut (the default) the equality-constrained optimum is computed directly for every
+    backend; with shortcut=False each backend solves every level itself (OSQP, first order, to ~1e-5)."""
+    for q, th, thd in _cases(robot):
+        state = KinematicState(robot)
+        state.update(q)
+        v_a = AnalyticController(robot, AnalyticConfig(mode="eq13")).step(
+            state, _ref(state, th, thd, support)
+        )
+        for backend in BACKENDS:
+            for shortcut in (True, False):
+                ctrl = QPController(robot, _unconstrained(backend=backend, w_upper=0.0, shortcut=shortcut))
+                v_q = ctrl.step(state, _ref(state, th, thd, support))
+                assert not ctrl.info["fallback"], ctrl.info
+                tol = 1e-4 if (backend == "osqp" and not shortcut) else 1e-8
+                assert np.abs(v_q - v_a).max() < tol, (backend, shortcut)
+
+
+@pytest.mark.parametrize("lam", [0.0, 1.0])
+@pytest.mark.parametrize("support", SUPPORTS)
+def test_strict_equals_eq19_at_the_lambda_limits(robot, support, lam):
+    for q, th, thd in _cases(robot, seed=33):
+        state = KinematicState(robot)
+        state.update(q)
+        v_a = AnalyticController(robot, AnalyticConfig(mode="eq19")).step(
+            state, _ref(state, th, thd, support, lam)
+        )
+        for backend in ("daqp", "proxqp"):
+            ctrl = QPController(robot, _unconstrained(backend=backend, shortcut=False))
+            v_q = ctrl.step(state, _ref(state, th, thd, support, lam))
+            assert np.abs(v_q - v_a).max() < 1e-8, backend
+        ctrl = QPController(robot, _unconstrained())
+        assert np.abs(ctrl.step(state, _ref(state, th, thd, support, lam)) - v_a).max() < 1e-8
+
+
+def test_weighted_converges_to_strict(g1):
+    """Error × weight ratio (Hessian) roughly constant over ratios 1e2, 1e4, 1e6."""
+    state = KinematicState(g1)
+    products = []
+    for q, th, thd in _cases(g1, n=3, seed=5):
+        state.update(q)
+        strict = QPController(g1, _unconstrained(w_upper=0.0)).step(state, _ref(state, th, thd, "double"))
+        row = []
+        for ratio in (1e2, 1e4, 1e6):
+            cfg = QPConfig(
+                mode="weighted",
+                damping=0.0,
+                joint_limits=False,
+                velocity_limits=False,
+                w_upper=0.0,
+                w_balance=np.sqrt(ratio),
+                w_posture=1.0,
+            )
+            weighted = QPController(g1, cfg).step(state, _ref(state, th, thd, "double"))
+            row.append(np.abs(weighted - strict).max() * ratio)
+        products.append(row)
+    for row in products:
+        assert max(row) / min(row) < 3.0, row
+        assert row[0] > 1e-6  # the weighted solution does differ at finite ratios
+
+
+def _elbow_run(robot, ctrl, seconds=10.0, dt=0.002):
+    """Kinematic rollout with the arms waving and the elbow target swinging beyond its limit."""
+    state = KinematicState(robot)
+    q = robot.q_nominal.copy()
+    state.update(q)
+    elbows = robot.indices(["left_elbow_joint", "right_elbow_joint"])
+    shoulders = robot.indices(["left_shoulder_pitch_joint", "right_shoulder_pitch_joint"])
+    worst_pos, worst_vel, beyond = 0.0, 0.0, 0
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        th = robot.q_nominal[7:].copy()
+        thd = np.zeros(robot.nj)
+        th[elbows] = 0.3 + 1.5 * np.sin(2 * np.pi * 0.5 * t)  # reaches -1.2 rad, limit -1.047
+        thd[elbows] = 1.5 * 2 * np.pi * 0.5 * np.cos(2 * np.pi * 0.5 * t)
+        th[shoulders] = -0.4 * np.sin(2 * np.pi * 0.6 * t)
+        beyond += bool(np.any(th < robot.q_lower) or np.any(th > robot.q_upper))
+        v = ctrl.step(state, Reference(theta_K=th, theta_dot_K=thd))
+        theta_dot = v[6:]
+        worst_vel = max(worst_vel, float(np.max(np.abs(theta_dot) - robot.v_max)))
+        q = robot.integrate(q, v, dt)
+        state.update(q)
+        worst_pos = max(worst_pos, float(np.max(robot.q_lower - q[7:])), float(np.max(q[7:] - robot.q_upper)))
+        if isinstance(ctrl, QPController):
+            assert not ctrl.info["fallback"], ctrl.info
+            info = ctrl.solver.info
+            assert info.max_bound_violation <= 1e-9 and info.max_eq_residual <= 1e-9
+    return worst_pos, worst_vel, beyond
+
+
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_qp_keeps_joint_limits_where_the_analytic_path_does_not(g1, mode):
+    worst_pos, worst_vel, beyond = _elbow_run(g1, QPController(g1, QPConfig(mode=mode)))
+    assert beyond > 0.05 * 5000  # the reference is beyond the limit in a good share of the ticks
+    assert worst_pos <= 1e-9 and worst_vel <= 1e-9
+    if mode == "weighted":
+        a_pos, _, _ = _elbow_run(g1, AnalyticController(g1, AnalyticConfig(mode="eq13")))
+        assert a_pos > 0.05  # the pseudoinverse follows θ_K through the limit
+
+
+@pytest.mark.parametrize("backend", ["proxqp", "osqp"])
+def test_backends_keep_limits(g1, backend):
+    worst_pos, worst_vel, _ = _elbow_run(g1, QPController(g1, QPConfig(backend=backend)), seconds=2.0)
+    assert worst_pos <= 1e-9 and worst_vel <= 1e-9
+
+
+def test_placo_backend_matches_ours(g1):
+    """The same weighted stack (CoG, posture, hard feet, joint limits, damping) solved by placo, < 1e-6,
+    over one 2-s period of the workload's elbow swing (0.5 Hz, through the elbow limit)."""
+    cfg = dict(mode="weighted", w_upper=0.0, damping=1e-6, posture_gain=1 / 0.002, cog_gain=1 / 0.002)
+    ours, theirs = QPController(g1, QPConfig(**cfg)), QPController(g1, QPConfig(backend="placo", **cfg))
+    state = KinematicState(g1)
+    q = g1.q_nominal.copy()
+    worst = 0.0
+    elbows = g1.indices(["left_elbow_joint", "right_elbow_joint"])
+    limited = 0
+    state.update(q)
+    p_com_des = state.p_world_com + np.array([0.0, 0.01, -0.01])  # a fixed target, as in the workload
+    for k in range(1000):
+        state.update(q)
+        th = g1.q_nominal[7:].copy()
+        th[elbows] = 0.3 + 1.5 * np.sin(2 * np.pi * 0.5 * k * 0.002 - 1.2)  # through the elbow limit
+        ref = Reference(theta_K=th, lam=0.0, p_com_des=p_com_des)
+        v_ours, v_theirs = ours.step(state, ref), theirs.step(state, ref)
+        assert not ours.info["fallback"] and not theirs.info["fallback"]
+        limited += ours.solver.info.backend_calls > 0
+        worst = max(worst, float(np.abs(v_ours - v_theirs).max()))
+        q = g1.integrate(q, v_ours, 0.002)
+    assert limited > 50  # the comparison covers ticks with an active limit
+    assert worst < 1e-6
+
+
+def test_fallback_on_infeasible_qp(g1, caplog):
+    """A CoG-in-polygon margin no CoG can meet: the QP is infeasible; the step holds, finite and bounded."""
+    ctrl = QPController(g1, QPConfig(cog_in_polygon=True, cog_margin=5.0))
+    state = KinematicState(g1)
+    with caplog.at_level(logging.WARNING, logger="wbc.controller"):
+        for _ in range(3):
+            v = ctrl.step(state, Reference(theta_K=g1.q_nominal[7:]))
+            assert np.all(np.isfinite(v)) and np.abs(v).max() <= 1e-12
+    assert ctrl.fallback_count == 3
+    assert sum("fell back" in r.message for r in caplog.records) == 1  # logged once per episode
+    assert "daqp failed" in ctrl.info["reason"]
+
+
+def test_fallback_on_non_finite_state(g1):
+    ctrl = QPController(g1)
+    state = KinematicState(g1)
+    q = g1.q_nominal.copy()
+    q[10] = np.nan
+    state.q = q
+    v = ctrl.step(state, Reference(theta_K=g1.q_nominal[7:]))
+    assert np.all(v == 0.0) and ctrl.fallback_count == 1
+    assert "not finite" in ctrl.info["reason"]
+
+
+def test_unknown_backend_lists_the_valid_ones():
+    with pytest.raises(
+        SolverError, match=r"unknown QP backend 'cvxopt'; valid backends: daqp, proxqp, osqp, placo"
+    ):
+        check_backend("cvxopt")
+
+
+def test_uninstalled_backend_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr("wbc.qp.available_backends", lambda: ["daqp"])
+    with pytest.raises(SolverError, match=r"QP backend 'osqp' is not installed; installed backends: daqp"):
+        check_backend("osqp")
+
+
+def test_placo_has_no_strict_mode():
+    with pytest.raises(ConfigError, match="placo backend has no strict priorities"):
+        QPConfig(backend="placo", mode="strict")

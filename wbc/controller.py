@@ -1,0 +1,186 @@
+"""The QP whole-body controller: the paper's hierarchy as weighted or strictly prioritized QP tasks.
+
+The stack, from most to least important (levels of the strict hierarchy):
+
+0. hard: the support feet (contacts, Eq. 10); the main foot F is eliminated exactly (Eq. 9).
+1. the swing leg follows θ̇_K (single support; the note after Eq. 13).
+2. balance: the CoG task over all joints (Eqs. 8-9, 11-12), tracking the balance reference (Eqs. 3-7).
+3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG with weight λⁿ, and the upper-body imitation
+   θ̇_U = θ̇_K,U with weight 1 − λⁿ (λ from Eq. 16).
+4. imitation of all joints, θ̇ = θ̇_K = K(θ_K − θ) + θ̇_K,ref.
+
+How this reproduces Eq. 14 with Eq. 19 in the unconstrained case (no bound active, strict mode):
+λ → 0: level 3 is the upper-body imitation alone; with the legs able to realize any CoG velocity it is met
+exactly, θ̇_U = θ̇_K,U (free imitation, N₀ = I), and the legs take x̃̇ − J̃_U θ̇_K,U with the least deviation
+from θ̇_K,L: θ̇_L = J̃_L⁺(x̃̇ − J̃_U θ̇_U) + N_L θ̇_K,L. λ → 1: level 3 is the upper-body CoG task alone, so the
+upper body produces ẋ_CoG itself and imitates only in the null space of J_U (level 4 gives
+θ̇_U = J_U⁺ ẋ_CoG + (I − J_U⁺J_U) θ̇_K,U, Eq. 14 with N₁ = N), while the legs imitate in their own null space.
+These are exactly the analytic controller's Eq. 19 solutions at λ = 0 and 1 (tested to 1e-8). Between,
+the two level-3 costs are blended by λⁿ (a weighted form of the transition; it is not Eq. 15's diag(N)
+scaling). In weighted mode the levels become weights w_swing ≫ w_balance ≫ w_upper ≫ w_posture, and the
+solution converges to the strict one as the ratios grow. Unlike the pseudoinverse, every QP keeps the joint
+position limits (as rate bounds over dt) and velocity limits.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tasks.kinematic import CoGTask
+from tasks.limits import CoGInPolygon, JointPositionLimits, JointVelocityLimits
+from wbc.balance import BalanceConfig
+from wbc.errors import ConfigError, SolverError
+from wbc.model import RobotModel
+from wbc.qp import MODES, QPSolver, TaskStack, check_backend
+from wbc.reference import ControllerBase, Reference
+from wbc.state import KinematicState
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class QPConfig:
+    """Options of the QP controller. Gains [1/s], weights are costs on the residual (Hessian ∝ weight²)."""
+
+    mode: str = "weighted"  # "weighted" or "strict"
+    backend: str = "daqp"  # "daqp", "proxqp", "osqp" (through qpsolvers), or "placo" (weighted only)
+    n: float = 3.0
+    d_min: float = 0.02  # [m]
+    posture_gain: float = 10.0
+    cog_gain: float = 10.0
+    foot_gain: float = 200.0
+    dt: float = 0.002  # [s]
+    damping: float = 1e-6  # on ‖v‖²
+    tolerance: float = 1e-9  # passed to every backend
+    shortcut: bool = True  # skip the backend when no bound is active (exact)
+    joint_limits: bool = True
+    velocity_limits: bool = True
+    velocity_scale: float = 1.0
+    cog_in_polygon: bool = False  # CoG ground projection kept `cog_margin` inside the polygon
+    cog_margin: float = 0.01
+    w_swing: float = 100.0
+    w_balance: float = 100.0
+    w_upper: float = 10.0
+    w_posture: float = 1.0
+    balance: BalanceConfig = field(default_factory=BalanceConfig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"unknown QP mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        check_backend(self.backend)
+        if self.backend == "placo" and self.mode != "weighted":
+            raise ConfigError("the placo backend has no strict priorities; use mode='weighted'")
+
+
+class QPController(ControllerBase):
+    """`step(state, reference) -> v` (nv,), the same signature as `AnalyticController`.
+
+    If a QP fails (infeasible, not converged, non-finite input), the step returns zero velocity (hold the
+    current posture), logs the reason once per episode and counts it in `fallback_count`.
+    """
+
+    def __init__(self, robot: RobotModel, config: QPConfig | None = None):
+        super().__init__(robot, config or QPConfig())
+        cfg = self.config
+        self.upper_cog = CoGTask(gain=cfg.cog_gain, joints=self.idx_upper, name="upper_cog")
+        from tasks.kinematic import PostureTask
+
+        self.upper_posture = PostureTask(
+            robot, robot.config.upper_body, gain=cfg.posture_gain, name="upper_posture"
+        )
+        self.swing_posture = {
+            side: PostureTask(
+                robot, robot.config.groups[f"{side}_leg"], gain=cfg.posture_gain, name=f"swing_{side}"
+            )
+            for side in ("left", "right")
+        }
+        self.stack = TaskStack()
+        if cfg.joint_limits:
+            self.stack.bounds.append(JointPositionLimits(robot, cfg.dt))
+        if cfg.velocity_limits:
+            self.stack.bounds.append(JointVelocityLimits(robot, cfg.velocity_scale))
+        self._polygon_constraint: CoGInPolygon | None = None
+        self.e_swing = {s: self.stack.add(t, level=1, weight=0.0) for s, t in self.swing_posture.items()}
+        self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
+        self.e_upper_cog = self.stack.add(self.upper_cog, level=3, weight=0.0)
+        self.e_upper_posture = self.stack.add(self.upper_posture, level=3, weight=cfg.w_upper)
+        self.e_posture = self.stack.add(self.posture, level=4, weight=cfg.w_posture)
+        if cfg.backend == "placo":
+            from wbc.placo_backend import PlacoSolver
+
+            self.solver: QPSolver | PlacoSolver = PlacoSolver(
+                robot, self.stack, dt=cfg.dt, damping=cfg.damping
+            )
+        else:
+            self.solver = QPSolver(
+                self.stack,
+                mode=cfg.mode,
+                backend=cfg.backend,
+                damping=cfg.damping,
+                tolerance=cfg.tolerance,
+                shortcut=cfg.shortcut,
+            )
+        self.fallback_count = 0
+        self._fallback_logged = False
+
+    def reset(self) -> None:
+        super().reset()
+        self._fallback_logged = False
+
+    def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
+        cfg = self.config
+        try:
+            if not np.all(np.isfinite(state.q)):
+                raise SolverError("the robot state q is not finite")
+            polygon, _, lam = self.prepare(state, ref)
+            F = self.main_foot(ref)
+            stack = self.stack
+            if ref.support == "double":
+                stack.hard_contacts = [self.contacts[F], self.contacts["right" if F == "left" else "left"]]
+            else:
+                stack.hard_contacts = [self.contacts[ref.support]]
+            swing = None if ref.support == "double" else ("left" if ref.support == "right" else "right")
+            for side, entry in self.e_swing.items():
+                entry.weight = cfg.w_swing if side == swing else 0.0
+                self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
+            lam_n = lam**cfg.n
+            self.upper_cog.follow(self.cog)
+            self.e_upper_cog.weight = cfg.w_upper * math.sqrt(lam_n)  # cost ∝ λⁿ
+            self.e_upper_posture.weight = cfg.w_upper * math.sqrt(1.0 - lam_n)  # cost ∝ 1 − λⁿ
+            self.upper_posture.set_target(ref.theta_K, ref.theta_dot_K)
+            if cfg.cog_in_polygon:
+                if self._polygon_constraint is None:
+                    self._polygon_constraint = CoGInPolygon(polygon, cfg.dt, cfg.cog_margin)
+                    stack.inequalities.append(self._polygon_constraint)
+                self._polygon_constraint.set_polygon(polygon)
+            v = self.solver.solve(state)
+            if not np.all(np.isfinite(v)):
+                raise SolverError("the QP returned a non-finite velocity")
+        except SolverError as exc:
+            return self._fallback(state, str(exc))
+        self.info = {
+            "lambda": lam,
+            "lambda_n": lam_n,
+            "support": ref.support,
+            "main_foot": F,
+            "p_com_des": self.cog.p_des.copy(),
+            "v_com_des": self.cog.v_des.copy(),
+            "fallback": False,
+            "solver": self.solver.info,
+        }
+        return v
+
+    def _fallback(self, state: KinematicState, reason: str) -> np.ndarray:
+        """Hold the current posture: zero velocity, bounded and finite whatever the input."""
+        self.fallback_count += 1
+        if not self._fallback_logged:
+            log.warning(
+                "QP controller fell back to holding the posture (logged once per episode): %s", reason
+            )
+            self._fallback_logged = True
+        self.info = {"fallback": True, "reason": reason}
+        return np.zeros(self.robot.nv)

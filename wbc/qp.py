@@ -1,0 +1,483 @@
+"""QP problems from a task stack: one weighted QP, or a strict hierarchy of lexicographic QPs.
+
+Letters follow qpsolvers: minimize ½ xᵀ H x + fᵀ x subject to E x = e, G x ≤ h, lb ≤ x ≤ ub.
+
+Variables. With hard contacts, the first one (the main support foot F) is eliminated exactly: x = θ̇ (nj),
+v = S x + s₀ (`wbc.reference.SupportBasis`, Eq. 9), and the other hard contacts become equality rows
+(Eq. 10). Without hard contacts x = v (nv). A task's rows A v ≈ b become (A S) x ≈ b − A s₀, and each task
+enters the objective as weight² ‖A x − b‖² (costs are on the residual). `damping` adds damping·‖v‖².
+
+Strict mode. Levels are solved in increasing order; each is solved over x = x_k + Z_k y, where Z_k spans
+the null space of every equality and every higher level's rows, so the higher levels' optima are held
+exactly as equalities (an infeasible level keeps its least-squares optimum: its slack is held, not
+zeroed). Bounds and inequalities are kept at every level.
+
+Shortcut. Each QP is first solved with its equalities only (a KKT system). If that point satisfies every
+bound and inequality it is the exact optimum of the QP (convexity), and the backend is not called. When a
+bound would be violated, the backend solves the full QP. `shortcut=False` always calls the backend.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg.lapack import dgesv, dposv
+
+from tasks.base import Bounds, Inequality, Task
+from wbc.errors import ConfigError, SolverError
+from wbc.reference import SupportBasis
+from wbc.state import KinematicState
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("daqp", "proxqp", "osqp")
+# Regularization (relative to the Hessian's largest diagonal) of the strict hierarchy's levels above the last,
+# whose Hessians are rank-deficient by nature. DAQP (1e-12) and ProxQP (0: it is proximal itself) solve them
+# to 1e-8; OSQP (first order)
+# does not converge on such ill-conditioned levels below ~1e-7, which limits its strict-mode accuracy to ~1e-6.
+_LEVEL_REG = {"daqp": 0.0, "proxqp": -1e-12, "osqp": 1e-7 - 1e-12}  # on top of the 1e-12 of every level
+MODES = ("weighted", "strict")
+_INF = 1e20
+
+
+def available_backends() -> list[str]:
+    mods = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
+    return [b for b in BACKENDS if importlib.util.find_spec(mods[b]) is not None]
+
+
+def check_backend(name: str) -> str:
+    valid = [*BACKENDS, "placo"]
+    if name not in valid:
+        raise SolverError(f"unknown QP backend {name!r}; valid backends: {', '.join(valid)}")
+    if name != "placo" and name not in available_backends():
+        raise SolverError(
+            f"QP backend {name!r} is not installed; installed backends: {', '.join(available_backends())}"
+        )
+    return name
+
+
+@dataclass
+class StackEntry:
+    task: Task
+    level: int = 1
+    weight: float = 1.0
+
+
+@dataclass
+class TaskStack:
+    """Tasks with a priority level (lower is more important) and a weight; hard contacts; constraints."""
+
+    entries: list[StackEntry] = field(default_factory=list)
+    hard_contacts: list[Task] = field(default_factory=list)  # first one is eliminated (main support foot)
+    bounds: list[Bounds] = field(default_factory=list)
+    inequalities: list[Inequality] = field(default_factory=list)
+
+    def add(self, task: Task, level: int = 1, weight: float = 1.0) -> StackEntry:
+        entry = StackEntry(task, level, weight)
+        self.entries.append(entry)
+        return entry
+
+    def active(self) -> list[StackEntry]:
+        """Entries with a positive weight."""
+        return [e for e in self.entries if e.weight > 0]
+
+    def levels(self) -> list[list[StackEntry]]:
+        out: dict[int, list[StackEntry]] = {}
+        for e in self.entries:
+            if e.weight > 0:
+                out.setdefault(e.level, []).append(e)
+        return [out[k] for k in sorted(out)]
+
+
+@dataclass
+class QPInfo:
+    status: str = "ok"
+    backend_calls: int = 0
+    shortcut_hits: int = 0
+    max_eq_residual: float = 0.0
+    max_bound_violation: float = 0.0
+    kkt_residual: float | None = None
+
+
+class QPSolver:
+    """Builds and solves the stack's QP(s) each tick; `solve(state) -> v` (nv,)."""
+
+    def __init__(
+        self,
+        stack: TaskStack,
+        mode: str = "weighted",
+        backend: str = "daqp",
+        damping: float = 1e-6,
+        tolerance: float = 1e-9,
+        shortcut: bool = True,
+    ):
+        if mode not in MODES:
+            raise ConfigError(f"unknown QP mode {mode!r}; valid modes: {', '.join(MODES)}")
+        check_backend(backend)
+        if backend == "placo":
+            raise SolverError("the 'placo' backend is wbc.placo_backend.PlacoSolver, not QPSolver")
+        self.stack, self.mode, self.backend = stack, mode, backend
+        self.damping, self.tol, self.shortcut = damping, tolerance, shortcut
+        self.info = QPInfo()
+
+    # -- problem data ------------------------------------------------------------------------------
+
+    def _variables(self, state: KinematicState):
+        """(basis or None, E, e): the eliminated main contact and the remaining hard equality rows."""
+        stack = self.stack
+        if not stack.hard_contacts:
+            return None, None, None
+        main = stack.hard_contacts[0]
+        basis = SupportBasis.compute(state, main)
+        rows = [basis.reduce(*c.residual(state)) for c in stack.hard_contacts[1:]]
+        if not rows:
+            return basis, None, None
+        if len(rows) == 1:
+            return basis, rows[0][0], rows[0][1]
+        return basis, np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+
+    def _constraints(self, state: KinematicState, basis: SupportBasis | None, n: int):
+        lb_j: np.ndarray | None
+        ub_j: np.ndarray | None
+        if self.stack.bounds:
+            lb_j, ub_j = self.stack.bounds[0].joint_rate_bounds(state)
+            for bnd in self.stack.bounds[1:]:
+                lo, hi = bnd.joint_rate_bounds(state)
+                lb_j, ub_j = np.maximum(lb_j, lo), np.minimum(ub_j, hi)
+        else:
+            lb_j = ub_j = None
+        lb: np.ndarray | None
+        ub: np.ndarray | None
+        if lb_j is None or ub_j is None:
+            lb = ub = None
+        elif basis is None:  # x = v: the base is unbounded
+            lb, ub = np.full(n, -_INF), np.full(n, _INF)
+            lb[6:], ub[6:] = lb_j, ub_j
+        else:
+            lb, ub = lb_j, ub_j
+        G = h = None
+        if self.stack.inequalities:
+            Gs, hs = [], []
+            for ineq in self.stack.inequalities:
+                Gi, hi_ = ineq.rows(state)
+                if basis is not None:
+                    Gi, hi_ = basis.reduce(Gi, hi_)
+                Gs.append(Gi)
+                hs.append(hi_)
+            G, h = np.vstack(Gs), np.concatenate(hs)
+        return lb, ub, G, h
+
+    # -- solving -------------------------------------------------------------------------------
+
+    def solve(self, state: KinematicState) -> np.ndarray:
+        info = self.info
+        info.status, info.backend_calls, info.shortcut_hits, info.kkt_residual = "ok", 0, 0, None
+        basis, E, e = self._variables(state)
+        n = state.robot.nj if basis is not None else state.robot.nv
+        lb, ub, G, h = self._constraints(state, basis, n)
+        if self.mode == "weighted":
+            H, f, _ = self._objective(state, basis, n, self.stack.active(), damping=True)
+            x = self._qp(H, f, E, e, lb, ub, G, h)
+        else:
+            x = self._strict(state, basis, E, e, lb, ub, G, h, n)
+        return basis.velocity(x) if basis is not None else x
+
+    def _objective(self, state, basis, n, entries, damping: bool, dense: bool = False):
+        """(H, f, rows) of Σ w² ‖A x − b‖² (+ damping·‖v‖²). Dense rows are stacked into one M so that
+        H = MᵀM in one product; selection tasks (posture) are added as diagonals. With `dense`, `rows` is
+        (A, b) of the entries (unweighted, selection tasks as unit rows), for holding them as equalities."""
+        Ms, rs, rows_A, rows_b = [], [], [], []
+        diag = np.zeros(n)
+        f = np.zeros(n)
+        off = 0 if basis is not None else 6
+        for en in entries:
+            task, w = en.task, en.weight
+            A, b = task.residual(state)
+            if task.selection is not None:
+                idx = task.selection + off
+                diag[idx] += w * w
+                f[idx] -= (w * w) * b
+                if dense:
+                    Ad = np.zeros((len(idx), n))
+                    Ad[np.arange(len(idx)), idx] = 1.0
+                    rows_A.append(Ad)
+                    rows_b.append(b)
+                continue
+            if basis is not None:
+                A, b = basis.reduce(A, b)
+            Ms.append(w * A)
+            rs.append(w * b)
+            if dense:
+                rows_A.append(A)
+                rows_b.append(np.broadcast_to(b, (A.shape[0],)))
+        mu = self.damping if damping else 0.0
+        if mu > 0.0:
+            diag += mu
+            if basis is not None:  # ‖v‖² = ‖S_b x + s0_b‖² + ‖x‖²
+                sq = np.sqrt(mu)
+                Ms.append(sq * basis.S_b)
+                rs.append(-sq * basis.s0_b)
+        if Ms:
+            M = np.vstack(Ms) if len(Ms) > 1 else Ms[0]
+            r = np.concatenate(rs) if len(rs) > 1 else rs[0]
+            H = M.T @ M
+            f -= M.T @ r
+        else:
+            H = np.zeros((n, n))
+        H[self._diag(n)] += diag
+        rows = (np.vstack(rows_A), np.concatenate(rows_b)) if dense and rows_A else None
+        return H, f, rows
+
+    _diag_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    @classmethod
+    def _diag(cls, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if n not in cls._diag_cache:
+            cls._diag_cache[n] = (np.arange(n), np.arange(n))
+        return cls._diag_cache[n]
+
+    def _strict(self, state, basis, E, e, lb, ub, G, h, n):
+        """Lexicographic QPs; each solved level's rows are held at their achieved values as equalities.
+
+        Above the last level a tiny regularization (1e-12 relative) makes each level's KKT system regular;
+        the damping applies to the last level only, so the levels above are solved exactly. If the held
+        rows become dependent (a rank-deficient or redundant level), the null-space method takes over.
+        """
+        levels = self.stack.levels()
+        E_k, e_k = E, e
+        x = np.zeros(n)
+        for k, entries in enumerate(levels):
+            last = k == len(levels) - 1
+            H, f, rows = self._objective(state, basis, n, entries, damping=last, dense=not last)
+            backend_reg = 0.0
+            if not last:
+                scale = max(float(H.diagonal().max()), 1.0)
+                H[self._diag(n)] += 1e-12 * scale  # regular KKT system; exact to ~1e-12
+                backend_reg = _LEVEL_REG[self.backend] * scale
+            try:
+                x = self._qp(H, f, E_k, e_k, lb, ub, G, h, backend_reg)
+            except SolverError as exc:
+                if E_k is E:
+                    raise
+                log.debug("strict level %d: %s; switching to the null-space method", k + 1, exc)
+                return self._strict_nullspace(state, basis, E, e, lb, ub, G, h, n)
+            if not last and rows is not None:
+                A_k = rows[0]
+                E_k = A_k if E_k is None else np.vstack([E_k, A_k])
+                e_k = A_k @ x if e_k is None else np.concatenate([e_k, A_k @ x])
+        return x
+
+    def _strict_nullspace(self, state, basis, E, e, lb, ub, G, h, n):
+        """The same hierarchy over x = x_k + Z_k y (Z_k: null space of all higher rows); robust to rank loss."""
+        self.info.status = "nullspace"
+        if E is not None:
+            x0 = np.linalg.lstsq(E, e, rcond=None)[0]
+            Z = _null_space(E)
+        else:
+            x0, Z = np.zeros(n), np.eye(n)
+        D, d = self._damping(basis, n)
+        levels = self.stack.levels()
+        for k, entries in enumerate(levels):
+            if Z.shape[1] == 0:
+                break
+            _, _, (A, b) = self._objective(state, basis, n, entries, damping=False, dense=True)
+            AZ = A @ Z
+            r = b - A @ x0
+            last = k == len(levels) - 1
+            Gy, hy = _lift_constraints(Z, x0, lb, ub, G, h)
+            if last:
+                H = AZ.T @ AZ + Z.T @ D @ Z
+                f = -(AZ.T @ r) + Z.T @ (D @ x0 + d)
+            else:
+                H = AZ.T @ AZ + 1e-10 * np.eye(Z.shape[1])
+                f = -(AZ.T @ r)
+            y = np.linalg.lstsq(AZ, r, rcond=1e-12)[0] if not last or not D.any() else _kkt(H, f, None, None)
+            if not _feasible(y, None, None, Gy, hy, self.tol):
+                self.info.backend_calls += 1
+                y = self._backend(H, f, None, None, None, None, Gy, hy)
+                if Gy is not None and not (float((Gy @ y - hy).max()) <= max(1e-6, 1e3 * self.tol)):
+                    raise SolverError(
+                        f"{self.backend} returned a point that violates the constraints of level {k + 1}"
+                    )
+            x0 = x0 + Z @ y
+            if not last:
+                Z = Z @ _null_space(AZ)
+        return x0
+
+    def _damping(self, basis: SupportBasis | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """damping·‖v‖² with v = [S_b x + s0_b; x] as (H, f) terms."""
+        mu = self.damping
+        if basis is None:
+            return mu * np.eye(n), np.zeros(n)
+        D = basis.S_b.T @ basis.S_b
+        D[self._diag(n)] += 1.0
+        return mu * D, mu * (basis.S_b.T @ basis.s0_b)
+
+    def _qp(self, H, f, E, e, lb, ub, G, h, backend_reg: float = 0.0) -> np.ndarray:
+        if self.shortcut:
+            x = _kkt(H, f, E, e)
+            if _feasible(x, lb, ub, G, h, self.tol):  # also false for NaN
+                self.info.shortcut_hits += 1
+                return x
+        self.info.backend_calls += 1
+        if backend_reg != 0.0:
+            H = H + backend_reg * np.eye(H.shape[0])
+        x = self._backend(H, f, E, e, lb, ub, G, h)
+        self._verify(x, E, e, lb, ub, G, h)
+        return x
+
+    def _backend(self, H, f, E, e, lb, ub, G, h) -> np.ndarray:
+        n = H.shape[0]
+        if self.backend == "daqp":
+            import daqp
+
+            rows, up, lo, sense = [], [], [], []
+            if lb is None:
+                lb_, ub_ = np.full(n, -_INF), np.full(n, _INF)
+            else:
+                lb_, ub_ = lb, ub
+            if G is not None:
+                rows.append(G)
+                up.append(h)
+                lo.append(np.full(len(h), -_INF))
+                sense.append(np.zeros(len(h), dtype=np.int32))
+            if E is not None:
+                rows.append(E)
+                up.append(e)
+                lo.append(e)
+                sense.append(np.full(len(e), 5, dtype=np.int32))
+            A = np.vstack(rows) if rows else np.zeros((0, n))
+            bu = np.concatenate([ub_, *up])
+            bl = np.concatenate([lb_, *lo])
+            sn = np.concatenate([np.zeros(n, dtype=np.int32), *sense])
+            x, _, flag, _ = daqp.solve(
+                np.ascontiguousarray(H),
+                f,
+                np.ascontiguousarray(A),
+                bu,
+                bl,
+                sn,
+                primal_tol=self.tol,
+                dual_tol=self.tol,
+            )
+            if flag < 1:
+                raise SolverError(f"daqp failed with exit flag {flag} (infeasible or not converged)")
+            return np.asarray(x)
+        from qpsolvers import Problem, solve_problem
+
+        problem = Problem(
+            H,
+            f,
+            G,
+            h,
+            E,
+            e,
+            None if lb is None else np.where(lb <= -_INF, -np.inf, lb),
+            None if ub is None else np.where(ub >= _INF, np.inf, ub),
+        )
+        if self.backend == "proxqp":
+            sol = solve_problem(
+                problem, solver="proxqp", eps_abs=self.tol, eps_rel=0.0, backend="dense", max_iter=100000
+            )
+        else:  # scaling off: OSQP's equilibration fails on the rank-deficient levels of the hierarchy
+            sol = solve_problem(
+                problem,
+                solver="osqp",
+                eps_abs=self.tol,
+                eps_rel=0.0,
+                max_iter=400000,
+                polish=True,
+                scaling=0,
+                rho=1e-3,
+                adaptive_rho=True,
+                verbose=False,
+            )
+        if not sol.found or sol.x is None:
+            raise SolverError(f"{self.backend} did not find a solution (infeasible or not converged)")
+        kkt = [v for v in (sol.primal_residual(), sol.dual_residual()) if v is not None]
+        if kkt:
+            self.info.kkt_residual = max(float(np.max(kkt)), self.info.kkt_residual or 0.0)
+        return np.asarray(sol.x)
+
+    def _verify(self, x, E, e, lb, ub, G, h) -> None:
+        """Reject a non-finite or infeasible solution (every backend's answer is checked every tick)."""
+        info = self.info
+        info.max_eq_residual = float(np.abs(E @ x - e).max()) if E is not None else 0.0
+        viol = max((lb - x).max(), (x - ub).max(), 0.0) if lb is not None else 0.0
+        if not np.all(np.isfinite(x)):
+            viol = np.inf
+        if G is not None:
+            viol = max(viol, (G @ x - h).max())
+        info.max_bound_violation = float(viol)
+        slack = max(1e-6, 1e3 * self.tol)
+        if not (viol <= slack and info.max_eq_residual <= slack):  # also catches NaN
+            raise SolverError(
+                f"the QP solution violates its constraints or is not finite (bounds/inequalities by {viol:.2e}, "
+                f"equalities by {info.max_eq_residual:.2e}; tolerance {slack:.0e})"
+            )
+
+
+def _null_space(A: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+    """Orthonormal basis (n, n − rank) of the null space of A (m, n)."""
+    if A.shape[0] == 0:
+        return np.eye(A.shape[1])
+    _, s, Vt = np.linalg.svd(A, full_matrices=True)
+    rank = int(np.sum(s > rtol * max(s[0], 1.0))) if s.size else 0
+    return Vt[rank:].T
+
+
+def _lift_constraints(Z, x0, lb, ub, G, h):
+    """Bounds and inequalities on x = x0 + Z y as G_y y ≤ h_y (finite rows only)."""
+    rows, rhs = [], []
+    if lb is not None:
+        fin_u, fin_l = ub < _INF, lb > -_INF
+        if fin_u.any():
+            rows.append(Z[fin_u])
+            rhs.append(ub[fin_u] - x0[fin_u])
+        if fin_l.any():
+            rows.append(-Z[fin_l])
+            rhs.append(x0[fin_l] - lb[fin_l])
+    if G is not None:
+        rows.append(G @ Z)
+        rhs.append(h - G @ x0)
+    if not rows:
+        return None, None
+    return np.vstack(rows), np.concatenate(rhs)
+
+
+_KKT_BUFFERS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _kkt(H, f, E, e) -> np.ndarray:
+    """Minimizer of ½xᵀHx + fᵀx s.t. E x = e (equalities only)."""
+    if E is None:
+        c, x, info = dposv(H, -f)
+        if info != 0:
+            raise SolverError("the QP Hessian is not positive definite; add damping")
+        return x
+    n, m = H.shape[0], E.shape[0]
+    K = _KKT_BUFFERS.get((n, m))
+    if K is None:  # the lower-right block stays zero; the rest is overwritten on every call
+        K = _KKT_BUFFERS[(n, m)] = np.zeros((n + m, n + m))
+    K[:n, :n] = H
+    K[:n, n:] = E.T
+    K[n:, :n] = E
+    rhs = np.empty(n + m)
+    rhs[:n] = -f
+    rhs[n:] = e
+    _, _, x, info = dgesv(K, rhs)
+    if info != 0:
+        raise SolverError(
+            "the equality-constrained QP is singular (dependent equalities or a rank-deficient Hessian)"
+        )
+    return x[:n]
+
+
+def _feasible(x, lb, ub, G, h, tol) -> bool:
+    """x within bounds and inequalities (to tol); False for a non-finite x."""
+    if lb is not None and not ((lb - x).max() <= tol and (x - ub).max() <= tol):
+        return False
+    return G is None or bool((G @ x - h).max() <= tol)
