@@ -1,0 +1,64 @@
+"""Motion-capture input: file readers, the Skeleton sequence type, live UDP source, support phases,
+resampling to the control rate.
+
+    from wbc.mocap import load_motion, infer_support, resample
+    sk = load_motion("131_01.bvh")            # Skeleton, world frame (Z up, facing +X), metres
+    phases = infer_support(sk)                # per-frame DOUBLE / LEFT / RIGHT and the main foot
+"""
+
+from __future__ import annotations
+
+from wbc.mocap._text import MocapWarning
+from wbc.mocap.bvh import load_bvh
+from wbc.mocap.kinect import load_msr, load_ntu, load_utkinect
+from wbc.mocap.readers import FORMATS, detect_format, load_motion, load_npz
+from wbc.mocap.resample import Interpolator, Resampled, control_times, resample, resample_labels
+from wbc.mocap.skeleton import (
+    JOINTS,
+    OPTIONAL_JOINTS,
+    PART_ORIGIN,
+    PARTS,
+    REQUIRED_JOINTS,
+    Skeleton,
+    neutral_pose,
+    normalize_world,
+    part_orientations,
+)
+from wbc.mocap.stream import DROP_REASONS, StreamFrame, UdpSkeletonSource, encode_frame, replay
+from wbc.mocap.support import DOUBLE, LEFT, RIGHT, SupportPhases, infer_support
+
+__all__ = [
+    "DOUBLE",
+    "DROP_REASONS",
+    "FORMATS",
+    "JOINTS",
+    "LEFT",
+    "OPTIONAL_JOINTS",
+    "PARTS",
+    "PART_ORIGIN",
+    "REQUIRED_JOINTS",
+    "RIGHT",
+    "Interpolator",
+    "MocapWarning",
+    "Resampled",
+    "Skeleton",
+    "StreamFrame",
+    "SupportPhases",
+    "UdpSkeletonSource",
+    "control_times",
+    "detect_format",
+    "encode_frame",
+    "infer_support",
+    "load_bvh",
+    "load_motion",
+    "load_msr",
+    "load_npz",
+    "load_ntu",
+    "load_utkinect",
+    "neutral_pose",
+    "normalize_world",
+    "part_orientations",
+    "replay",
+    "resample",
+    "resample_labels",
+]
