@@ -22,6 +22,7 @@ class Task(ABC):
     name: str = "task"
     gain: float = 0.0  # [1/s], error feedback
     selection: np.ndarray | None = None  # joint indices when J is a plain selection of joint rates
+    acts_on_base: bool = True  # False when J's base columns are zero (the base elimination leaves b as is)
 
     @abstractmethod
     def error(self, state: KinematicState) -> np.ndarray:

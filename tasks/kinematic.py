@@ -33,23 +33,33 @@ class CoGTask(Task):
         self.p_des = np.zeros(3)
         self.v_des = np.zeros(3)
         self.columns = None if joints is None else 6 + np.asarray(joints, dtype=int)
+        self.acts_on_base = joints is None
+        self._all_axes = tuple(axes) == (0, 1, 2)
+        self._flat: tuple[np.ndarray, int, np.ndarray] | None = None
 
     def set_target(self, p_des: np.ndarray, v_des: np.ndarray | None = None) -> None:
         self.p_des = np.asarray(p_des, dtype=float)
         self.v_des = np.zeros(3) if v_des is None else np.asarray(v_des, dtype=float)
 
     def error(self, state: KinematicState) -> np.ndarray:
-        return (state.p_world_com - self.p_des)[self.axes]
+        e = state.p_world_com - self.p_des
+        return e if self._all_axes else e[self.axes]
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
         if self.columns is None:
-            return state.J_com[self.axes]
-        J = np.zeros((len(self.axes), state.J_com.shape[1]))
-        J[:, self.columns] = state.J_com[np.ix_(self.axes, self.columns)]
+            return state.J_com if self._all_axes else state.J_com[self.axes]
+        nv = state.J_com.shape[1]
+        if self._flat is None or self._flat[1] != nv:  # flat indices of the kept entries, built once
+            rows = np.repeat(np.arange(len(self.axes)), len(self.columns))
+            cols = np.tile(self.columns, len(self.axes))
+            src = np.repeat(self.axes, len(self.columns)) * nv + cols
+            self._flat = (rows * nv + cols, nv, src)
+        J = np.zeros((len(self.axes), nv))
+        J.flat[self._flat[0]] = state.J_com.take(self._flat[2])
         return J
 
     def feedforward(self, state: KinematicState) -> np.ndarray:
-        return self.v_des[self.axes]
+        return self.v_des if self._all_axes else self.v_des[self.axes]
 
     def follow(self, other: CoGTask) -> None:
         """Share another CoG task's target (the upper-body CoG task follows the balance task)."""

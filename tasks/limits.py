@@ -49,10 +49,7 @@ class CoGInPolygon(Inequality):
         self.set_polygon(polygon)
 
     def set_polygon(self, polygon: SupportPolygon) -> None:
-        v = polygon.vertices
-        e = np.roll(v, -1, axis=0) - v
-        self.normals = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
-        self.offsets = np.einsum("kd,kd->k", self.normals, v)
+        self.normals, self.offsets = polygon.normals, polygon.offsets
 
     def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         c = state.p_world_com[:2]

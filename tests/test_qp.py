@@ -69,7 +69,7 @@ def test_strict_equals_analytic_eq13(robot, support):
         )
         for backend in BACKENDS:
             for shortcut in (True, False):
-                ctrl = QPController(robot, _unconstrained(backend=backend, w_upper=0.0, shortcut=shortcut))
+                ctrl = QPController(robot, _unconstrained(backend=backend, stack="eq13", shortcut=shortcut))
                 v_q = ctrl.step(state, _ref(state, th, thd, support))
                 assert not ctrl.info["fallback"], ctrl.info
                 tol = 1e-4 if (backend == "osqp" and not shortcut) else 1e-8
@@ -99,7 +99,7 @@ def test_weighted_converges_to_strict(g1):
     products = []
     for q, th, thd in _cases(g1, n=3, seed=5):
         state.update(q)
-        strict = QPController(g1, _unconstrained(w_upper=0.0)).step(state, _ref(state, th, thd, "double"))
+        strict = QPController(g1, _unconstrained(stack="eq13")).step(state, _ref(state, th, thd, "double"))
         row = []
         for ratio in (1e2, 1e4, 1e6):
             cfg = QPConfig(
@@ -167,7 +167,7 @@ def test_backends_keep_limits(g1, backend):
 def test_placo_backend_matches_ours(g1):
     """The same weighted stack (CoG, posture, hard feet, joint limits, damping) solved by placo, < 1e-6,
     over one 2-s period of the workload's elbow swing (0.5 Hz, through the elbow limit)."""
-    cfg = dict(mode="weighted", w_upper=0.0, damping=1e-6, posture_gain=1 / 0.002, cog_gain=1 / 0.002)
+    cfg = dict(mode="weighted", stack="eq13", damping=1e-6, posture_gain=1 / 0.002, cog_gain=1 / 0.002)
     ours, theirs = QPController(g1, QPConfig(**cfg)), QPController(g1, QPConfig(backend="placo", **cfg))
     state = KinematicState(g1)
     q = g1.q_nominal.copy()

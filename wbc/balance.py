@@ -30,11 +30,25 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1])
 
 
-@dataclass(frozen=True)
 class SupportPolygon:
-    """Convex support polygon on the ground: `vertices` (K, 2) counter-clockwise [m]."""
+    """Convex support polygon on the ground: `vertices` (K, 2) counter-clockwise [m].
 
-    vertices: np.ndarray
+    Edge normals and offsets are computed once, so d(x) of one point is a handful of operations.
+    """
+
+    __slots__ = ("vertices", "normals", "offsets", "_edges", "_lengths", "_centre")
+
+    def __init__(self, vertices: np.ndarray):
+        v = np.asarray(vertices, dtype=float)
+        self.vertices = v
+        e = np.roll(v, -1, axis=0) - v
+        self._edges = e
+        self._lengths = np.linalg.norm(e, axis=1)
+        self.normals = np.stack([-e[:, 1], e[:, 0]], axis=1) / self._lengths[:, None]  # inward (ccw)
+        self.offsets = np.einsum("kd,kd->k", self.normals, v)
+        w = np.roll(v, -1, axis=0)
+        cross = v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]
+        self._centre = ((v + w) * cross[:, None]).sum(axis=0) / (3.0 * cross.sum())
 
     @classmethod
     def from_points(cls, points: np.ndarray) -> SupportPolygon:
@@ -46,30 +60,41 @@ class SupportPolygon:
     @property
     def centre(self) -> np.ndarray:
         """x_P: the area centroid (2,) [m]."""
-        v = self.vertices
-        w = np.roll(v, -1, axis=0)
-        cross = v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]
-        area = cross.sum() / 2.0
-        return ((v + w) * cross[:, None]).sum(axis=0) / (6.0 * area)
+        return self._centre
 
     def distance(self, x: np.ndarray) -> float:
         """d(x): signed distance [m] of x (2,) to the boundary, > 0 inside, < 0 outside."""
+        side = self.normals @ x[:2] - self.offsets
+        d = float(side.min())
+        if d >= 0.0:
+            return d
         return float(self.distances(np.asarray(x, dtype=float)[None, :2])[0])
 
     def distances(self, xs: np.ndarray) -> np.ndarray:
         """d(x) for many points (N, 2) -> (N,)."""
-        v = self.vertices
-        e = np.roll(v, -1, axis=0) - v  # edges (K, 2)
-        length = np.linalg.norm(e, axis=1)
-        n_in = np.stack([-e[:, 1], e[:, 0]], axis=1) / length[:, None]  # inward normals (ccw)
-        rel = xs[:, None, :] - v[None, :, :]  # (N, K, 2)
-        side = np.einsum("nkd,kd->nk", rel, n_in)
+        v, e = self.vertices, self._edges
+        side = xs @ self.normals.T - self.offsets  # (N, K)
         inside = np.all(side >= 0.0, axis=1)
-        # Outside: exact distance to the nearest edge segment.
-        t = np.clip(np.einsum("nkd,kd->nk", rel, e) / length**2, 0.0, 1.0)
+        rel = xs[:, None, :] - v[None, :, :]
+        t = np.clip(np.einsum("nkd,kd->nk", rel, e) / self._lengths**2, 0.0, 1.0)
         nearest = v[None] + t[..., None] * e[None]
         seg = np.linalg.norm(xs[:, None, :] - nearest, axis=2).min(axis=1)
         return np.where(inside, side.min(axis=1), -seg)
+
+    def clamp(self, x: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """The point of the segment x_P → x closest to x inside the polygon shrunk by `margin`."""
+        side = self.normals @ x - self.offsets - margin
+        if side.min() >= 0.0:
+            return x
+        c = self._centre
+        d = x - c
+        rate = self.normals @ d  # change of each edge's slack along the segment
+        slack = self.normals @ c - self.offsets - margin
+        if slack.min() <= 0.0:
+            return c.copy()
+        with np.errstate(divide="ignore"):
+            s = np.where(rate < 0.0, slack / -rate, np.inf)
+        return c + min(1.0, float(s.min())) * d
 
 
 def blend_lambda(d: float, d_center: float, d_min: float) -> float:
@@ -97,31 +122,35 @@ def zmp_from_model(
 class BalanceConfig:
     """Gains of the balance reference. Units: 1/s (γ, k_dcm), 1/s² and 1/s (height PD), m."""
 
-    gamma: float = 2.0  # ZMP P-controller γ_x = γ_y (Eqs. 6-7)
+    gamma: float = 1.0  # ZMP P-controller γ_x = γ_y (Eqs. 6-7)
     k_dcm: float = 3.0  # divergent-component feedback that keeps the integrated pendulum bounded
     k_height: float = 25.0  # height regulator stiffness
     d_height: float = 10.0  # height regulator damping
     zmp_margin: float = 0.01  # the commanded ZMP is kept this far inside the polygon
+    max_target_speed: float = 0.2  # [m/s] bound on how fast the ZMP loop moves the CoG target
     g: float = 9.81
 
 
 class BalanceReference:
-    """Desired CoG motion from the ZMP (Eqs. 3-7).
+    """Desired CoG motion from the measured ZMP (Eqs. 3-7).
 
-    Each tick: the desired ZMP is moved towards the polygon centre x_P by the P-controller of Eqs. 6-7,
-    driven by the measured ZMP (ż_des = γ (x_P − x_ZMP), integrated). The CoG reference is the inverted
-    pendulum of Eqs. 3-4 integrated forward: c̈ = ω² (c − z_cmd), with ω from Eq. 5 using the height
-    regulator's z̈ (the paper resolves ω this way). The pendulum is unstable; as in Sugihara's ZMP
-    manipulation (the paper's [20]) the commanded ZMP z_cmd adds feedback on the divergent component
-    ξ = c + ċ/ω, z_cmd = z_des + (1 + k_dcm/ω)(ξ − z_des), clamped inside the polygon, so ξ → z_des → x_P.
-    z_CoG is held by a separate PD height regulator towards `height_target`.
+    ZMP P-controller (Eqs. 6-7): the desired ZMP moves towards the polygon centre x_P at the rate
+    γ (x_P − x_ZMP) of the *measured* ZMP. In quasi-static balance the ZMP is the CoG's ground projection,
+    so this rate moves the CoG target c* (integrated): a robot whose real CoG lies behind the model's (servo
+    sag, model error) sees its ZMP near the heel, and the target moves forwards until the measured ZMP is
+    back at x_P. The CoG reference reaches c* along the inverted pendulum of Eqs. 3-4, c̈ = ω² (c − z_cmd),
+    integrated, with ω from Eq. 5 using the height regulator's z̈ (the paper resolves ω this way). The
+    pendulum is unstable; as in Sugihara's ZMP manipulation (the paper's [20]) the commanded ZMP adds
+    feedback on the divergent component ξ = c + ċ/ω, z_cmd = c* + (1 + k_dcm/ω)(ξ − c*), clamped inside the
+    polygon, so ξ → c* and the commanded ZMP stays feasible. z_CoG follows `height_target` through a
+    separate PD height regulator.
     """
 
     def __init__(self, config: BalanceConfig | None = None):
         self.config = config or BalanceConfig()
         self.p = np.zeros(3)
         self.v = np.zeros(3)
-        self.z_des = np.zeros(2)
+        self.target = np.zeros(2)  # c*: the CoG ground target
         self.z_cmd = np.zeros(2)
         self.height_target = 0.0
         self.initialized = False
@@ -131,8 +160,8 @@ class BalanceReference:
     ) -> None:
         self.p = np.array(p_com, dtype=float)
         self.v = np.zeros(3) if v_com is None else np.array(v_com, dtype=float)
-        self.z_des = self.p[:2].copy() if zmp is None else np.array(zmp, dtype=float)
-        self.z_cmd = self.z_des.copy()
+        self.target = self.p[:2].copy()
+        self.z_cmd = self.target.copy()
         self.height_target = float(self.p[2])
         self.initialized = True
 
@@ -141,35 +170,20 @@ class BalanceReference:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s]."""
         cfg = self.config
-        x_p = polygon.centre
-        z_dot = cfg.gamma * (x_p - zmp_measured)  # Eqs. 6-7
-        self.z_des = self._clamp(polygon, self.z_des + z_dot * dt, cfg.zmp_margin)
+        rate = cfg.gamma * (polygon.centre - zmp_measured)  # Eqs. 6-7
+        speed = float(np.hypot(rate[0], rate[1]))
+        if speed > cfg.max_target_speed:
+            rate *= cfg.max_target_speed / speed
+        self.target = polygon.clamp(self.target + rate * dt, cfg.zmp_margin)
         a_z = cfg.k_height * (self.height_target - self.p[2]) - cfg.d_height * self.v[2]
-        omega = np.sqrt((a_z + cfg.g) / max(self.p[2], 1e-3))  # Eq. 5 (ground at z = 0)
+        omega = float(np.sqrt((a_z + cfg.g) / max(self.p[2], 1e-3)))  # Eq. 5 (ground at z = 0)
         xi = self.p[:2] + self.v[:2] / omega
-        z_cmd = self.z_des + (1.0 + cfg.k_dcm / omega) * (xi - self.z_des)
-        self.z_cmd = self._clamp(polygon, z_cmd, cfg.zmp_margin)
+        self.z_cmd = polygon.clamp(
+            self.target + (1.0 + cfg.k_dcm / omega) * (xi - self.target), cfg.zmp_margin
+        )
         a = np.empty(3)
-        a[:2] = omega**2 * (self.p[:2] - self.z_cmd)  # Eqs. 3-4
+        a[:2] = omega * omega * (self.p[:2] - self.z_cmd)  # Eqs. 3-4
         a[2] = a_z
         self.v = self.v + a * dt
         self.p = self.p + self.v * dt
         return self.p.copy(), self.v.copy()
-
-    @staticmethod
-    def _clamp(polygon: SupportPolygon, x: np.ndarray, margin: float) -> np.ndarray:
-        """Project x into the polygon shrunk by `margin` (towards the centre if it is outside)."""
-        if polygon.distance(x) >= margin:
-            return x
-        c = polygon.centre
-        d_c = polygon.distance(c)
-        if d_c <= margin:
-            return c.copy()
-        lo, hi = 0.0, 1.0  # bisection on the segment centre → x
-        for _ in range(30):
-            mid = 0.5 * (lo + hi)
-            if polygon.distance(c + mid * (x - c)) >= margin:
-                lo = mid
-            else:
-                hi = mid
-        return c + lo * (x - c)

@@ -46,6 +46,74 @@ def _cmd_stand(args: argparse.Namespace) -> int:
     return 1 if result["fell"] else 0
 
 
+def _imitation_config(args: argparse.Namespace, controller: str):
+    from wbc.pipeline import ImitationConfig
+
+    return ImitationConfig(
+        controller=controller, rate=args.rate, seconds=args.seconds, video=not getattr(args, "no_video", True)
+    )
+
+
+def _cmd_imitate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from wbc.model import RobotModel
+    from wbc.pipeline import imitate, load_reference
+
+    robot = RobotModel(args.robot)
+    motion = load_reference(robot, args.motion, args.rate, args.format, args.scale, args.mirror)
+    metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
+    print(json.dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2, default=str))
+    return 1 if metrics["fell"] else 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from wbc.model import RobotModel
+    from wbc.pipeline import compare, load_reference
+
+    robot = RobotModel(args.robot)
+    motion = load_reference(robot, args.motion, args.rate, args.format, args.scale, args.mirror)
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    table = compare(
+        robot,
+        motion,
+        controllers,
+        Path(args.out),
+        rate=args.rate,
+        seconds=args.seconds,
+        video=not args.no_video,
+        source=str(args.motion or "embedded default"),
+    )
+    print(table)
+    return 0
+
+
+def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
+    p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
+    p.add_argument(
+        "--motion",
+        required=required,
+        default=None,
+        help="mocap file (BVH, NTU .skeleton, UTKinect/MSR .txt, .npz)"
+        + ("" if required else "; default: the embedded waving-while-squatting motion"),
+    )
+    p.add_argument(
+        "--format",
+        default=None,
+        help="file format when the extension does not tell (bvh, ntu, utkinect, msr, npz)",
+    )
+    p.add_argument(
+        "--scale", default=None, help="metres per file unit, or m/cm/mm/inch/cmu for BVH (default: detected)"
+    )
+    p.add_argument("--mirror", action="store_true", help="mirror the human (left ↔ right)")
+    p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
+    p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wbc",
@@ -75,6 +143,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timestep", type=float, default=0.002, help="physics step [s] (default 0.002)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stand)
+
+    from wbc.pipeline import CONTROLLERS
+
+    p = sub.add_parser(
+        "imitate",
+        help="play a human motion on the robot in MuJoCo through a balance controller",
+        description="Retarget a human motion (or the embedded default: waving while squatting) to the robot "
+        "and play it in MuJoCo at the control rate through a controller; writes metrics.json, "
+        "trajectories.npz, PNG plots (ZMP in the support polygons, human vs robot joints, λ) and video.mp4.",
+    )
+    _add_motion_args(p, required=False)
+    p.add_argument(
+        "--controller",
+        default="qp",
+        choices=CONTROLLERS,
+        help="qp (weighted QP), qp-strict (strict hierarchy), analytic (Eq. 15), analytic-eq19, "
+        "direct (θ_K copied to the servos, no balance control); default qp",
+    )
+    p.set_defaults(func=_cmd_imitate)
+
+    p = sub.add_parser(
+        "compare",
+        help="run several controllers on the same motion and tabulate their metrics",
+        description="Run the controllers on the same motion; writes OUT/compare.md, OUT/compare.json and one "
+        "run folder per controller.",
+    )
+    _add_motion_args(p, required=False)
+    p.add_argument(
+        "--controllers",
+        default="direct,analytic,qp,qp-strict",
+        help=f"comma-separated, from: {', '.join(CONTROLLERS)}",
+    )
+    p.set_defaults(func=_cmd_compare)
+
+    try:
+        from wbc.mocap import retarget_cli  # type: ignore[attr-defined]
+    except ImportError:  # pragma: no cover
+        retarget_cli = None
+    if retarget_cli is not None:
+        retarget_cli.add_parser(sub)
     return parser
 
 

@@ -5,9 +5,13 @@ The stack, from most to least important (levels of the strict hierarchy):
 0. hard: the support feet (contacts, Eq. 10); the main foot F is eliminated exactly (Eq. 9).
 1. the swing leg follows θ̇_K (single support; the note after Eq. 13).
 2. balance: the CoG task over all joints (Eqs. 8-9, 11-12), tracking the balance reference (Eqs. 3-7).
-3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG with weight λⁿ, and the upper-body imitation
+3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG (horizontal rows) with weight λⁿ, and the upper-body imitation
    θ̇_U = θ̇_K,U with weight 1 − λⁿ (λ from Eq. 16).
-4. imitation of all joints, θ̇ = θ̇_K = K(θ_K − θ) + θ̇_K,ref.
+4. imitation of the upper body, then 5. of the legs, θ̇ = θ̇_K = K(θ_K − θ) + θ̇_K,ref (the analytic path
+   settles the upper body first and lets the legs take the rest of the balance task).
+
+`stack="eq13"` is the paper's Section II alone: no λ level, and one imitation level over all free joints
+(Eq. 13 minimizes the joint deviation jointly).
 
 How this reproduces Eq. 14 with Eq. 19 in the unconstrained case (no bound active, strict mode):
 λ → 0: level 3 is the upper-body imitation alone; with the legs able to realize any CoG velocity it is met
@@ -66,9 +70,12 @@ class QPConfig:
     w_balance: float = 100.0
     w_upper: float = 10.0
     w_posture: float = 1.0
+    stack: str = "eq19"  # "eq19": Eq. 14 with Eq. 19 (λ level); "eq13": Section II only
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
+        if self.stack not in ("eq19", "eq13"):
+            raise ConfigError(f"unknown QP stack {self.stack!r}; valid: eq19, eq13")
         if self.mode not in MODES:
             raise ConfigError(f"unknown QP mode {self.mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(self.backend)
@@ -86,7 +93,8 @@ class QPController(ControllerBase):
     def __init__(self, robot: RobotModel, config: QPConfig | None = None):
         super().__init__(robot, config or QPConfig())
         cfg = self.config
-        self.upper_cog = CoGTask(gain=cfg.cog_gain, joints=self.idx_upper, name="upper_cog")
+        # horizontal rows only, as in the analytic path (see wbc.reference)
+        self.upper_cog = CoGTask(gain=cfg.cog_gain, axes=(0, 1), joints=self.idx_upper, name="upper_cog")
         from tasks.kinematic import PostureTask
 
         self.upper_posture = PostureTask(
@@ -108,7 +116,15 @@ class QPController(ControllerBase):
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         self.e_upper_cog = self.stack.add(self.upper_cog, level=3, weight=0.0)
         self.e_upper_posture = self.stack.add(self.upper_posture, level=3, weight=cfg.w_upper)
-        self.e_posture = self.stack.add(self.posture, level=4, weight=cfg.w_posture)
+        eq13 = cfg.stack == "eq13"
+        self.lower_posture = PostureTask(
+            robot, robot.config.lower_body, gain=cfg.posture_gain, name="lower_posture"
+        )
+        self.upper_imitation = PostureTask(
+            robot, robot.config.upper_body, gain=cfg.posture_gain, name="upper_imitation"
+        )
+        self.e_upper_imitation = self.stack.add(self.upper_imitation, level=4, weight=cfg.w_posture)
+        self.e_lower = self.stack.add(self.lower_posture, level=4 if eq13 else 5, weight=cfg.w_posture)
         if cfg.backend == "placo":
             from wbc.placo_backend import PlacoSolver
 
@@ -146,12 +162,15 @@ class QPController(ControllerBase):
             swing = None if ref.support == "double" else ("left" if ref.support == "right" else "right")
             for side, entry in self.e_swing.items():
                 entry.weight = cfg.w_swing if side == swing else 0.0
-                self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
+                if entry.weight:
+                    self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
             lam_n = lam**cfg.n
             self.upper_cog.follow(self.cog)
-            self.e_upper_cog.weight = cfg.w_upper * math.sqrt(lam_n)  # cost ∝ λⁿ
-            self.e_upper_posture.weight = cfg.w_upper * math.sqrt(1.0 - lam_n)  # cost ∝ 1 − λⁿ
-            self.upper_posture.set_target(ref.theta_K, ref.theta_dot_K)
+            on = cfg.stack == "eq19"
+            self.e_upper_cog.weight = cfg.w_upper * math.sqrt(lam_n) * on  # cost ∝ λⁿ
+            self.e_upper_posture.weight = cfg.w_upper * math.sqrt(1.0 - lam_n) * on  # cost ∝ 1 − λⁿ
+            for task in (self.upper_posture, self.upper_imitation, self.lower_posture):
+                task.set_target(ref.theta_K, ref.theta_dot_K)
             if cfg.cog_in_polygon:
                 if self._polygon_constraint is None:
                     self._polygon_constraint = CoGInPolygon(polygon, cfg.dt, cfg.cog_margin)

@@ -122,6 +122,7 @@ class QPSolver:
         self.stack, self.mode, self.backend = stack, mode, backend
         self.damping, self.tol, self.shortcut = damping, tolerance, shortcut
         self.info = QPInfo()
+        self._sel_cache: dict[tuple[int, int], np.ndarray] = {}
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -197,9 +198,10 @@ class QPSolver:
             task, w = en.task, en.weight
             A, b = task.residual(state)
             if task.selection is not None:
-                idx = task.selection + off
-                diag[idx] += w * w
-                f[idx] -= (w * w) * b
+                idx = self._selection_index(task, off)
+                w2 = w * w
+                diag[idx] += w2
+                f[idx] -= w2 * b
                 if dense:
                     Ad = np.zeros((len(idx), n))
                     Ad[np.arange(len(idx)), idx] = 1.0
@@ -207,7 +209,7 @@ class QPSolver:
                     rows_b.append(b)
                 continue
             if basis is not None:
-                A, b = basis.reduce(A, b)
+                A, b = basis.reduce(A, b) if task.acts_on_base else (A[:, 6:], b)
             Ms.append(w * A)
             rs.append(w * b)
             if dense:
@@ -227,11 +229,18 @@ class QPSolver:
             f -= M.T @ r
         else:
             H = np.zeros((n, n))
-        H[self._diag(n)] += diag
+        np.einsum("ii->i", H)[:] += diag  # a view of the diagonal
         rows = (np.vstack(rows_A), np.concatenate(rows_b)) if dense and rows_A else None
         return H, f, rows
 
     _diag_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _selection_index(self, task: Task, off: int) -> np.ndarray:
+        key = (id(task), off)
+        idx = self._sel_cache.get(key)
+        if idx is None:
+            idx = self._sel_cache[key] = np.asarray(task.selection) + off
+        return idx
 
     @classmethod
     def _diag(cls, n: int) -> tuple[np.ndarray, np.ndarray]:

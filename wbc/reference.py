@@ -12,6 +12,9 @@ N_λ from Eq. 15 (diag N) or Eq. 19 (I). The legs take what the upper body leave
 velocity, x̃̇ − J̃_U θ̇_U, so balance stays strictly first. In single support the swing leg follows θ̇_K
 and its columns are excluded from J̃ (the note after Eq. 13); its effect on the CoG is compensated by
 the stance leg (a known term moved to the right-hand side). Mode "eq13" applies Eq. 13 to the whole body.
+Eq. 14's J_CoG for the upper body uses the horizontal CoG rows: the upper body's share of balance is the
+ZMP's (horizontal) one; the arms can barely move the CoG vertically, and J_U⁺ would turn the height
+regulator's vertical CoG velocity into large arm motions. The legs keep the full 3-D CoG task.
 θ̇_K is feedback imitation, θ̇_K = K(θ_K − θ) + θ̇_K,ref (Section III).
 """
 
@@ -172,6 +175,7 @@ class ControllerBase:
         }
         self.info: dict = {}
         self._support: str | None = None
+        self._polygon: SupportPolygon | None = None
 
     def reset(self) -> None:
         """Forget the support phase and the balance reference (the next step re-initializes both)."""
@@ -190,7 +194,7 @@ class ControllerBase:
         pts = np.vstack([self.robot.sole_sensors_world(s)[:, :2] for s in sides])
         return SupportPolygon.from_points(pts)
 
-    def prepare(self, state: KinematicState, ref: Reference) -> tuple[SupportPolygon, np.ndarray, float]:
+    def prepare(self, state: KinematicState, ref: Reference) -> tuple[SupportPolygon, np.ndarray, float]:  # noqa: C901
         """Set the task targets for this tick; returns (polygon, ZMP, λ)."""
         if ref.support not in SUPPORTS:
             raise ConfigError(f"unknown support {ref.support!r}; valid: {', '.join(SUPPORTS)}")
@@ -201,7 +205,9 @@ class ControllerBase:
                 # touch-down: the landing foot is held where it landed
                 self.contacts["left" if self._support == "right" else "right"].hold(state)
             self._support = ref.support
-        polygon = self.polygon(state, ref.support)
+            self._polygon = self.polygon(state, ref.support)  # the held feet do not move: computed once
+        polygon = self._polygon
+        assert polygon is not None  # set on the first call  # noqa: S101
         zmp = state.p_world_com[:2].copy() if ref.zmp is None else np.asarray(ref.zmp, dtype=float)
         if not self.balance.initialized:
             self.balance.reset(state.p_world_com, zmp)
@@ -265,14 +271,14 @@ class AnalyticController(ControllerBase):
         else:
             U = self.idx_upper
             L = np.flatnonzero(free & ~np.isin(np.arange(nj), U))
-            J_U = J_t[:3, U]  # CoG rows over the upper body ("pelvis as the base link")
+            J_U = J_t[:2, U]  # horizontal CoG rows over the upper body ("pelvis as the base link")
             J_U_pinv = pinv(J_U, cfg.damping)
             N = np.eye(len(U)) - J_U_pinv @ J_U
             if cfg.mode == "eq15":
                 N_lam = (1.0 - lam_n) * np.diag(np.diag(N)) + lam_n * N  # Eq. 15
             else:
                 N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
-            theta_dot[U] = lam_n * J_U_pinv @ x_cog + N_lam @ theta_dot_K[U]  # Eq. 14
+            theta_dot[U] = lam_n * J_U_pinv @ x_cog[:2] + N_lam @ theta_dot_K[U]  # Eq. 14
             theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
         self.info = {
             "lambda": lam,

@@ -1,0 +1,163 @@
+"""The control tick on the reference G1 workload: our QP controller (each backend, weighted and strict,
+feet hard and soft) and placo, in the same process, interleaved.
+
+Usage::
+
+    python benchmarks/tick.py [--ticks 2000] [--rounds 3] [--warmup 200] [--configs a,b,...] --json OUT
+
+Workload (`g1_workload.py`, from ../shared/benchmarks/g1_tick_workload.md): CoM cost 10, feet at cost 100
+(soft) or as equalities (hard), posture over all 29 joints cost 1, damping 1e-6 on v, joint position and
+velocity limits, dt = 2 ms; the elbow target passes its limit in ~14 % of the ticks. Our tasks use gain 1/dt,
+so each step aims at the target like placo's (a step of dq = v·dt). Strict = 3 levels: feet (hard contacts, or
+level 1 when soft), CoM, posture.
+
+One tick = set targets + update kinematics + build the problem + solve + integrate q. Figures: median, p99,
+min, max [µs] over rounds × ticks after the warm-up; `ratio_to_placo_hard` = median / placo-hard's median,
+same run. Each configuration also reports its correctness on the timed ticks: the largest joint-limit
+violation [rad], foot drift [m] and the CoM RMS error [m], and the share of ticks whose QP needed the
+backend (a bound active) rather than the exact equality-only shortcut.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+if __name__ == "__main__":
+    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+
+import g1_workload as wl  # noqa: E402
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+
+from tasks.kinematic import CoGTask, FrameTask, PostureTask  # noqa: E402
+from tasks.limits import JointPositionLimits, JointVelocityLimits  # noqa: E402
+from wbc.model import RobotModel  # noqa: E402
+from wbc.qp import QPSolver, TaskStack  # noqa: E402
+from wbc.state import KinematicState  # noqa: E402
+
+
+class OurG1:
+    """The workload on our stack and solver; `tick(k)` is one whole tick."""
+
+    def __init__(self, robot: RobotModel, tg: wl.Targets, mode: str, backend: str, hard: bool, shortcut=True):
+        self.robot, self.tg = robot, tg
+        gain = 1.0 / wl.DT
+        self.state = KinematicState(robot)
+        self.q = tg.q0.copy()
+        self.com = CoGTask(gain=gain)
+        self.feet = [FrameTask(robot, f, gain=gain, log_jacobian=False) for f in wl.FOOT_FRAMES]
+        for task, T in zip(self.feet, (tg.T_world_left_ankle_roll_link, tg.T_world_right_ankle_roll_link), strict=True):
+            task.set_target(pin.SE3(T))
+        self.posture = PostureTask(robot, gain=gain)
+        stack = TaskStack(bounds=[JointPositionLimits(robot, wl.DT), JointVelocityLimits(robot)])
+        strict = mode == "strict"
+        if hard:
+            stack.hard_contacts = list(self.feet)
+        else:
+            for task in self.feet:
+                stack.add(task, level=1, weight=wl.COST_FOOT)
+        stack.add(self.com, level=2 if strict else 1, weight=wl.COST_COM)
+        stack.add(self.posture, level=3 if strict else 1, weight=wl.COST_POSTURE)
+        self.solver = QPSolver(stack, mode=mode, backend=backend, damping=wl.DAMPING, shortcut=shortcut,
+                               tolerance=1e-9)
+        self.backend_ticks = 0
+        self.log_q: list[np.ndarray] = []
+
+    def tick(self, k: int) -> None:
+        self.com.set_target(self.tg.p_world_com_target[k])
+        self.posture.set_target(self.tg.q_posture_target[k])
+        self.state.update(self.q)
+        v = self.solver.solve(self.state)
+        self.q = pin.integrate(self.robot.model, self.q, v * wl.DT)
+
+    def checked_tick(self, k: int) -> None:
+        self.tick(k)
+        self.backend_ticks += self.solver.info.backend_calls > 0
+        self.log_q.append(self.q.copy())
+
+
+def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarray) -> dict:
+    model, data = robot.model, robot.data
+    worst, drift, com_err = 0.0, 0.0, []
+    feet = [model.getFrameId(f) for f in wl.FOOT_FRAMES]
+    T0 = [tg.T_world_left_ankle_roll_link[:3, 3], tg.T_world_right_ankle_roll_link[:3, 3]]
+    for q, k in zip(qs, ks, strict=True):
+        worst = max(worst, float(np.max(robot.q_lower - q[7:])), float(np.max(q[7:] - robot.q_upper)))
+        pin.framesForwardKinematics(model, data, q)
+        drift = max(drift, *(float(np.linalg.norm(data.oMf[f].translation - p)) for f, p in zip(feet, T0, strict=True)))
+        com_err.append(np.linalg.norm(pin.centerOfMass(model, data, q) - tg.p_world_com_target[k]))
+    return {"max_limit_violation_rad": max(worst, 0.0), "max_foot_drift_m": drift,
+            "com_rms_m": float(np.sqrt(np.mean(np.square(com_err))))}
+
+
+ALL = [f"qp-{m}-{b}-{f}" for m in ("weighted", "strict") for b in ("daqp", "proxqp", "osqp") for f in ("hard", "soft")]
+ALL += ["qp-weighted-daqp-hard-noshortcut", "placo-hard", "placo-soft"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--ticks", type=int, default=wl.TICKS)
+    p.add_argument("--rounds", type=int, default=wl.ROUNDS)
+    p.add_argument("--warmup", type=int, default=wl.WARMUP)
+    p.add_argument("--configs", default=",".join(ALL), help="comma-separated subset of: " + ", ".join(ALL))
+    p.add_argument("--json", required=True, help="output JSON path")
+    args = p.parse_args(argv)
+    names = [c for c in args.configs.split(",") if c]
+    unknown = [c for c in names if c not in ALL]
+    if unknown:
+        p.error(f"unknown configurations {unknown}; valid: {ALL}")
+    if "placo-hard" not in names:
+        names.append("placo-hard")  # the ratio needs it
+
+    from placo_tick import PlacoG1
+
+    robot = RobotModel("g1")
+    n_total = wl.total_ticks(args.ticks, args.rounds, args.warmup)
+    tg = wl.make_targets(n_total)
+    objs: dict[str, object] = {}
+    for name in names:
+        if name.startswith("placo"):
+            objs[name] = PlacoG1(tg, hard=name.endswith("hard"))
+        else:
+            _, mode, backend, feet, *rest = name.split("-")
+            objs[name] = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+    # correctness on an untimed pass of the same ticks (fresh objects)
+    checks = {}
+    ks = np.arange(args.warmup, n_total)
+    for name in names:
+        if name.startswith("placo"):
+            continue
+        _, mode, backend, feet, *rest = name.split("-")
+        o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+        for k in range(n_total):
+            o.checked_tick(k)
+        checks[name] = correctness(robot, tg, np.array(o.log_q)[args.warmup:], ks)
+        checks[name]["backend_tick_fraction"] = o.backend_ticks / n_total
+    times = wl.run_interleaved({n: o.tick for n, o in objs.items()}, args.ticks, args.rounds, args.warmup)
+    placo_hard = float(np.median(times["placo-hard"]))
+    out = {}
+    for name in names:
+        stats = wl.timing_stats(times[name])
+        stats["ratio_to_placo_hard"] = stats["median_us"] / placo_hard
+        stats.update(checks.get(name, {}))
+        out[name] = stats
+    print(f"{'configuration':<34} {'median':>8} {'p99':>8} {'min':>8} {'max':>8} {'/placo-hard':>11} {'backend%':>9}")
+    for name, s in out.items():
+        frac = s.get("backend_tick_fraction")
+        print(f"{name:<34} {s['median_us']:8.1f} {s['p99_us']:8.1f} {s['min_us']:8.1f} {s['max_us']:8.1f} "
+              f"{s['ratio_to_placo_hard']:11.2f} {'' if frac is None else f'{100 * frac:8.1f}%'}")
+    Path(args.json).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
