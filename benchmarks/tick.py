@@ -15,7 +15,7 @@ One tick = set targets + update kinematics + build the problem + solve + integra
 min, max [µs] over rounds × ticks after the warm-up; `ratio_to_placo_hard` = median / placo-hard's median,
 same run. Each configuration also reports its correctness on the timed ticks: the largest joint-limit
 violation [rad], foot drift [m] and the CoM RMS error [m], and the share of ticks whose QP needed the
-backend (a bound active) rather than the exact equality-only shortcut.
+backend (a bound active) rather than the exact equality-only shortcut or the bound active set.
 """
 
 from __future__ import annotations
@@ -54,7 +54,9 @@ class OurG1:
         self.q = tg.q0.copy()
         self.com = CoGTask(gain=gain)
         self.feet = [FrameTask(robot, f, gain=gain, log_jacobian=False) for f in wl.FOOT_FRAMES]
-        for task, T in zip(self.feet, (tg.T_world_left_ankle_roll_link, tg.T_world_right_ankle_roll_link), strict=True):
+        for task, T in zip(
+            self.feet, (tg.T_world_left_ankle_roll_link, tg.T_world_right_ankle_roll_link), strict=True
+        ):
             task.set_target(pin.SE3(T))
         self.posture = PostureTask(robot, gain=gain)
         stack = TaskStack(bounds=[JointPositionLimits(robot, wl.DT), JointVelocityLimits(robot)])
@@ -66,9 +68,11 @@ class OurG1:
                 stack.add(task, level=1, weight=wl.COST_FOOT)
         stack.add(self.com, level=2 if strict else 1, weight=wl.COST_COM)
         stack.add(self.posture, level=3 if strict else 1, weight=wl.COST_POSTURE)
-        self.solver = QPSolver(stack, mode=mode, backend=backend, damping=wl.DAMPING, shortcut=shortcut,
-                               tolerance=1e-9)
+        self.solver = QPSolver(
+            stack, mode=mode, backend=backend, damping=wl.DAMPING, shortcut=shortcut, tolerance=1e-9
+        )
         self.backend_ticks = 0
+        self.active_set_ticks = 0
         self.log_q: list[np.ndarray] = []
 
     def tick(self, k: int) -> None:
@@ -81,6 +85,7 @@ class OurG1:
     def checked_tick(self, k: int) -> None:
         self.tick(k)
         self.backend_ticks += self.solver.info.backend_calls > 0
+        self.active_set_ticks += self.solver.info.active_set_hits > 0
         self.log_q.append(self.q.copy())
 
 
@@ -92,13 +97,24 @@ def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarra
     for q, k in zip(qs, ks, strict=True):
         worst = max(worst, float(np.max(robot.q_lower - q[7:])), float(np.max(q[7:] - robot.q_upper)))
         pin.framesForwardKinematics(model, data, q)
-        drift = max(drift, *(float(np.linalg.norm(data.oMf[f].translation - p)) for f, p in zip(feet, T0, strict=True)))
+        drift = max(
+            drift,
+            *(float(np.linalg.norm(data.oMf[f].translation - p)) for f, p in zip(feet, T0, strict=True)),
+        )
         com_err.append(np.linalg.norm(pin.centerOfMass(model, data, q) - tg.p_world_com_target[k]))
-    return {"max_limit_violation_rad": max(worst, 0.0), "max_foot_drift_m": drift,
-            "com_rms_m": float(np.sqrt(np.mean(np.square(com_err))))}
+    return {
+        "max_limit_violation_rad": max(worst, 0.0),
+        "max_foot_drift_m": drift,
+        "com_rms_m": float(np.sqrt(np.mean(np.square(com_err)))),
+    }
 
 
-ALL = [f"qp-{m}-{b}-{f}" for m in ("weighted", "strict") for b in ("daqp", "proxqp", "osqp") for f in ("hard", "soft")]
+ALL = [
+    f"qp-{m}-{b}-{f}"
+    for m in ("weighted", "strict")
+    for b in ("daqp", "proxqp", "osqp")
+    for f in ("hard", "soft")
+]
 ALL += ["qp-weighted-daqp-hard-noshortcut", "placo-hard", "placo-soft"]
 
 
@@ -139,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
         for k in range(n_total):
             o.checked_tick(k)
-        checks[name] = correctness(robot, tg, np.array(o.log_q)[args.warmup:], ks)
+        checks[name] = correctness(robot, tg, np.array(o.log_q)[args.warmup :], ks)
         checks[name]["backend_tick_fraction"] = o.backend_ticks / n_total
+        checks[name]["active_set_tick_fraction"] = o.active_set_ticks / n_total
     times = wl.run_interleaved({n: o.tick for n, o in objs.items()}, args.ticks, args.rounds, args.warmup)
     placo_hard = float(np.median(times["placo-hard"]))
     out = {}
@@ -149,11 +166,18 @@ def main(argv: list[str] | None = None) -> int:
         stats["ratio_to_placo_hard"] = stats["median_us"] / placo_hard
         stats.update(checks.get(name, {}))
         out[name] = stats
-    print(f"{'configuration':<34} {'median':>8} {'p99':>8} {'min':>8} {'max':>8} {'/placo-hard':>11} {'backend%':>9}")
+    print(
+        f"{'configuration':<34} {'median':>8} {'p99':>8} {'min':>8} {'max':>8} {'/placo-hard':>11} "
+        f"{'active-set%':>11} {'backend%':>9} {'limit viol':>10}"
+    )
     for name, s in out.items():
-        frac = s.get("backend_tick_fraction")
-        print(f"{name:<34} {s['median_us']:8.1f} {s['p99_us']:8.1f} {s['min_us']:8.1f} {s['max_us']:8.1f} "
-              f"{s['ratio_to_placo_hard']:11.2f} {'' if frac is None else f'{100 * frac:8.1f}%'}")
+        frac, act = s.get("backend_tick_fraction"), s.get("active_set_tick_fraction")
+        viol = s.get("max_limit_violation_rad")
+        print(
+            f"{name:<34} {s['median_us']:8.1f} {s['p99_us']:8.1f} {s['min_us']:8.1f} {s['max_us']:8.1f} "
+            f"{s['ratio_to_placo_hard']:11.2f} {'' if act is None else f'{100 * act:10.1f}%'} "
+            f"{'' if frac is None else f'{100 * frac:8.1f}%'} {'' if viol is None else f'{viol:10.1e}'}"
+        )
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")
     return 0

@@ -183,7 +183,7 @@ def test_placo_backend_matches_ours(g1):
         ref = Reference(theta_K=th, lam=0.0, p_com_des=p_com_des)
         v_ours, v_theirs = ours.step(state, ref), theirs.step(state, ref)
         assert not ours.info["fallback"] and not theirs.info["fallback"]
-        limited += ours.solver.info.backend_calls > 0
+        limited += (ours.solver.info.backend_calls + ours.solver.info.active_set_hits) > 0
         worst = max(worst, float(np.abs(v_ours - v_theirs).max()))
         q = g1.integrate(q, v_ours, 0.002)
     assert limited > 50  # the comparison covers ticks with an active limit
@@ -230,3 +230,39 @@ def test_uninstalled_backend_is_a_clear_error(monkeypatch):
 def test_placo_has_no_strict_mode():
     with pytest.raises(ConfigError, match="placo backend has no strict priorities"):
         QPConfig(backend="placo", mode="strict")
+
+
+def test_bound_active_set_is_exact():
+    """The bound active set gives DAQP's optimum on random QPs with equalities and active bounds."""
+    import daqp
+
+    from wbc.qp import _box_active_set, _kkt
+
+    rng = np.random.default_rng(8)
+    solved = 0
+    for _ in range(200):
+        n, m = 12, 3
+        M = rng.normal(size=(n, n))
+        H = M @ M.T + 0.1 * np.eye(n)
+        f = rng.normal(size=n) * 5
+        E, e = rng.normal(size=(m, n)), rng.normal(size=m)
+        lb, ub = -np.ones(n), np.ones(n)
+        x0 = _kkt(H, f, E, e)
+        x = _box_active_set(H, f, E, e, lb, ub, x0, 1e-12)
+        ref, _, flag, _ = daqp.solve(
+            H,
+            f,
+            E,
+            np.r_[ub, e],
+            np.r_[lb, e],
+            np.r_[np.zeros(n, dtype=np.int32), np.full(m, 5, dtype=np.int32)],
+        )
+        if flag < 1:
+            continue  # infeasible draw
+        if x is None:
+            continue  # not converged within its iteration budget: the solver falls back to the backend
+        solved += 1
+        assert np.abs(x - ref).max() < 1e-8
+        assert (x >= lb - 1e-12).all() and (x <= ub + 1e-12).all()
+        assert np.abs(E @ x - e).max() < 1e-10
+    assert solved > 100

@@ -97,6 +97,7 @@ class QPInfo:
     status: str = "ok"
     backend_calls: int = 0
     shortcut_hits: int = 0
+    active_set_hits: int = 0
     max_eq_residual: float = 0.0
     max_bound_violation: float = 0.0
     kkt_residual: float | None = None
@@ -176,6 +177,7 @@ class QPSolver:
     def solve(self, state: KinematicState) -> np.ndarray:
         info = self.info
         info.status, info.backend_calls, info.shortcut_hits, info.kkt_residual = "ok", 0, 0, None
+        info.active_set_hits = 0
         basis, E, e = self._variables(state)
         n = state.robot.nj if basis is not None else state.robot.nv
         lb, ub, G, h = self._constraints(state, basis, n)
@@ -331,6 +333,11 @@ class QPSolver:
             if _feasible(x, lb, ub, G, h, self.tol):  # also false for NaN
                 self.info.shortcut_hits += 1
                 return x
+            if G is None and lb is not None and np.all(np.isfinite(x)):
+                xa = _box_active_set(H, f, E, e, lb, ub, x, self.tol)
+                if xa is not None:
+                    self.info.active_set_hits += 1
+                    return xa
         self.info.backend_calls += 1
         if backend_reg != 0.0:
             H = H + backend_reg * np.eye(H.shape[0])
@@ -483,6 +490,63 @@ def _kkt(H, f, E, e) -> np.ndarray:
             "the equality-constrained QP is singular (dependent equalities or a rank-deficient Hessian)"
         )
     return x[:n]
+
+
+def _box_active_set(H, f, E, e, lb, ub, x0, tol, max_iter: int = 12) -> np.ndarray | None:
+    """Exact QP with equalities and box bounds by a primal active set on the bounds, or None.
+
+    Starts with the bounds that the equality-only optimum x0 violates held at their limits, solves the
+    equality QP in the free variables, holds any further violated bound, and releases a held bound whose
+    multiplier has the wrong sign, until the KKT conditions hold (then x is the exact optimum) or
+    `max_iter` is reached (None: the caller uses the backend). Few bounds are active in a control tick,
+    so this takes two or three small solves.
+    """
+    held = (x0 < lb - tol) | (x0 > ub + tol)
+    upper = x0 > ub
+    scale = max(1.0, float(np.abs(f).max()))
+    for _ in range(max_iter):
+        free = ~held
+        x = np.where(upper, ub, lb)
+        xh = x[held]
+        Ff = np.flatnonzero(free)
+        Hh = H[np.ix_(Ff, np.flatnonzero(held))]
+        f_free = f[Ff] + Hh @ xh
+        H_free = H[np.ix_(Ff, Ff)]
+        try:
+            if E is None:
+                x_free = _kkt(H_free, f_free, None, None)
+                nu = None
+            else:
+                e_free = e - E[:, held] @ xh
+                x_free, nu = _kkt_with_multipliers(H_free, f_free, E[:, Ff], e_free)
+        except SolverError:
+            return None
+        x[Ff] = x_free
+        low, high = free & (x < lb - tol), free & (x > ub + tol)
+        if low.any() or high.any():
+            held |= low | high
+            upper = np.where(high, True, np.where(low, False, upper))
+            continue
+        g = H @ x + f + (E.T @ nu if nu is not None else 0.0)  # = multipliers of the held bounds
+        wrong = held & ((upper & (g > 1e-9 * scale)) | (~upper & (g < -1e-9 * scale)))
+        if not wrong.any():
+            return x
+        i = int(np.argmax(np.where(wrong, np.abs(g), -1.0)))
+        held[i] = False
+    return None
+
+
+def _kkt_with_multipliers(H, f, E, e) -> tuple[np.ndarray, np.ndarray]:
+    n, m = H.shape[0], E.shape[0]
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = H
+    K[:n, n:] = E.T
+    K[n:, :n] = E
+    rhs = np.concatenate([-f, e])
+    _, _, sol, info = dgesv(K, rhs)
+    if info != 0:
+        raise SolverError("singular KKT system in the active-set solve")
+    return sol[:n], sol[n:]
 
 
 def _feasible(x, lb, ub, G, h, tol) -> bool:
