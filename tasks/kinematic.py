@@ -161,6 +161,7 @@ class PostureTask(Task):
         self._J = np.zeros((len(self.joint_ids), robot.nv))
         self._J[np.arange(len(self.joint_ids)), 6 + self.joint_ids] = 1.0
         self.selection = self.joint_ids  # a pure selection task: the solver adds it as a diagonal
+        self._q_index = 7 + self.joint_ids
         self.theta_des = robot.q_nominal[7:][self.joint_ids].copy()
         self.theta_dot_des = np.zeros(len(self.joint_ids))
 
@@ -174,10 +175,16 @@ class PostureTask(Task):
         )
 
     def error(self, state: KinematicState) -> np.ndarray:
-        return state.q[7 + self.joint_ids] - self.theta_des
+        return state.q[self._q_index] - self.theta_des
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
         return self._J
+
+    def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        b = state.q[self._q_index] - self.theta_des
+        b *= -self.gain
+        b += self.theta_dot_des
+        return self._J, b
 
     def feedforward(self, state: KinematicState) -> np.ndarray:
         return self.theta_dot_des

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from robots import SIDES
+from wbc.balance import SupportPolygon
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
@@ -104,6 +105,27 @@ class RunLog:
     tick_us: list = field(default_factory=list)
 
 
+class _PolygonCache:
+    """The measured support polygon, recomputed when the loaded feet change, a sensor point moved by more
+    than `tol` [m], or the ZMP is within `edge` [m] of the cached polygon's boundary (so margins near the
+    edge are exact); the convex hull is the costly part of a tick's read-out."""
+
+    def __init__(self, tol: float = 5e-4, edge: float = 2e-3):
+        self.tol, self.edge, self.key, self.points, self.value = tol, edge, (), None, None
+
+    def polygon(self, loaded: list[str], feet, zmp: np.ndarray | None) -> SupportPolygon | None:
+        if not loaded:
+            return None
+        pts = np.vstack([f.points[:, :2] for s, f in zip(SIDES, feet, strict=True) if s in loaded])
+        key = tuple(loaded)
+        stale = key != self.key or self.points is None or np.abs(pts - self.points).max() > self.tol
+        if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
+            stale = True
+        if stale:
+            self.key, self.points, self.value = key, pts, SupportPolygon.from_points(pts)
+        return self.value
+
+
 def _tilt_deg(plant: Plant) -> float:
     w, x, y, z = plant.data.qpos[3:7]
     # angle between the base z axis and the world z axis
@@ -148,6 +170,7 @@ def run_imitation(
     heights = cog_heights(robot, motion.theta[:n_motion])
     q_cmd = plant.q()
     runlog = RunLog()
+    measured = _PolygonCache()
     fall_time = None
     video_every = max(1, int(round(cfg.rate / cfg.video_fps)))
     bar = None
@@ -170,10 +193,10 @@ def run_imitation(
         height = heights[0] if k < n_settle else heights[k - n_settle]
         support = PHASES.get(code, "double")
         # measured ZMP from the sole sensors (Eq. 1) and the measured support polygon
-        feet = [plant.foot(s) for s in SIDES]
-        zmp = plant.cop()
-        loaded = plant.feet_in_contact()
-        polygon = plant.support_polygon(loaded) if loaded else None
+        feet = plant.feet()
+        zmp = plant.cop(feet=feet)
+        loaded = plant.feet_in_contact(feet=feet)
+        polygon = measured.polygon(loaded, feet, zmp)
         t0 = time.perf_counter()
         if controller is None:
             q_cmd[7:] = th_K

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -221,7 +222,7 @@ class QPSolver:
         if mu > 0.0:
             diag += mu
             if basis is not None:  # ‖v‖² = ‖S_b x + s0_b‖² + ‖x‖²
-                sq = np.sqrt(mu)
+                sq = math.sqrt(mu)
                 Ms.append(sq * basis.S_b)
                 rs.append(-sq * basis.s0_b)
         if Ms:
@@ -468,7 +469,8 @@ _KKT_BUFFERS: dict[tuple[int, int], np.ndarray] = {}
 
 
 def _kkt(H, f, E, e) -> np.ndarray:
-    """Minimizer of ½xᵀHx + fᵀx s.t. E x = e (equalities only)."""
+    """Minimizer of ½xᵀHx + fᵀx s.t. E x = e (equalities only): one LU of the KKT matrix (measured faster
+    here than a Cholesky of H with the Schur complement, which needs more calls for n = 29, m = 6)."""
     if E is None:
         c, x, info = dposv(H, -f)
         if info != 0:

@@ -290,19 +290,26 @@ class Plant:
             points=self.data.site_xpos[self.sensor_site[side]].copy(),
         )
 
-    def cop(self, threshold: float = 1e-6) -> np.ndarray | None:
+    def feet(self) -> list[FootReading]:
+        """Both soles' sensor read-outs, [left, right]."""
+        return [self.foot(s) for s in SIDES]
+
+    def cop(self, threshold: float = 1e-6, feet: list[FootReading] | None = None) -> np.ndarray | None:
         """CoP of both feet together (Eq. 1) (2,) [m], or None in flight."""
-        feet = [self.foot(s) for s in SIDES]
+        feet = self.feet() if feet is None else feet
         total = sum(f.total for f in feet)
         if total <= threshold:
             return None
         return sum(f.forces @ f.points[:, :2] for f in feet) / total
 
-    def feet_in_contact(self, min_force: float | None = None) -> list[str]:
+    def feet_in_contact(
+        self, min_force: float | None = None, feet: list[FootReading] | None = None
+    ) -> list[str]:
         """Sides whose sensors carry more than `min_force` [N] (default 2 % of the robot's weight)."""
         if min_force is None:
             min_force = 0.02 * self.robot.mass * GRAVITY
-        return [s for s in SIDES if self.foot(s).total > min_force]
+        feet = self.feet() if feet is None else feet
+        return [s for s, f in zip(SIDES, feet, strict=True) if f.total > min_force]
 
     def support_polygon(self, sides: list[str] | None = None) -> SupportPolygon | None:
         """Convex hull of the sensor points of the feet in contact (or of `sides`), or None if none."""

@@ -1,0 +1,1041 @@
+"""Retargeting (paper Sec. II): human body-part orientations -> robot joint angles θ_K, and the motion
+reference at the control rate.
+
+"To transfer this motion to a humanoid robot that consists of sequential rotational joints it is only
+necessary to transform the relative positions and orientations of successive body parts into the
+appropriate sequences of Euler angles."  This module does exactly that, per robot, from the robot's
+``[retarget]`` config section (see ``robots/g1.toml`` for the format).
+
+Method
+------
+1. Human side: the Skeleton's part frames ``P_p`` (world from part, ``wbc.mocap.skeleton`` convention:
+   identity in the neutral pose).  Each chain has a parent part A and a child part B; their relative
+   orientation is ``H = P_Aᵀ P_B`` (identity in the neutral pose).
+2. Robot side: the config gives the robot points of the human joints at the robot's zero pose (hip and
+   shoulder centres, knees, ...).  The same part convention applied to them gives the robot's own part
+   frames ``P0_p`` at its zero pose.  With the product-of-exponentials form of the chain (joint axes ``a_i``
+   in world coordinates at the zero pose), the chain's joint rotations must satisfy
+
+       Rot(a_1, θ_1) Rot(a_2, θ_2) Rot(a_3, θ_3) = P0_A · H · P0_Bᵀ,
+
+   so the human neutral pose (H = I) maps to the robot pose in which its body parts are in the human
+   neutral posture (e.g. G1's elbows, bent 90 degrees at zero, come out straight), whatever its zero pose.
+3. Decomposition (closed form, batched over frames): three free joints with successive axes
+   perpendicular (a_1 ⊥ a_2 ⊥ a_3; Tait-Bryan or proper Euler, tilted axes allowed) by Davenport's
+   generalised Euler angles; two free joints by adding a virtual third axis a_1 × a_2 whose angle is
+   dropped; one free joint by the twist angle about its axis.  Of the two solutions of a three-axis
+   sequence the one with the smaller joint-limit violation is kept (the principal one on ties).
+   Near the sequence's singularity (a_3 turned onto a_1, e.g. TALOS's arm hanging, G1's arm raised
+   sideways 16 degrees above horizontal) θ_1 is eased smoothly towards 0 within ``singular_deg`` of it
+   and θ_3 takes the rest, so the angles stay continuous (the pose error there is at most about
+   ``sin(singular_deg)`` times the eased angle).
+4. Chain joints listed in ``fixed`` (and joints in no chain) hold their nominal value; fixed joints
+   must lead or trail their chain and are factored out before the decomposition.
+5. Mirroring (optional) swaps left and right and reflects y: ``P'_p = S P_mirror(p) D`` with
+   ``S = D = diag(1, -1, 1)``.
+6. Calibration (`Calibration`): heading is normalised by the Skeleton already (and relative
+   orientations do not depend on it); each foot's pitch when flat on the floor (toe joints sit below the
+   ankle on real data) is estimated and removed, so a flat human foot maps to a flat robot foot;
+   ``stature_scale`` (robot / human stature) and ``leg_scale`` (robot / human leg length) are reported,
+   and ``leg_scale`` scales the human pelvis trajectory into ``RetargetResult.p_world_pelvis``, a first
+   guess for root / CoG-height quantities (the balance controller decides the real base motion).
+7. Joint limits: angles are clamped (the number of clamped samples per joint is reported), then a causal
+   per-joint filter runs: the one-euro filter (Casiez et al. 2012; speed from raw samples as in the
+   reference C++ implementation), a first-order low-pass, or none.  Both are linear recursions with
+   time-varying gains, evaluated over a whole clip with a parallel prefix scan (no per-frame Python
+   loop) and sample by sample by `Retargeter.step` for live input, with the same result.  Filtered
+   values are convex combinations of clamped ones, so they stay within the limits.
+
+Angles are in (-pi, pi] (no 2 pi alternatives are tried).  Units: rad, s, m.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from wbc.errors import ConfigError, RetargetError
+from wbc.mocap.resample import resample, resample_labels
+from wbc.mocap.skeleton import JOINTS, PARTS, Skeleton, part_orientations
+
+if TYPE_CHECKING:
+    from wbc.mocap.support import SupportPhases
+    from wbc.model import RobotModel
+
+log = logging.getLogger(__name__)
+
+FILTERS: tuple[str, ...] = ("one_euro", "lowpass", "none")
+FILTER_PARAMS: dict[str, dict[str, float]] = {
+    "one_euro": {"min_cutoff": 1.0, "beta": 0.5, "d_cutoff": 1.0},
+    "lowpass": {"cutoff": 4.0},
+    "none": {},
+}
+SINGULAR_DEG = 10.0
+_AXES = {"x": 0, "y": 1, "z": 2}
+_JOINT_AXIS = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+_MIRROR = np.diag([1.0, -1.0, 1.0])
+_LIMIT_EPS = 1e-9
+
+#: For each canonical joint: (the joint its bone starts from, the part whose rotation carries the bone).
+BONES: dict[str, tuple[str, str]] = {
+    "spine": ("pelvis", "pelvis"),
+    "neck": ("spine", "torso"),
+    "head": ("neck", "head"),
+    "left_hip": ("pelvis", "pelvis"),
+    "right_hip": ("pelvis", "pelvis"),
+    "left_shoulder": ("neck", "torso"),
+    "right_shoulder": ("neck", "torso"),
+}
+for _s in ("left", "right"):
+    BONES.update(
+        {
+            f"{_s}_elbow": (f"{_s}_shoulder", f"{_s}_upper_arm"),
+            f"{_s}_wrist": (f"{_s}_elbow", f"{_s}_lower_arm"),
+            f"{_s}_hand": (f"{_s}_wrist", f"{_s}_hand"),
+            f"{_s}_knee": (f"{_s}_hip", f"{_s}_upper_leg"),
+            f"{_s}_ankle": (f"{_s}_knee", f"{_s}_lower_leg"),
+            f"{_s}_toe": (f"{_s}_ankle", f"{_s}_foot"),
+        }
+    )
+#: The part each part hangs from in the human skeleton (for parts no chain drives).
+PART_PARENT: dict[str, str] = {
+    "torso": "pelvis",
+    "head": "torso",
+    **{
+        f"{s}_{p}": f"{s}_{q}" if q else r
+        for s in ("left", "right")
+        for p, q, r in (
+            ("upper_arm", "", "torso"),
+            ("lower_arm", "upper_arm", ""),
+            ("hand", "lower_arm", ""),
+            ("upper_leg", "", "pelvis"),
+            ("lower_leg", "upper_leg", ""),
+            ("foot", "lower_leg", ""),
+        )
+    },
+}
+
+
+def _mirror_name(name: str) -> str:
+    if name.startswith("left_"):
+        return "right_" + name[5:]
+    if name.startswith("right_"):
+        return "left_" + name[6:]
+    return name
+
+
+_MIRROR_PERM = np.array([PARTS.index(_mirror_name(p)) for p in PARTS])
+
+
+# --------------------------------------------------------------------------- batched rotation maths
+def _skew(a: np.ndarray) -> np.ndarray:
+    """Skew matrices (..., 3, 3) of vectors (..., 3)."""
+    z = np.zeros(a.shape[:-1])
+    x, y, w = a[..., 0], a[..., 1], a[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def _rot(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotations (..., 3, 3) about unit axes (C, 3) (or (3,)) by angles (..., C) [rad]."""
+    k = _skew(axis)
+    s = np.sin(angle)[..., None, None]
+    c = np.cos(angle)[..., None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def _twist(m: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Angle (...,) of rotations m (..., 3, 3) about unit axes a (..., 3): exact for pure rotations."""
+    vee = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    ama = np.einsum("...i,...ij,...j->...", a, m, a)
+    return np.arctan2(np.sum(vee * a, axis=-1), tr - ama)
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _euler3(
+    m: np.ndarray,
+    a1: np.ndarray,
+    a2: np.ndarray,
+    a3: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    s0: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised Euler angles: m (N, C, 3, 3) = Rot(a1, θ1) Rot(a2, θ2) Rot(a3, θ3); axes (C, 3).
+
+    Returns (θ (N, C, 3), singular weight (N, C)); of the two solutions the one with the smaller
+    violation of [lo, hi] (C, 3) is returned.
+    """
+    c = np.sum(a1 * a2, -1) * np.sum(a2 * a3, -1)
+    big_a = np.sum(a1 * a3, -1) - c
+    big_b = np.sum(a1 * np.cross(a2, a3), -1)
+    rho = np.hypot(big_a, big_b)
+    phi = np.arctan2(big_b, big_a)
+    x = np.einsum("ci,ncij,cj->nc", a1, m, a3)
+    delta = np.arccos(np.clip((x - c) / rho, -1.0, 1.0))
+    sgn = np.where(phi > 0.0, -1.0, 1.0)  # principal branch: θ2 = 0 at m = I
+    w = np.einsum("ncij,cj->nci", m, a3)
+    a23 = np.cross(a2, a3)
+    d23 = np.sum(a2 * a3, -1)
+    best: np.ndarray | None = None
+    best_v = np.zeros(0)
+    best_s = np.zeros(0)
+    for branch in (1.0, -1.0):
+        th2 = phi + branch * sgn * delta
+        c2, s2 = np.cos(th2)[..., None], np.sin(th2)[..., None]
+        v = a3 * c2 + a23 * s2 + (a2 * (d23 * 1.0)[:, None]) * (1.0 - c2)
+        a1v = np.sum(a1 * v, -1)
+        a1w = np.sum(a1 * w, -1)
+        th1 = np.arctan2(np.sum(a1 * np.cross(v, w), -1), np.sum(v * w, -1) - a1v * a1w)
+        sing = np.linalg.norm(np.cross(a1, v), axis=-1)
+        weight = _smoothstep(sing / s0) if s0 > 0 else np.ones_like(sing)
+        th1 = weight * th1  # eased towards 0 near the singularity (|wrap| of th1 already)
+        q = np.swapaxes(_rot(a2, th2), -1, -2) @ np.swapaxes(_rot(a1, th1), -1, -2) @ m
+        th3 = _twist(q, np.broadcast_to(a3, q.shape[:-1]))
+        th = _wrap(np.stack([th1, th2, th3], axis=-1))
+        viol = np.sum(np.maximum(lo - th, 0.0) + np.maximum(th - hi, 0.0), axis=-1)
+        if best is None:
+            best, best_v, best_s = th, viol, weight
+        else:
+            take = viol < best_v - 1e-9
+            best = np.where(take[..., None], th, best)
+            best_s = np.where(take, weight, best_s)
+    assert best is not None  # both branches ran (not input validation)
+    return best, best_s
+
+
+# --------------------------------------------------------------------------- causal filters
+def _affine_scan(a: np.ndarray, b: np.ndarray, y0: np.ndarray) -> np.ndarray:
+    """y_t = a_t y_{t-1} + b_t for t = 0..T-1 with y_{-1} = y0; a, b (T, n); log2(T) vectorised passes."""
+    a = a.copy()
+    b = b.copy()
+    k = 1
+    n = a.shape[0]
+    while k < n:
+        b[k:] = a[k:] * b[:-k] + b[k:]
+        a[k:] = a[k:] * a[:-k]
+        k *= 2
+    return a * y0 + b
+
+
+def _alpha(dt: np.ndarray, cutoff: np.ndarray | float) -> np.ndarray:
+    """Exponential-smoothing gain of a first-order low-pass with cut-off [Hz] over steps dt [s]."""
+    r = 2.0 * np.pi * np.asarray(cutoff) * dt
+    return r / (r + 1.0)
+
+
+@dataclass
+class FilterState:
+    """State of the causal filter after the last sample: time [s], raw and filtered angles and the
+    filtered speed (n,) [rad, rad/s]; `t` is None before the first sample."""
+
+    t: float | None = None
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
+    dy: np.ndarray | None = None
+
+
+def _run_filter(
+    kind: str, params: Mapping[str, float], t: np.ndarray, x: np.ndarray, state: FilterState
+) -> tuple[np.ndarray, FilterState]:
+    """Filter samples x (T, n) at times t (T,) continuing from `state`; returns (y (T, n), new state)."""
+    if kind == "none" or x.shape[0] == 0:
+        last = FilterState(float(t[-1]), x[-1].copy(), x[-1].copy(), np.zeros(x.shape[1])) if len(t) else state
+        return x.copy(), last
+    n = x.shape[1]
+    if state.t is None:
+        t_prev = np.concatenate([[t[0]], t[:-1]])
+        x_prev = np.concatenate([x[:1], x[:-1]], axis=0)
+        fresh = True
+    else:
+        t_prev = np.concatenate([[state.t], t[:-1]])
+        x_prev = np.concatenate([state.x[None], x[:-1]], axis=0)  # type: ignore[index]
+        fresh = False
+    dt = (t - t_prev)[:, None]
+    y0 = np.zeros(n) if fresh else np.asarray(state.y)
+    if kind == "lowpass":
+        gain = np.broadcast_to(_alpha(dt, params["cutoff"]), x.shape).copy()
+        dy_last = np.zeros(n) if fresh else np.asarray(state.dy)
+    else:  # one_euro
+        safe_dt = np.where(dt > 0, dt, 1.0)
+        dx = np.where(dt > 0, (x - x_prev) / safe_dt, 0.0)
+        a_d = np.broadcast_to(_alpha(dt, params["d_cutoff"]), x.shape).copy()
+        if fresh:
+            a_d[0] = 1.0  # the speed estimate starts at the first difference (0)
+        dy = _affine_scan(1.0 - a_d, a_d * dx, np.zeros(n) if fresh else np.asarray(state.dy))
+        cutoff = params["min_cutoff"] + params["beta"] * np.abs(dy)
+        gain = _alpha(dt, cutoff)
+        dy_last = dy[-1]
+    if fresh:
+        gain[0] = 1.0  # the output starts at the first sample
+    y = _affine_scan(1.0 - gain, gain * x, y0)
+    return y, FilterState(float(t[-1]), x[-1].copy(), y[-1].copy(), np.array(dy_last, dtype=float))
+
+
+# --------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class Chain:
+    """One chain of successive robot joints reproducing the child part's orientation relative to the parent.
+
+    `joints` (k,) robot joint names in kinematic order; `free` (k,) bool (False = fixed at nominal);
+    `axes_world` (k, 3) unit joint axes at the robot's zero pose, world frame; `index` (k,) joint indices.
+    """
+
+    name: str
+    parent: str
+    child: str
+    joints: tuple[str, ...]
+    free: tuple[bool, ...]
+    axes_world: np.ndarray
+    index: np.ndarray
+
+    @property
+    def free_joints(self) -> tuple[str, ...]:
+        return tuple(j for j, f in zip(self.joints, self.free, strict=True) if f)
+
+
+def _err(source: Path, msg: str) -> ConfigError:
+    return ConfigError(f"{source}: [retarget] {msg}")
+
+
+def _as_str_list(value: Any, source: Path, where: str) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise _err(source, f"{where} must be a list of names, got {value!r}")
+    return list(value)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class Calibration:
+    """Per-subject calibration (see the module doc, step 6).
+
+    foot_pitch: (2,) [rad] left, right: pitch of the heel-to-toe axis below horizontal when the foot is
+        flat on the floor (removed from the foot part frames).
+    stature_scale: robot stature / human stature (both as `Skeleton.stature` measures them).
+    leg_scale: robot leg length / human leg length (thigh + shank + ankle height) [m/m].
+    """
+
+    foot_pitch: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    stature_scale: float = 1.0
+    leg_scale: float = 1.0
+    human_stature: float = float("nan")
+    robot_stature: float = float("nan")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "foot_pitch_rad": [float(v) for v in self.foot_pitch],
+            "stature_scale": self.stature_scale,
+            "leg_scale": self.leg_scale,
+            "human_stature_m": self.human_stature,
+            "robot_stature_m": self.robot_stature,
+        }
+
+
+@dataclass
+class RetargetResult:
+    """θ_K at the mocap sample times.
+
+    times: (T,) [s] the source clock.  theta: (T, nj) [rad] in the robot's joint order, within limits,
+    filtered.  theta_raw: (T, nj) [rad] clamped, before the filter.  observed_mask: (nj,) bool, True
+    for joints the source drives (the others hold their nominal value).  clamped_counts: {joint: number
+    of samples clamped to a limit} for every joint.  p_world_pelvis: (T, 3) [m] the human pelvis
+    scaled by `calibration.leg_scale` (None without positions).  valid: (T,) bool from the Skeleton.
+    """
+
+    times: np.ndarray
+    theta: np.ndarray
+    theta_raw: np.ndarray
+    joint_names: tuple[str, ...]
+    observed_mask: np.ndarray
+    clamped_counts: dict[str, int]
+    calibration: Calibration
+    source: str = ""
+    robot: str = ""
+    mirrored: bool = False
+    p_world_pelvis: np.ndarray | None = None
+    valid: np.ndarray | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.times.shape[0])
+
+
+# --------------------------------------------------------------------------- the retargeter
+class Retargeter:
+    """Human part orientations -> robot joint angles for one robot (see the module doc).
+
+    Args:
+        robot: the robot model (its config must have a ``[retarget]`` section) or a robot name/path.
+        mirror: swap left and right and reflect (a mirrored display).
+        filter: "one_euro", "lowpass" or "none"; default the config's ``[retarget.filter] kind``
+            (one_euro if absent).
+        filter_params: overrides of the filter's parameters (one_euro: min_cutoff [Hz], beta
+            [Hz/(rad/s)], d_cutoff [Hz]; lowpass: cutoff [Hz]).
+        clamp: clamp to the joint limits (default True).
+        calibration: used by `step` and by `retarget` when it is not given one (default: estimated
+            per clip by `retarget`, neutral for `step`).
+        singular_deg: width [deg] of the zone around a chain's singularity where its first angle is
+            eased towards 0 (default the config's ``singular_deg`` or 10).
+
+    Attributes: `chains`, `joint_names`, `observed_mask` (nj,), `nominal` (nj,), `zero_points`
+    {joint: (3,)} and `zero_parts` (P, 3, 3) (the robot's points and part frames at its zero pose,
+    world frame), `part_links` {part: pinocchio joint id of the link that carries it}.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel | str | Path,
+        *,
+        mirror: bool = False,
+        filter: str | None = None,
+        filter_params: Mapping[str, float] | None = None,
+        clamp: bool = True,
+        calibration: Calibration | None = None,
+        singular_deg: float | None = None,
+    ) -> None:
+        if not hasattr(robot, "model"):
+            from wbc.model import RobotModel as _RobotModel
+
+            robot = _RobotModel(robot)  # type: ignore[arg-type]
+        self.robot: RobotModel = robot  # type: ignore[assignment]
+        cfg = self.robot.config
+        self.source = Path(cfg.source)
+        raw = cfg.raw.get("retarget")
+        if not isinstance(raw, dict):
+            raise ConfigError(
+                f"{self.source}: no [retarget] section; add one with [[retarget.chains]] and "
+                "[retarget.points] (see robots/g1.toml)"
+            )
+        self.mirror = bool(mirror)
+        self.clamp = bool(clamp)
+        self.joint_names: tuple[str, ...] = tuple(self.robot.joint_names)
+        self.nominal = np.asarray(self.robot.q_nominal[7:], dtype=float).copy()
+        self.lower = np.asarray(self.robot.q_lower, dtype=float)
+        self.upper = np.asarray(self.robot.q_upper, dtype=float)
+        self._setup_filter(raw, filter, filter_params)
+        sdeg = raw.get("singular_deg", SINGULAR_DEG) if singular_deg is None else singular_deg
+        if not (isinstance(sdeg, int | float) and 0.0 <= float(sdeg) < 90.0):
+            raise _err(self.source, f"singular_deg must be a number of degrees in [0, 90), got {sdeg!r}")
+        self.singular_deg = float(sdeg)
+        self._s0 = float(np.sin(np.deg2rad(self.singular_deg)))
+        self._build(raw)
+        self.calibration = calibration
+        self._live_cal = calibration or self.neutral_calibration()
+        self._state = FilterState()
+        self.live_clamped_counts = {n: 0 for n in self.joint_names}
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_filter(
+        self, raw: dict[str, Any], kind: str | None, overrides: Mapping[str, float] | None
+    ) -> None:
+        table = raw.get("filter", {})
+        if not isinstance(table, dict):
+            raise _err(self.source, f"[retarget.filter] must be a table, got {table!r}")
+        kind = str(table.get("kind", "one_euro")) if kind is None else str(kind)
+        if kind not in FILTERS:
+            raise ConfigError(f"unknown retarget filter {kind!r}; valid filters: {', '.join(FILTERS)}")
+        params = dict(FILTER_PARAMS[kind])
+        for key in params:
+            if key in table:
+                params[key] = float(table[key])
+        for key, value in (overrides or {}).items():
+            if key not in params:
+                raise ConfigError(
+                    f"unknown parameter {key!r} for the {kind!r} filter; valid: {sorted(params) or 'none'}"
+                )
+            params[key] = float(value)
+        for key, value in params.items():
+            if not (np.isfinite(value) and (value > 0 or (key == "beta" and value >= 0))):
+                raise ConfigError(f"retarget filter parameter {key} must be positive, got {value}")
+        self.filter = kind
+        self.filter_params = params
+
+    def _build(self, raw: dict[str, Any]) -> None:
+        import pinocchio as pin
+
+        model = self.robot.model
+        src = self.source
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, pin.neutral(model))
+        jid = {model.names[i]: i for i in range(2, model.njoints)}
+
+        def joint_id(name: str, where: str) -> int:
+            if name not in jid:
+                raise _err(
+                    src, f"{where}: unknown joint {name!r}; joints of {self.robot.config.name}: {list(jid)}"
+                )
+            return jid[name]
+
+        def axis_of(i: int, where: str) -> tuple[int, np.ndarray, np.ndarray]:
+            short = model.joints[i].shortname()
+            if short not in _JOINT_AXIS:
+                raise _err(src, f"{where}: joint {model.names[i]!r} is a {short}; only RX/RY/RZ are supported")
+            k = _JOINT_AXIS[short]
+            return k, data.oMi[i].rotation[:, k].copy(), data.oMi[i].translation.copy()
+
+        fixed_names = _as_str_list(raw.get("fixed", []), src, "fixed")
+        for name in fixed_names:
+            joint_id(name, "fixed")
+        chains_raw = raw.get("chains")
+        if not isinstance(chains_raw, list) or not chains_raw:
+            raise _err(src, "needs at least one [[retarget.chains]] table")
+        chains: list[Chain] = []
+        used: dict[str, str] = {}
+        part_links: dict[str, int] = {"pelvis": 1}
+        for k, ch in enumerate(chains_raw):
+            if not isinstance(ch, dict):
+                raise _err(src, f"chains[{k}] must be a table")
+            name = str(ch.get("name", f"chains[{k}]"))
+            where = f"chain {name!r}"
+            for key in ("parent", "child", "joints"):
+                if key not in ch:
+                    raise _err(src, f"{where}: missing key {key!r}")
+            parent, child = str(ch["parent"]), str(ch["child"])
+            for role, part in (("parent", parent), ("child", child)):
+                if part not in PARTS:
+                    raise _err(src, f"{where}: unknown {role} part {part!r}; valid parts: {list(PARTS)}")
+            joints = _as_str_list(ch["joints"], src, f"{where} joints")
+            if not joints:
+                raise _err(src, f"{where}: joints is empty")
+            ids = [joint_id(j, where) for j in joints]
+            for a, b in zip(ids, ids[1:], strict=False):
+                if model.parents[b] != a:
+                    raise _err(
+                        src,
+                        f"{where}: joints must be successive in the model; the parent of "
+                        f"{model.names[b]!r} is {model.names[model.parents[b]]!r}, not {model.names[a]!r}",
+                    )
+            axes_cfg = ch.get("axes")
+            if axes_cfg is not None:
+                axes_cfg = _as_str_list(axes_cfg, src, f"{where} axes")
+                if len(axes_cfg) != len(joints):
+                    raise _err(src, f"{where}: {len(axes_cfg)} axes for {len(joints)} joints")
+            axes = []
+            for n, (j, i) in enumerate(zip(joints, ids, strict=True)):
+                if j in used:
+                    raise _err(src, f"{where}: joint {j!r} is already in chain {used[j]!r}")
+                used[j] = name
+                kk, ax, _ = axis_of(i, where)
+                if axes_cfg is not None:
+                    letter = axes_cfg[n].lower()
+                    if letter not in _AXES:
+                        raise _err(src, f"{where}: axis {axes_cfg[n]!r} of {j!r} must be 'x', 'y' or 'z'")
+                    if _AXES[letter] != kk:
+                        raise _err(
+                            src,
+                            f"{where}: joint {j!r} turns about its {'xyz'[kk]} axis in the model "
+                            f"({model.joints[i].shortname()}), but the config says {letter!r}",
+                        )
+                axes.append(ax)
+            free = tuple(j not in fixed_names for j in joints)
+            nfree = sum(free)
+            if nfree == 0:
+                raise _err(src, f"{where}: every joint is fixed; drop the chain instead")
+            if nfree > 3:
+                raise _err(src, f"{where}: {nfree} free joints; at most 3 per chain (split it)")
+            first = free.index(True)
+            last = len(free) - 1 - free[::-1].index(True)
+            if not all(free[first : last + 1]):
+                raise _err(src, f"{where}: fixed joints must lead or trail the chain, not sit between free ones")
+            aw = np.array(axes)
+            fa = aw[[i for i in range(len(free)) if free[i]]]
+            for a, b in zip(fa, fa[1:], strict=False):
+                if abs(float(a @ b)) > 1e-6:
+                    raise _err(src, f"{where}: successive free joint axes must be perpendicular")
+            for role, part, link in (("parent", parent, model.parents[ids[0]]), ("child", child, ids[-1])):
+                if part in part_links and part_links[part] != link:
+                    raise _err(
+                        src,
+                        f"{where}: part {part!r} is carried by link of {model.names[part_links[part]]!r} "
+                        f"in another chain but by that of {model.names[link]!r} here ({role})",
+                    )
+                part_links[part] = link
+            chains.append(
+                Chain(name, parent, child, tuple(joints), free, aw, self.robot.indices(tuple(joints)))
+            )
+        for part in PARTS:  # parts no chain drives ride on their parent's link
+            if part not in part_links:
+                p = part
+                while p not in part_links:
+                    p = PART_PARENT[p]
+                part_links[part] = part_links[p]
+        self.chains = tuple(chains)
+        self.part_links = part_links
+
+        # robot points at the zero pose -> the robot's own part frames
+        self.zero_points = self._zero_points(raw, data, joint_id, axis_of)
+        zpos = np.stack([self.zero_points[j] for j in JOINTS])[None]
+        self.zero_parts = part_orientations(zpos, JOINTS)[0]
+        sole_z = min(float(data.oMf[f].translation[2]) for f in self.robot.sole_frame_id.values())
+        zp = self.zero_points
+        feet_z = min(zp[j][2] for j in ("left_ankle", "right_ankle", "left_toe", "right_toe"))
+        self.robot_stature = float(zp["head"][2] - feet_z + 0.10)
+        legs = [
+            np.linalg.norm(zp[f"{s}_hip"] - zp[f"{s}_knee"])
+            + np.linalg.norm(zp[f"{s}_knee"] - zp[f"{s}_ankle"])
+            + zp[f"{s}_ankle"][2]
+            - sole_z
+            for s in ("left", "right")
+        ]
+        self.robot_leg_length = float(np.mean(legs))
+
+        # per-chain constants: M_free = L · (P_Aᵀ P_B) · R, decomposed about the free axes
+        pidx = {p: i for i, p in enumerate(PARTS)}
+        observed = np.zeros(self.robot.nj, dtype=bool)
+        groups: dict[str, dict[str, list[Any]]] = {"euler": {}, "twist": {}}
+        for g in groups.values():
+            for key in ("parent", "child", "left", "right", "a1", "a2", "a3", "lo", "hi", "out", "nout"):
+                g[key] = []
+        for ch in self.chains:
+            free_i = [i for i, f in enumerate(ch.free) if f]
+            lead = np.eye(3)
+            for i in range(free_i[0]):
+                lead = lead @ _rot(ch.axes_world[i], np.array(self.nominal[ch.index[i]]))
+            trail = np.eye(3)
+            for i in range(free_i[-1] + 1, len(ch.free)):
+                trail = trail @ _rot(ch.axes_world[i], np.array(self.nominal[ch.index[i]]))
+            left = lead.T @ self.zero_parts[pidx[ch.parent]]
+            right = self.zero_parts[pidx[ch.child]].T @ trail.T
+            idx = ch.index[free_i]
+            observed[idx] = True
+            fa = ch.axes_world[free_i]
+            g = groups["twist" if len(free_i) == 1 else "euler"]
+            g["parent"].append(pidx[ch.parent])
+            g["child"].append(pidx[ch.child])
+            g["left"].append(left)
+            g["right"].append(right)
+            lo = np.full(3, -np.inf)
+            hi = np.full(3, np.inf)
+            lo[: len(idx)] = self.lower[idx]
+            hi[: len(idx)] = self.upper[idx]
+            out = np.zeros(3, dtype=int)
+            out[: len(idx)] = idx
+            g["a1"].append(fa[0])
+            g["a2"].append(fa[1] if len(fa) > 1 else fa[0])
+            if len(fa) == 3:
+                g["a3"].append(fa[2])
+            elif len(fa) == 2:
+                g["a3"].append(np.cross(fa[0], fa[1]) / np.linalg.norm(np.cross(fa[0], fa[1])))
+            else:
+                g["a3"].append(fa[0])
+            g["lo"].append(lo)
+            g["hi"].append(hi)
+            g["out"].append(out)
+            g["nout"].append(len(idx))
+        self._groups = {
+            k: {kk: np.array(vv) for kk, vv in g.items()} for k, g in groups.items() if g["parent"]
+        }
+        self.observed_mask = observed
+        self._obs_idx = np.flatnonzero(observed)
+
+    def _zero_points(self, raw: dict[str, Any], data: Any, joint_id: Any, axis_of: Any) -> dict[str, np.ndarray]:
+        """Robot points (3,) [m], world frame, at the zero pose for every canonical joint (config points)."""
+        model = self.robot.model
+        src = self.source
+        spec = raw.get("points")
+        if not isinstance(spec, dict):
+            raise _err(src, "needs a [retarget.points] table with a robot point for every human joint")
+        unknown = [k for k in spec if k not in JOINTS]
+        if unknown:
+            raise _err(src, f"points: unknown human joints {unknown}; valid: {list(JOINTS)}")
+        missing = [j for j in JOINTS if j not in spec]
+        if missing:
+            raise _err(src, f"points: missing robot points for {missing}")
+        out: dict[str, np.ndarray] = {}
+        busy: set[str] = set()
+
+        def frame_rot(name: str, where: str) -> tuple[np.ndarray, np.ndarray]:
+            if not model.existFrame(name):
+                raise _err(src, f"{where}: unknown frame {name!r} (a link or joint name of the URDF)")
+            m = data.oMf[model.getFrameId(name)]
+            return m.rotation.copy(), m.translation.copy()
+
+        def resolve(name: str) -> np.ndarray:
+            if name in out:
+                return out[name]
+            if name in busy:
+                raise _err(src, f"points: {name!r} depends on itself")
+            busy.add(name)
+            s = spec[name]
+            where = f"points.{name}"
+            if not isinstance(s, dict):
+                raise _err(src, f"{where} must be an inline table, got {s!r}")
+            offset = np.asarray(s.get("offset", [0.0, 0.0, 0.0]), dtype=float)
+            if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+                raise _err(src, f"{where}: offset must be 3 finite numbers [m], got {s.get('offset')!r}")
+            if "centre" in s:
+                names = _as_str_list(s["centre"], src, f"{where} centre")
+                lines = [axis_of(joint_id(j, where), where)[1:] for j in names]
+                a = np.zeros((3, 3))
+                b = np.zeros(3)
+                for d, p in lines:
+                    proj = np.eye(3) - np.outer(d, d)
+                    a += proj
+                    b += proj @ p
+                mean = np.mean([p for _, p in lines], axis=0)
+                p = np.linalg.solve(a + 1e-9 * np.eye(3), b + 1e-9 * mean)
+            elif "mid" in s:
+                pair = _as_str_list(s["mid"], src, f"{where} mid")
+                if len(pair) != 2 or any(q not in JOINTS for q in pair):
+                    raise _err(src, f"{where}: mid must name two human joints, got {pair!r}")
+                p = 0.5 * (resolve(pair[0]) + resolve(pair[1]))
+            elif "frame" in s:
+                rot, origin = frame_rot(str(s["frame"]), where)
+                if "from" in s:
+                    base = str(s["from"])
+                    if base not in JOINTS:
+                        raise _err(src, f"{where}: from must name a human joint, got {base!r}")
+                    origin = resolve(base)
+                p = origin + rot @ offset
+            else:
+                raise _err(src, f"{where}: give one of frame, centre or mid")
+            if "hinge" in s:
+                _, d, o = axis_of(joint_id(str(s["hinge"]), where), where)
+                p = p - float((p - o) @ d) * d
+            busy.discard(name)
+            out[name] = np.asarray(p, dtype=float)
+            return out[name]
+
+        for j in JOINTS:
+            resolve(j)
+        return out
+
+    # ------------------------------------------------------------------ calibration
+    def neutral_calibration(self) -> Calibration:
+        """No foot-pitch correction, unit scales (for live use before a calibration is known)."""
+        return Calibration(robot_stature=self.robot_stature)
+
+    def calibrate(self, skeleton: Skeleton) -> Calibration:
+        """Estimate the calibration from a clip: flat-foot pitch per foot (median over the frames where
+        the foot is within 3 cm of its lowest), stature and leg-length scales (module doc, step 6)."""
+        pitch = np.zeros(2)
+        names = skeleton.joint_names
+        for k, side in enumerate(("left", "right")):
+            if f"{side}_toe" not in names:
+                continue
+            ankle, toe = skeleton.joint(f"{side}_ankle"), skeleton.joint(f"{side}_toe")
+            d = toe - ankle
+            elev = np.arctan2(-d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+            low = np.minimum(ankle[:, 2], toe[:, 2])
+            flat = low <= np.percentile(low, 5.0) + 0.03
+            pitch[k] = float(np.clip(np.median(elev[flat]), -np.pi / 4, np.pi / 4))
+        stature = skeleton.stature()
+
+        def med(a: str, b: str) -> float:
+            return float(np.median(np.linalg.norm(skeleton.joint(a) - skeleton.joint(b), axis=1)))
+
+        ankle_h = max(
+            0.0,
+            float(np.percentile(np.concatenate([skeleton.joint(f"{s}_ankle")[:, 2] for s in ("left", "right")]), 5)),
+        )
+        leg = 0.5 * sum(med(f"{s}_hip", f"{s}_knee") + med(f"{s}_knee", f"{s}_ankle") for s in ("left", "right"))
+        leg += ankle_h
+        return Calibration(
+            foot_pitch=pitch,
+            stature_scale=float(self.robot_stature / stature) if stature > 0 else 1.0,
+            leg_scale=float(self.robot_leg_length / leg) if leg > 0 else 1.0,
+            human_stature=float(stature),
+            robot_stature=self.robot_stature,
+        )
+
+    # ------------------------------------------------------------------ the per-frame maths (batched)
+    def _prepare(self, parts: np.ndarray, cal: Calibration) -> np.ndarray:
+        """Calibrated (and mirrored) part frames (N, P, 3, 3)."""
+        p = parts
+        if np.any(cal.foot_pitch != 0.0):
+            p = p.copy()
+            for k, side in enumerate(("left", "right")):
+                i = PARTS.index(f"{side}_foot")
+                p[:, i] = p[:, i] @ _rot(np.array([0.0, 1.0, 0.0]), np.array(-cal.foot_pitch[k]))
+        if self.mirror:
+            p = _MIRROR @ p[:, _MIRROR_PERM] @ _MIRROR
+        return p
+
+    def _angles(self, parts: np.ndarray) -> np.ndarray:
+        """Raw joint angles (N, nj) [rad] (unclamped, unfiltered) from prepared part frames (N, P, 3, 3)."""
+        n = parts.shape[0]
+        theta = np.broadcast_to(self.nominal, (n, self.robot.nj)).copy()
+        for kind, g in self._groups.items():
+            pa = np.swapaxes(parts[:, g["parent"]], -1, -2)
+            m = g["left"] @ pa @ parts[:, g["child"]] @ g["right"]
+            if kind == "euler":
+                th, _ = _euler3(m, g["a1"], g["a2"], g["a3"], g["lo"], g["hi"], self._s0)
+                for k in range(len(g["nout"])):
+                    cols = g["out"][k][: g["nout"][k]]
+                    theta[:, cols] = th[:, k, : g["nout"][k]]
+            else:
+                th1 = _twist(m, np.broadcast_to(g["a1"], m.shape[:-1]))
+                theta[:, g["out"][:, 0]] = th1
+        return theta
+
+    def _check(self, times: np.ndarray, parts: np.ndarray, source: str) -> None:
+        if parts.ndim != 4 or parts.shape[1:] != (len(PARTS), 3, 3):
+            raise RetargetError(
+                f"{source}: part orientations must be (T, {len(PARTS)}, 3, 3) in wbc.mocap.PARTS order, "
+                f"got {parts.shape}"
+            )
+        if times.shape != (parts.shape[0],):
+            raise RetargetError(f"{source}: times must be ({parts.shape[0]},), got {times.shape}")
+        finite = np.isfinite(parts).all(axis=(2, 3))
+        if not finite.all():
+            k, j = np.argwhere(~finite)[0]
+            bad = [PARTS[i] for i in np.flatnonzero(~finite[k])]
+            raise RetargetError(
+                f"{source}: frame {k} (t = {times[k]:.4f} s): non-finite orientation of part(s) {bad}; "
+                "fill or drop the frame before retargeting"
+            )
+        if not np.all(np.isfinite(times)) or (times.size > 1 and not np.all(np.diff(times) > 0)):
+            raise RetargetError(f"{source}: times must be finite and strictly increasing")
+
+    def _clamp(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.clamp:
+            return theta, np.zeros(self.robot.nj, dtype=int)
+        low = theta < self.lower - _LIMIT_EPS
+        high = theta > self.upper + _LIMIT_EPS
+        counts = np.sum(low | high, axis=0)
+        return np.clip(theta, self.lower, self.upper), counts
+
+    # ------------------------------------------------------------------ public API
+    def retarget(
+        self,
+        skeleton: Skeleton,
+        *,
+        calibration: Calibration | None = None,
+        progress: bool = False,
+        chunk_frames: int = 8192,
+    ) -> RetargetResult:
+        """θ_K (T, nj) for every frame of a Skeleton (batched; see the module doc).
+
+        `calibration`: default the one given at construction, else estimated from this clip.
+        `progress`: show a tqdm bar over chunks of `chunk_frames` frames (long clips only).
+        """
+        cal = calibration or self.calibration or self.calibrate(skeleton)
+        parts = skeleton.part_orientations
+        if parts is None:  # pragma: no cover - Skeleton always computes them
+            raise RetargetError(f"{skeleton.source}: the skeleton has no part orientations")
+        result = self.retarget_orientations(
+            skeleton.times,
+            parts,
+            calibration=cal,
+            source=skeleton.source,
+            progress=progress,
+            chunk_frames=chunk_frames,
+        )
+        pelvis = skeleton.joint("pelvis") * cal.leg_scale
+        if self.mirror:
+            pelvis = pelvis * np.array([1.0, -1.0, 1.0])
+        result.p_world_pelvis = pelvis
+        result.valid = None if skeleton.valid is None else skeleton.valid.copy()
+        return result
+
+    def retarget_orientations(
+        self,
+        times: np.ndarray,
+        part_orientations: np.ndarray,
+        *,
+        calibration: Calibration | None = None,
+        source: str = "<orientations>",
+        progress: bool = False,
+        chunk_frames: int = 8192,
+    ) -> RetargetResult:
+        """θ_K from part frames (T, P, 3, 3) (wbc.mocap.PARTS order, world from part) at times (T,) [s]."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        parts = np.asarray(part_orientations, dtype=float)
+        self._check(t, parts, source)
+        cal = calibration or self.calibration or self.neutral_calibration()
+        n = t.size
+        chunk = max(int(chunk_frames), 1)
+        starts = list(range(0, n, chunk))
+        bar = None
+        if progress and len(starts) > 1:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n, desc=f"retarget {Path(source).name}", unit="frame", leave=False)
+        raw = np.empty((n, self.robot.nj))
+        out = np.empty((n, self.robot.nj))
+        counts = np.zeros(self.robot.nj, dtype=int)
+        state = FilterState()
+        obs = self._obs_idx
+        for s in starts:
+            e = min(s + chunk, n)
+            th, c = self._clamp(self._angles(self._prepare(parts[s:e], cal)))
+            counts += c
+            raw[s:e] = th
+            out[s:e] = th
+            out[s:e, obs], state = _run_filter(self.filter, self.filter_params, t[s:e], th[:, obs], state)
+            if bar is not None:
+                bar.update(e - s)
+        if bar is not None:
+            bar.close()
+        clamped = {name: int(counts[i]) for i, name in enumerate(self.joint_names)}
+        hit = {k: v for k, v in clamped.items() if v}
+        if hit:
+            log.warning(
+                "%s: clamped to the %s joint limits (samples of %d): %s",
+                source,
+                self.robot.config.name,
+                n,
+                ", ".join(f"{k} {v}" for k, v in sorted(hit.items(), key=lambda kv: -kv[1])),
+            )
+        return RetargetResult(
+            times=t.copy(),
+            theta=out,
+            theta_raw=raw,
+            joint_names=self.joint_names,
+            observed_mask=self.observed_mask.copy(),
+            clamped_counts=clamped,
+            calibration=cal,
+            source=source,
+            robot=self.robot.config.name,
+            mirrored=self.mirror,
+        )
+
+    def reset(self, calibration: Calibration | None = None) -> None:
+        """Start a new live sequence for `step` (filter state cleared, clamp counts zeroed)."""
+        self._state = FilterState()
+        self._live_cal = calibration or self.calibration or self.neutral_calibration()
+        self.live_clamped_counts = {n: 0 for n in self.joint_names}
+
+    def step(self, t: float, part_orientations: np.ndarray) -> np.ndarray:
+        """Live, causal: θ_K (nj,) [rad] for one frame of part frames (P, 3, 3) at time t [s].
+
+        Gives the same angles as `retarget_orientations` on the same frames with the same calibration
+        (set it with `reset(calibration=...)`).  Raises RetargetError on non-finite input or a time
+        that does not increase.
+        """
+        parts = np.asarray(part_orientations, dtype=float)
+        if parts.shape != (len(PARTS), 3, 3):
+            raise RetargetError(
+                f"step: part orientations must be ({len(PARTS)}, 3, 3) in wbc.mocap.PARTS order, got {parts.shape}"
+            )
+        tt = np.array([float(t)])
+        if self._state.t is not None and not tt[0] > self._state.t:
+            raise RetargetError(f"step: time {tt[0]} s does not increase (last frame at {self._state.t} s)")
+        self._check(tt, parts[None], "step")
+        th, c = self._clamp(self._angles(self._prepare(parts[None], self._live_cal)))
+        for i in np.flatnonzero(c):
+            self.live_clamped_counts[self.joint_names[i]] += int(c[i])
+        out = th[0].copy()
+        y, self._state = _run_filter(self.filter, self.filter_params, tt, th[:, self._obs_idx], self._state)
+        out[self._obs_idx] = y[0]
+        return out
+
+
+# --------------------------------------------------------------------------- the motion reference
+REFERENCE_KEYS = (
+    "theta_K",
+    "theta_dot_K",
+    "time",
+    "joint_names",
+    "phase",
+    "main_foot",
+    "t_mocap",
+    "theta_mocap",
+)
+
+
+@dataclass
+class MotionReference:
+    """θ_K and θ̇_K at the control rate with support phases, plus θ_K at the mocap sample times (Eq. 26).
+
+    t: (N,) [s] control times on the source clock.  theta, theta_dot: (N, nj) [rad, rad/s].  phase: (N,)
+    int8 wbc.mocap.support codes (DOUBLE=0, LEFT=1, RIGHT=2).  main_foot: (N,) int8 LEFT=1 / RIGHT=2.
+    t_mocap: (T,) [s], theta_mocap: (T, nj) [rad].  joint_names: (nj,).  rate: control rate [Hz].
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    phase: np.ndarray
+    main_foot: np.ndarray
+    t_mocap: np.ndarray
+    theta_mocap: np.ndarray
+    joint_names: tuple[str, ...]
+    source: str = ""
+    rate: float = float("nan")
+
+    def save(self, path: str | Path) -> None:
+        """Write an NPZ with the keys of `REFERENCE_KEYS` (plus source and rate)."""
+        np.savez(
+            path,
+            theta_K=self.theta,
+            theta_dot_K=self.theta_dot,
+            time=self.t,
+            joint_names=np.array(self.joint_names),
+            phase=self.phase,
+            main_foot=self.main_foot,
+            t_mocap=self.t_mocap,
+            theta_mocap=self.theta_mocap,
+            source=np.array(self.source),
+            rate=np.array(self.rate),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> MotionReference:
+        """Read a reference written by `save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise RetargetError(f"{p}: motion reference file not found")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError) as exc:
+            raise RetargetError(f"{p.name}: not a readable NPZ archive ({exc})") from None
+        missing = [k for k in REFERENCE_KEYS if k not in arrays]
+        if missing:
+            raise RetargetError(f"{p.name}: missing arrays {missing}; a motion reference has {list(REFERENCE_KEYS)}")
+        return cls(
+            t=arrays["time"],
+            theta=arrays["theta_K"],
+            theta_dot=arrays["theta_dot_K"],
+            phase=arrays["phase"],
+            main_foot=arrays["main_foot"],
+            t_mocap=arrays["t_mocap"],
+            theta_mocap=arrays["theta_mocap"],
+            joint_names=tuple(str(n) for n in arrays["joint_names"]),
+            source=str(arrays["source"]) if "source" in arrays else p.name,
+            rate=float(arrays["rate"]) if "rate" in arrays else float("nan"),
+        )
+
+
+def make_reference(
+    result: RetargetResult, support: SupportPhases, rate: float = 500.0, *, method: str = "pchip"
+) -> MotionReference:
+    """Resample θ_K to the control `rate` [Hz] with θ̇_K (`wbc.mocap.resample`; default monotone
+    "pchip", which never leaves the range of the samples, hence the joint limits), and the support
+    phases and main foot by previous sample."""
+    t = result.times
+    if support.phase.shape != t.shape or not np.allclose(support.times, t, rtol=0.0, atol=1e-9):
+        raise RetargetError(
+            f"{result.source}: the support phases ({support.phase.shape[0]} frames) are not on the "
+            f"retargeted clip's times ({t.shape[0]} frames); infer them from the same Skeleton"
+        )
+    if t.size < 2:
+        raise RetargetError(f"{result.source}: a motion reference needs at least 2 frames, got {t.size}")
+    rs = resample(t, result.theta, rate=rate, method=method)
+    return MotionReference(
+        t=rs.times,
+        theta=rs.values,
+        theta_dot=rs.derivatives,
+        phase=resample_labels(t, support.phase, rs.times, "previous").astype(np.int8),
+        main_foot=resample_labels(t, support.support_foot, rs.times, "previous").astype(np.int8),
+        t_mocap=t.copy(),
+        theta_mocap=result.theta.copy(),
+        joint_names=tuple(result.joint_names),
+        source=result.source,
+        rate=float(rate),
+    )
