@@ -111,7 +111,10 @@ class _PolygonCache:
     edge are exact); the convex hull is the costly part of a tick's read-out."""
 
     def __init__(self, tol: float = 5e-4, edge: float = 2e-3):
-        self.tol, self.edge, self.key, self.points, self.value = tol, edge, (), None, None
+        self.tol, self.edge = tol, edge
+        self.key: tuple[str, ...] = ()
+        self.points: np.ndarray | None = None
+        self.value: SupportPolygon | None = None
 
     def polygon(self, loaded: list[str], feet, zmp: np.ndarray | None) -> SupportPolygon | None:
         if not loaded:
