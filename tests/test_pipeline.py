@@ -1,0 +1,82 @@
+"""The imitation pipeline: outputs, metrics, plots and video on a generated joint-space motion."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from wbc.errors import ConfigError
+from wbc.pipeline import METRIC_KEYS, ImitationConfig, imitate, run_imitation
+
+
+def _wave(robot, seconds=2.0, rate=500.0):
+    """The right arm waving, a gentle squat; double support."""
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    th = np.tile(robot.q_nominal[7:], (len(t), 1))
+    j = robot.joint_index
+    th[:, j["right_shoulder_pitch_joint"]] = -1.0 * np.minimum(t, 1.0)
+    th[:, j["right_elbow_joint"]] = 0.3 + 0.4 * np.sin(2 * np.pi * 0.8 * t)
+    squat = 0.1 * (1 - np.cos(2 * np.pi * 0.25 * t))
+    for s in ("left", "right"):
+        th[:, j[f"{s}_hip_pitch_joint"]] -= squat
+        th[:, j[f"{s}_knee_joint"]] += 2 * squat
+        th[:, j[f"{s}_ankle_pitch_joint"]] -= squat
+    return SimpleNamespace(
+        t=t,
+        theta=th,
+        theta_dot=np.gradient(th, t, axis=0),
+        phase=np.zeros(len(t), dtype=int),
+        t_mocap=t[::16],
+        theta_mocap=th[::16],
+    )
+
+
+def test_outputs_metrics_and_plots(g1, tmp_path):
+    metrics = imitate(g1, _wave(g1), ImitationConfig(controller="qp"), tmp_path, progress=False)
+    for key in METRIC_KEYS:
+        assert key in metrics
+    assert not metrics["fell"] and metrics["zmp_inside_fraction"] >= 0.99
+    assert metrics["delta_kin"] is not None and metrics["delta_zmp"] is not None
+    sizes = {
+        "metrics.json": 200,
+        "trajectories.npz": 10_000,
+        "reference.npz": 10_000,
+        "zmp.png": 5_000,
+        "joints.png": 5_000,
+        "lambda.png": 5_000,
+    }
+    for name, least in sizes.items():
+        assert (tmp_path / name).stat().st_size > least, name
+    data = np.load(tmp_path / "trajectories.npz")
+    for key in ("time", "q", "theta_K", "zmp", "cog", "lam", "phase"):
+        assert key in data
+    assert data["q"].shape == (len(data["time"]), g1.nq)
+
+
+def test_video_is_rendered(g1, tmp_path):
+    """The MP4 path with MuJoCo's offscreen renderer (EGL on a headless machine: see wbc.video)."""
+    cfg = ImitationConfig(controller="qp", video=True, seconds=1.0, video_size=(320, 240))
+    metrics = imitate(g1, _wave(g1, seconds=1.0), cfg, tmp_path, progress=False)
+    assert "video_error" not in metrics, metrics.get("video_error")
+    assert (tmp_path / "video.mp4").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("controller", ["analytic", "analytic-eq19", "qp-strict", "direct"])
+def test_every_controller_runs(g1, controller):
+    metrics, log = run_imitation(g1, _wave(g1, seconds=1.0), ImitationConfig(controller=controller))
+    assert len(log.t) > 400
+    assert metrics["real_time_factor"] > 0
+
+
+def test_unknown_controller_lists_the_valid_ones():
+    with pytest.raises(
+        ConfigError, match="unknown controller 'pid'; valid: qp, qp-strict, analytic, analytic-eq19, direct"
+    ):
+        ImitationConfig(controller="pid")
+
+
+def test_rate_must_divide_the_physics_step():
+    with pytest.raises(ConfigError, match="whole number of physics steps"):
+        ImitationConfig(rate=300.0)
