@@ -2,9 +2,10 @@
 
 Letters follow qpsolvers: minimize ½ xᵀ H x + fᵀ x subject to E x = e, G x ≤ h, lb ≤ x ≤ ub.
 
-Variables. With hard contacts, the first one (the main support foot F) is eliminated exactly: x = θ̇ (nj),
-v = S x + s₀ (`wbc.reference.SupportBasis`, Eq. 9), and the other hard contacts become equality rows
-(Eq. 10). Without hard contacts x = v (nv). A task's rows A v ≈ b become (A S) x ≈ b − A s₀, and each task
+Variables. By default x = v (nv) and every hard contact is a block of equality rows (Eq. 10). With
+`eliminate=True` the first hard contact (the main support foot F) is eliminated exactly: x = θ̇ (nj),
+v = S x + s₀ (`wbc.reference.SupportBasis`, Eq. 9), and the other hard contacts become equality rows.
+The optimum is the same; the first costs fewer Python-level operations per tick. A task's rows A v ≈ b become (A S) x ≈ b − A s₀, and each task
 enters the objective as weight² ‖A x − b‖² (costs are on the residual). `damping` adds damping·‖v‖².
 
 Strict mode. Levels are solved in increasing order; each is solved over x = x_k + Z_k y, where Z_k spans
@@ -115,14 +116,18 @@ class QPSolver:
         damping: float = 1e-6,
         tolerance: float = 1e-9,
         shortcut: bool = True,
+        eliminate: bool = False,
     ):
+        """`eliminate`: solve over θ̇ with the main contact eliminated (v = S θ̇ + s₀) instead of over v with
+        every hard contact as equality rows. Both give the same optimum; over v costs fewer operations per
+        tick in Python (no S, no per-task reduction, damping on the diagonal) for one larger KKT solve."""
         if mode not in MODES:
             raise ConfigError(f"unknown QP mode {mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(backend)
         if backend == "placo":
             raise SolverError("the 'placo' backend is wbc.placo_backend.PlacoSolver, not QPSolver")
         self.stack, self.mode, self.backend = stack, mode, backend
-        self.damping, self.tol, self.shortcut = damping, tolerance, shortcut
+        self.damping, self.tol, self.shortcut, self.eliminate = damping, tolerance, shortcut, eliminate
         self.info = QPInfo()
         self._sel_cache: dict[tuple[int, int], np.ndarray] = {}
 
@@ -133,6 +138,11 @@ class QPSolver:
         stack = self.stack
         if not stack.hard_contacts:
             return None, None, None
+        if not self.eliminate:
+            rows = [c.residual(state) for c in stack.hard_contacts]
+            if len(rows) == 1:
+                return None, rows[0][0], rows[0][1]
+            return None, np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
         main = stack.hard_contacts[0]
         basis = SupportBasis.compute(state, main)
         rows = [basis.reduce(*c.residual(state)) for c in stack.hard_contacts[1:]]
