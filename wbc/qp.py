@@ -130,6 +130,8 @@ class QPSolver:
         self.damping, self.tol, self.shortcut, self.eliminate = damping, tolerance, shortcut, eliminate
         self.info = QPInfo()
         self._sel_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._eq_buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._bound_template: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -142,7 +144,17 @@ class QPSolver:
             rows = [c.residual(state) for c in stack.hard_contacts]
             if len(rows) == 1:
                 return None, rows[0][0], rows[0][1]
-            return None, np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+            m = sum(r[0].shape[0] for r in rows)
+            buf = self._eq_buffers.get(m)
+            if buf is None:
+                buf = self._eq_buffers[m] = (np.empty((m, rows[0][0].shape[1])), np.empty(m))
+            E, e = buf[0].copy(), buf[1].copy()  # the solver may keep E across levels: no aliasing
+            i = 0
+            for A, b in rows:
+                E[i : i + A.shape[0]] = A
+                e[i : i + A.shape[0]] = b
+                i += A.shape[0]
+            return None, E, e
         main = stack.hard_contacts[0]
         basis = SupportBasis.compute(state, main)
         rows = [basis.reduce(*c.residual(state)) for c in stack.hard_contacts[1:]]
@@ -167,7 +179,7 @@ class QPSolver:
         if lb_j is None or ub_j is None:
             lb = ub = None
         elif basis is None:  # x = v: the base is unbounded
-            lb, ub = np.full(n, -_INF), np.full(n, _INF)
+            lb, ub = self._base_free_bounds(n)
             lb[6:], ub[6:] = lb_j, ub_j
         else:
             lb, ub = lb_j, ub_j
@@ -247,6 +259,14 @@ class QPSolver:
         return H, f, rows
 
     _diag_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _base_free_bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh (lb, ub) of size n with the 6 base entries unbounded (copied from a template)."""
+        t = self._bound_template.get(n)
+        if t is None:
+            lo, hi = np.full(n, -_INF), np.full(n, _INF)
+            t = self._bound_template[n] = (lo, hi)
+        return t[0].copy(), t[1].copy()
 
     def _selection_index(self, task: Task, off: int) -> np.ndarray:
         key = (id(task), off)
