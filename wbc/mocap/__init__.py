@@ -4,15 +4,18 @@ resampling to the control rate.
     from wbc.mocap import load_motion, infer_support, resample
     sk = load_motion("131_01.bvh")            # Skeleton, world frame (Z up, facing +X), metres
     phases = infer_support(sk)                # per-frame DOUBLE / LEFT / RIGHT and the main foot
+    ref = make_reference(Retargeter(RobotModel("g1")).retarget(sk), phases)  # θ_K, θ̇_K at 500 Hz
 """
 
 from __future__ import annotations
 
 from wbc.mocap._text import MocapWarning
 from wbc.mocap.bvh import load_bvh
+from wbc.mocap.default_motion import default_motion
 from wbc.mocap.kinect import load_msr, load_ntu, load_utkinect
 from wbc.mocap.readers import FORMATS, detect_format, load_motion, load_npz
 from wbc.mocap.resample import Interpolator, Resampled, control_times, resample, resample_labels
+from wbc.mocap.retarget import Calibration, MotionReference, Retargeter, RetargetResult, make_reference
 from wbc.mocap.skeleton import (
     JOINTS,
     OPTIONAL_JOINTS,
@@ -38,14 +41,19 @@ __all__ = [
     "PART_ORIGIN",
     "REQUIRED_JOINTS",
     "RIGHT",
+    "Calibration",
     "Interpolator",
     "MocapWarning",
+    "MotionReference",
     "Resampled",
+    "RetargetResult",
+    "Retargeter",
     "Skeleton",
     "StreamFrame",
     "SupportPhases",
     "UdpSkeletonSource",
     "control_times",
+    "default_motion",
     "detect_format",
     "encode_frame",
     "infer_support",
@@ -55,6 +63,7 @@ __all__ = [
     "load_npz",
     "load_ntu",
     "load_utkinect",
+    "make_reference",
     "neutral_pose",
     "normalize_world",
     "part_orientations",

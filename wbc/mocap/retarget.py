@@ -23,28 +23,42 @@ Method
 3. Decomposition (closed form, batched over frames): three free joints with successive axes
    perpendicular (a_1 ⊥ a_2 ⊥ a_3; Tait-Bryan or proper Euler, tilted axes allowed) by Davenport's
    generalised Euler angles; two free joints by adding a virtual third axis a_1 × a_2 whose angle is
-   dropped; one free joint by the twist angle about its axis.  Of the two solutions of a three-axis
-   sequence the one with the smaller joint-limit violation is kept (the principal one on ties).
-   Near the sequence's singularity (a_3 turned onto a_1, e.g. TALOS's arm hanging, G1's arm raised
-   sideways 16 degrees above horizontal) θ_1 is eased smoothly towards 0 within ``singular_deg`` of it
-   and θ_3 takes the rest, so the angles stay continuous (the pose error there is at most about
+   dropped; one free joint by the twist angle about its axis.  Near a three-axis sequence's
+   singularity (a_3 turned onto a_1: TALOS's arm hanging, G1's arm raised sideways 16 degrees above
+   horizontal) θ_1 is eased smoothly towards 0 within ``singular_deg`` (default 15) of it and θ_3
+   takes the rest, so the angles stay continuous (the pose error there is at most about
    ``sin(singular_deg)`` times the eased angle).
-4. Chain joints listed in ``fixed`` (and joints in no chain) hold their nominal value; fixed joints
+4. Joint limits: a sequence's angles are limited in order, each later one re-solved given the clamped
+   earlier ones (θ_2 as the rotation about a_2 that brings a_3 closest to its target, θ_3 from what is
+   left), which equals the exact solution within the limits and stays continuous outside them.  Of the
+   two solutions of a sequence the one whose limited angles reproduce the human rotation better
+   (geodesic error) is kept; switching needs an advantage of ``BRANCH_HYSTERESIS`` rad (a Schmitt
+   trigger, vectorised as "the last decisive frame wins", identical frame by frame).  The number of
+   samples clamped per joint is reported.
+5. Chain joints listed in ``fixed`` (and joints in no chain) hold their nominal value; fixed joints
    must lead or trail their chain and are factored out before the decomposition.
-5. Mirroring (optional) swaps left and right and reflects y: ``P'_p = S P_mirror(p) D`` with
-   ``S = D = diag(1, -1, 1)``.
-6. Calibration (`Calibration`): heading is normalised by the Skeleton already (and relative
+6. Mirroring (optional) swaps left and right and reflects y: ``P'_p = S P_mirror(p) D`` with
+   ``S = D = diag(1, -1, 1)`` (the same as mirroring the joint positions).
+7. Calibration (`Calibration`): heading is normalised by the Skeleton already (and relative
    orientations do not depend on it); each foot's pitch when flat on the floor (toe joints sit below the
    ankle on real data) is estimated and removed, so a flat human foot maps to a flat robot foot;
    ``stature_scale`` (robot / human stature) and ``leg_scale`` (robot / human leg length) are reported,
    and ``leg_scale`` scales the human pelvis trajectory into ``RetargetResult.p_world_pelvis``, a first
    guess for root / CoG-height quantities (the balance controller decides the real base motion).
-7. Joint limits: angles are clamped (the number of clamped samples per joint is reported), then a causal
-   per-joint filter runs: the one-euro filter (Casiez et al. 2012; speed from raw samples as in the
-   reference C++ implementation), a first-order low-pass, or none.  Both are linear recursions with
+8. A causal per-joint filter: the one-euro filter (Casiez et al. 2012; speed from raw samples as in
+   the reference C++ implementation), a first-order low-pass, or none.  Both are linear recursions with
    time-varying gains, evaluated over a whole clip with a parallel prefix scan (no per-frame Python
    loop) and sample by sample by `Retargeter.step` for live input, with the same result.  Filtered
-   values are convex combinations of clamped ones, so they stay within the limits.
+   values are convex combinations of limited ones, so they stay within the limits.
+
+What positions cannot tell (see the configs' ``fixed`` lists): the twist of a foot about its
+heel-to-toe axis, of a hand about the forearm, head yaw; the twist of an upper arm / thigh when the
+elbow / knee is nearly straight (the Skeleton then takes it from the torso / pelvis); and a limb bend
+turned more than 90 degrees away from the Skeleton's reference direction reads as the mirror-image
+bend (the Skeleton folds hyper-extensions onto flexion).
+
+Throughput (benchmarks/retarget.py, one core): about 50,000 frames/s for G1 on the shared clips;
+`step` takes about 0.7 ms per frame.
 
 Angles are in (-pi, pi] (no 2 pi alternatives are tried).  Units: rad, s, m.
 """
@@ -75,11 +89,12 @@ FILTER_PARAMS: dict[str, dict[str, float]] = {
     "lowpass": {"cutoff": 4.0},
     "none": {},
 }
-SINGULAR_DEG = 10.0
+SINGULAR_DEG = 15.0
+BRANCH_HYSTERESIS = 0.05  # [rad] pose-error advantage needed to switch Euler branch
 _AXES = {"x": 0, "y": 1, "z": 2}
 _JOINT_AXIS = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 _MIRROR = np.diag([1.0, -1.0, 1.0])
-_LIMIT_EPS = 1e-9
+_EYE = np.eye(3)
 
 #: For each canonical joint: (the joint its bone starts from, the part whose rotation carries the bone).
 BONES: dict[str, tuple[str, str]] = {
@@ -103,22 +118,18 @@ for _s in ("left", "right"):
         }
     )
 #: The part each part hangs from in the human skeleton (for parts no chain drives).
-PART_PARENT: dict[str, str] = {
-    "torso": "pelvis",
-    "head": "torso",
-    **{
-        f"{s}_{p}": f"{s}_{q}" if q else r
-        for s in ("left", "right")
-        for p, q, r in (
-            ("upper_arm", "", "torso"),
-            ("lower_arm", "upper_arm", ""),
-            ("hand", "lower_arm", ""),
-            ("upper_leg", "", "pelvis"),
-            ("lower_leg", "upper_leg", ""),
-            ("foot", "lower_leg", ""),
-        )
-    },
-}
+PART_PARENT: dict[str, str] = {"torso": "pelvis", "head": "torso"}
+for _s in ("left", "right"):
+    PART_PARENT.update(
+        {
+            f"{_s}_upper_arm": "torso",
+            f"{_s}_lower_arm": f"{_s}_upper_arm",
+            f"{_s}_hand": f"{_s}_lower_arm",
+            f"{_s}_upper_leg": "pelvis",
+            f"{_s}_lower_leg": f"{_s}_upper_leg",
+            f"{_s}_foot": f"{_s}_lower_leg",
+        }
+    )
 
 
 def _mirror_name(name: str) -> str:
@@ -140,12 +151,30 @@ def _skew(a: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
 
 
-def _rot(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotations (..., 3, 3) about unit axes (C, 3) (or (3,)) by angles (..., C) [rad]."""
-    k = _skew(axis)
+def _rot(axis: np.ndarray, angle: np.ndarray, kk: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Rodrigues: rotations (..., 3, 3) about unit axes (C, 3) (or (3,)) by angles (..., C) [rad];
+    `kk` = (K, K²) of the axes, precomputed (see `_skews`)."""
+    k, k2 = _skews(axis) if kk is None else kk
     s = np.sin(angle)[..., None, None]
     c = np.cos(angle)[..., None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    out = k2 * (1.0 - c)
+    out += s * k
+    out += _EYE
+    return out
+
+
+def _skews(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    k = _skew(axis)
+    return k, k @ k
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of (..., 3) arrays (broadcast), lighter than numpy.cross on small arrays."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -155,15 +184,26 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 def _twist(m: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Angle (...,) of rotations m (..., 3, 3) about unit axes a (..., 3): exact for pure rotations."""
-    vee = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
+    sin2 = (
+        (m[..., 2, 1] - m[..., 1, 2]) * a[..., 0]
+        + (m[..., 0, 2] - m[..., 2, 0]) * a[..., 1]
+        + (m[..., 1, 0] - m[..., 0, 1]) * a[..., 2]
+    )
     tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     ama = np.einsum("...i,...ij,...j->...", a, m, a)
-    return np.arctan2(np.sum(vee * a, axis=-1), tr - ama)
+    return np.arctan2(sin2, tr - ama)
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
+
+
+def _angle_about(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angle (...,) of the rotation about unit axes a (..., 3) that takes u (..., 3) closest to v (...,3)."""
+    au = np.sum(a * u, -1)
+    av = np.sum(a * v, -1)
+    return np.arctan2(np.sum(_cross(a, u) * v, -1), np.sum(u * v, -1) - au * av)
 
 
 def _euler3(
@@ -174,48 +214,81 @@ def _euler3(
     lo: np.ndarray,
     hi: np.ndarray,
     s0: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Generalised Euler angles: m (N, C, 3, 3) = Rot(a1, θ1) Rot(a2, θ2) Rot(a3, θ3); axes (C, 3).
+    kk: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Generalised (Davenport) Euler angles: m (N, C, 3, 3) = Rot(a1, θ1) Rot(a2, θ2) Rot(a3, θ3).
 
-    Returns (θ (N, C, 3), singular weight (N, C)); of the two solutions the one with the smaller
-    violation of [lo, hi] (C, 3) is returned.
+    Axes (C, 3) unit with a1 ⊥ a2 ⊥ a3; limits lo, hi (C, 3) [rad].  For each of the two solutions
+    (the principal one, θ2 = 0 at m = I, first) returns (exact angles, limited angles, clamped flags),
+    each (N, C, 3).  Within `s0` (sine of the angle) of the singularity θ1 is eased towards 0.  The
+    limited angles clamp θ1, then re-solve θ2 given θ1 (the rotation about a2 that brings a3 closest
+    to where m puts it) and clamp it, then take θ3 from the remaining rotation and clamp it: equal to
+    the exact angles when those are within the limits, continuous otherwise.  `kk`: the axes' (K, K²).
     """
+    k1, k2, _ = kk if kk is not None else (_skews(a1), _skews(a2), _skews(a3))
+    a23 = np.cross(a2, a3)
     c = np.sum(a1 * a2, -1) * np.sum(a2 * a3, -1)
     big_a = np.sum(a1 * a3, -1) - c
-    big_b = np.sum(a1 * np.cross(a2, a3), -1)
+    big_b = np.sum(a1 * a23, -1)
     rho = np.hypot(big_a, big_b)
     phi = np.arctan2(big_b, big_a)
     x = np.einsum("ci,ncij,cj->nc", a1, m, a3)
     delta = np.arccos(np.clip((x - c) / rho, -1.0, 1.0))
     sgn = np.where(phi > 0.0, -1.0, 1.0)  # principal branch: θ2 = 0 at m = I
-    w = np.einsum("ncij,cj->nci", m, a3)
-    a23 = np.cross(a2, a3)
-    d23 = np.sum(a2 * a3, -1)
-    best: np.ndarray | None = None
-    best_v = np.zeros(0)
-    best_s = np.zeros(0)
+    w = np.einsum("ncij,cj->nci", m, a3)  # where m puts a3
+    d23 = np.sum(a2 * a3, -1)[:, None]
+    a1b = np.broadcast_to(a1, w.shape)
+    a2b = np.broadcast_to(a2, w.shape)
+    a3b = np.broadcast_to(a3, w.shape)
+    out = []
     for branch in (1.0, -1.0):
-        th2 = phi + branch * sgn * delta
+        th2 = _wrap(phi + branch * sgn * delta)
         c2, s2 = np.cos(th2)[..., None], np.sin(th2)[..., None]
-        v = a3 * c2 + a23 * s2 + (a2 * (d23 * 1.0)[:, None]) * (1.0 - c2)
-        a1v = np.sum(a1 * v, -1)
-        a1w = np.sum(a1 * w, -1)
-        th1 = np.arctan2(np.sum(a1 * np.cross(v, w), -1), np.sum(v * w, -1) - a1v * a1w)
-        sing = np.linalg.norm(np.cross(a1, v), axis=-1)
-        weight = _smoothstep(sing / s0) if s0 > 0 else np.ones_like(sing)
-        th1 = weight * th1  # eased towards 0 near the singularity (|wrap| of th1 already)
-        q = np.swapaxes(_rot(a2, th2), -1, -2) @ np.swapaxes(_rot(a1, th1), -1, -2) @ m
-        th3 = _twist(q, np.broadcast_to(a3, q.shape[:-1]))
-        th = _wrap(np.stack([th1, th2, th3], axis=-1))
-        viol = np.sum(np.maximum(lo - th, 0.0) + np.maximum(th - hi, 0.0), axis=-1)
-        if best is None:
-            best, best_v, best_s = th, viol, weight
-        else:
-            take = viol < best_v - 1e-9
-            best = np.where(take[..., None], th, best)
-            best_s = np.where(take, weight, best_s)
-    assert best is not None  # both branches ran (not input validation)
-    return best, best_s
+        v = a3 * c2 + a23 * s2 + a2 * d23 * (1.0 - c2)  # Rot(a2, θ2) a3
+        th1 = _angle_about(a1b, v, w)
+        if s0 > 0:
+            a1v = np.sum(a1 * v, -1)
+            th1 = _smoothstep(np.sqrt(np.maximum(1.0 - a1v * a1v, 0.0)) / s0) * th1
+        q = np.swapaxes(_rot(a2, th2, k2), -1, -2) @ np.swapaxes(_rot(a1, th1, k1), -1, -2) @ m
+        exact = _wrap(np.stack([th1, th2, _twist(q, a3b)], axis=-1))
+        # limited: clamp θ1, re-solve and clamp θ2, then θ3
+        l1 = np.clip(exact[..., 0], lo[:, 0], hi[:, 0])
+        r1t = np.swapaxes(_rot(a1, l1, k1), -1, -2)
+        t2 = np.where(
+            l1 == exact[..., 0], exact[..., 1], _angle_about(a2b, a3b, np.einsum("ncij,ncj->nci", r1t, w))
+        )
+        l2 = np.clip(t2, lo[:, 1], hi[:, 1])
+        q = np.swapaxes(_rot(a2, l2, k2), -1, -2) @ r1t @ m
+        t3 = _twist(q, a3b)
+        l3 = np.clip(t3, lo[:, 2], hi[:, 2])
+        flags = np.stack([l1 != exact[..., 0], l2 != t2, l3 != t3], axis=-1)
+        out.append((exact, np.stack([l1, l2, l3], axis=-1), flags))
+    return out
+
+
+def _pose_error(
+    th: np.ndarray,
+    m: np.ndarray,
+    a1: np.ndarray,
+    a2: np.ndarray,
+    a3: np.ndarray,
+    kk: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None,
+) -> np.ndarray:
+    """Geodesic angle (N, C) [rad] between Rot(a1, θ1) Rot(a2, θ2) Rot(a3, θ3) and m (N, C, 3, 3)."""
+    k1, k2, k3 = kk if kk is not None else (_skews(a1), _skews(a2), _skews(a3))
+    r = _rot(a1, th[..., 0], k1) @ _rot(a2, th[..., 1], k2) @ _rot(a3, th[..., 2], k3)
+    tr = np.einsum("ncij,ncij->nc", r, m)  # trace(rᵀ m)
+    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+
+
+def _schmitt(choice: np.ndarray, undecided: np.ndarray, init: np.ndarray) -> np.ndarray:
+    """Hysteresis along axis 0: the last decided `choice` (N, C) holds through `undecided` samples;
+    before the first decision per column, `init` (C,).  Same as the sample-by-sample rule."""
+    n = choice.shape[0]
+    idx = np.where(undecided, -1, np.arange(n)[:, None])
+    last = np.maximum.accumulate(idx, axis=0)
+    picked = np.take_along_axis(choice, np.maximum(last, 0), axis=0)
+    return np.where(last >= 0, picked, init[None, :])
 
 
 # --------------------------------------------------------------------------- causal filters
@@ -249,12 +322,24 @@ class FilterState:
     dy: np.ndarray | None = None
 
 
+@dataclass
+class LiveState:
+    """Everything a causal run carries from one frame to the next: the filter state and the Euler
+    branch (0 principal, 1 other) chosen per chain of two or three free joints (None before the first
+    frame)."""
+
+    filter: FilterState = field(default_factory=FilterState)
+    branch: np.ndarray | None = None
+
+
 def _run_filter(
     kind: str, params: Mapping[str, float], t: np.ndarray, x: np.ndarray, state: FilterState
 ) -> tuple[np.ndarray, FilterState]:
     """Filter samples x (T, n) at times t (T,) continuing from `state`; returns (y (T, n), new state)."""
     if kind == "none" or x.shape[0] == 0:
-        last = FilterState(float(t[-1]), x[-1].copy(), x[-1].copy(), np.zeros(x.shape[1])) if len(t) else state
+        last = (
+            FilterState(float(t[-1]), x[-1].copy(), x[-1].copy(), np.zeros(x.shape[1])) if len(t) else state
+        )
         return x.copy(), last
     n = x.shape[1]
     if state.t is None:
@@ -321,7 +406,7 @@ def _as_str_list(value: Any, source: Path, where: str) -> list[str]:
 # --------------------------------------------------------------------------- results
 @dataclass
 class Calibration:
-    """Per-subject calibration (see the module doc, step 6).
+    """Per-subject calibration (see the module doc, step 7).
 
     foot_pitch: (2,) [rad] left, right: pitch of the heel-to-toe axis below horizontal when the foot is
         flat on the floor (removed from the foot part frames).
@@ -389,7 +474,7 @@ class Retargeter:
         calibration: used by `step` and by `retarget` when it is not given one (default: estimated
             per clip by `retarget`, neutral for `step`).
         singular_deg: width [deg] of the zone around a chain's singularity where its first angle is
-            eased towards 0 (default the config's ``singular_deg`` or 10).
+            eased towards 0 (default the config's ``singular_deg`` or 15).
 
     Attributes: `chains`, `joint_names`, `observed_mask` (nj,), `nominal` (nj,), `zero_points`
     {joint: (3,)} and `zero_parts` (P, 3, 3) (the robot's points and part frames at its zero pose,
@@ -435,7 +520,7 @@ class Retargeter:
         self._build(raw)
         self.calibration = calibration
         self._live_cal = calibration or self.neutral_calibration()
-        self._state = FilterState()
+        self._state = LiveState()
         self.live_clamped_counts = {n: 0 for n in self.joint_names}
 
     # ------------------------------------------------------------------ set-up
@@ -483,7 +568,9 @@ class Retargeter:
         def axis_of(i: int, where: str) -> tuple[int, np.ndarray, np.ndarray]:
             short = model.joints[i].shortname()
             if short not in _JOINT_AXIS:
-                raise _err(src, f"{where}: joint {model.names[i]!r} is a {short}; only RX/RY/RZ are supported")
+                raise _err(
+                    src, f"{where}: joint {model.names[i]!r} is a {short}; only RX/RY/RZ are supported"
+                )
             k = _JOINT_AXIS[short]
             return k, data.oMi[i].rotation[:, k].copy(), data.oMi[i].translation.copy()
 
@@ -550,7 +637,9 @@ class Retargeter:
             first = free.index(True)
             last = len(free) - 1 - free[::-1].index(True)
             if not all(free[first : last + 1]):
-                raise _err(src, f"{where}: fixed joints must lead or trail the chain, not sit between free ones")
+                raise _err(
+                    src, f"{where}: fixed joints must lead or trail the chain, not sit between free ones"
+                )
             aw = np.array(axes)
             fa = aw[[i for i in range(len(free)) if free[i]]]
             for a, b in zip(fa, fa[1:], strict=False):
@@ -641,8 +730,12 @@ class Retargeter:
         }
         self.observed_mask = observed
         self._obs_idx = np.flatnonzero(observed)
+        eg = self._groups.get("euler")
+        self._skews = tuple(_skews(eg[k]) for k in ("a1", "a2", "a3")) if eg is not None else None
 
-    def _zero_points(self, raw: dict[str, Any], data: Any, joint_id: Any, axis_of: Any) -> dict[str, np.ndarray]:
+    def _zero_points(
+        self, raw: dict[str, Any], data: Any, joint_id: Any, axis_of: Any
+    ) -> dict[str, np.ndarray]:
         """Robot points (3,) [m], world frame, at the zero pose for every canonical joint (config points)."""
         model = self.robot.model
         src = self.source
@@ -740,9 +833,15 @@ class Retargeter:
 
         ankle_h = max(
             0.0,
-            float(np.percentile(np.concatenate([skeleton.joint(f"{s}_ankle")[:, 2] for s in ("left", "right")]), 5)),
+            float(
+                np.percentile(
+                    np.concatenate([skeleton.joint(f"{s}_ankle")[:, 2] for s in ("left", "right")]), 5
+                )
+            ),
         )
-        leg = 0.5 * sum(med(f"{s}_hip", f"{s}_knee") + med(f"{s}_knee", f"{s}_ankle") for s in ("left", "right"))
+        leg = 0.5 * sum(
+            med(f"{s}_hip", f"{s}_knee") + med(f"{s}_knee", f"{s}_ankle") for s in ("left", "right")
+        )
         leg += ankle_h
         return Calibration(
             foot_pitch=pitch,
@@ -765,22 +864,49 @@ class Retargeter:
             p = _MIRROR @ p[:, _MIRROR_PERM] @ _MIRROR
         return p
 
-    def _angles(self, parts: np.ndarray) -> np.ndarray:
-        """Raw joint angles (N, nj) [rad] (unclamped, unfiltered) from prepared part frames (N, P, 3, 3)."""
+    def _angles(
+        self, parts: np.ndarray, branch: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Joint angles (N, nj) [rad] (limited if `clamp`, unfiltered) from prepared part frames (N, P, 3, 3).
+
+        `branch` (C,) is the Euler branch per Euler chain after the previous frame (None at the start);
+        returns (angles, clamped flags (N, nj), branch after the last frame).  Of a chain's two
+        solutions the one whose limited angles reproduce the human rotation better is kept; a switch
+        needs an advantage of `BRANCH_HYSTERESIS` rad (module doc, step 3).
+        """
         n = parts.shape[0]
         theta = np.broadcast_to(self.nominal, (n, self.robot.nj)).copy()
+        clamped = np.zeros((n, self.robot.nj), dtype=bool)
+        new_branch = branch
         for kind, g in self._groups.items():
             pa = np.swapaxes(parts[:, g["parent"]], -1, -2)
             m = g["left"] @ pa @ parts[:, g["child"]] @ g["right"]
             if kind == "euler":
-                th, _ = _euler3(m, g["a1"], g["a2"], g["a3"], g["lo"], g["hi"], self._s0)
+                a1, a2, a3 = g["a1"], g["a2"], g["a3"]
+                kk = self._skews
+                (ex_a, li_a, fl_a), (ex_b, li_b, fl_b) = _euler3(
+                    m, a1, a2, a3, g["lo"], g["hi"], self._s0, kk
+                )
+                e_a = _pose_error(li_a, m, a1, a2, a3, kk)
+                e_b = _pose_error(li_b, m, a1, a2, a3, kk)
+                choice = (e_b < e_a).astype(np.int8)
+                undecided = np.abs(e_b - e_a) <= BRANCH_HYSTERESIS
+                init = choice[0] if branch is None else branch
+                pick = _schmitt(choice, undecided, init)[..., None] == 1
+                new_branch = pick[-1, :, 0].astype(np.int8)
+                th = np.where(pick, li_b, li_a) if self.clamp else np.where(pick, ex_b, ex_a)
+                fl = np.where(pick, fl_b, fl_a)
                 for k in range(len(g["nout"])):
                     cols = g["out"][k][: g["nout"][k]]
                     theta[:, cols] = th[:, k, : g["nout"][k]]
+                    clamped[:, cols] = fl[:, k, : g["nout"][k]]
             else:
                 th1 = _twist(m, np.broadcast_to(g["a1"], m.shape[:-1]))
-                theta[:, g["out"][:, 0]] = th1
-        return theta
+                cols = g["out"][:, 0]
+                lim = np.clip(th1, self.lower[cols], self.upper[cols])
+                clamped[:, cols] = lim != th1
+                theta[:, cols] = lim if self.clamp else th1
+        return theta, clamped, new_branch
 
     def _check(self, times: np.ndarray, parts: np.ndarray, source: str) -> None:
         if parts.ndim != 4 or parts.shape[1:] != (len(PARTS), 3, 3):
@@ -800,14 +926,6 @@ class Retargeter:
             )
         if not np.all(np.isfinite(times)) or (times.size > 1 and not np.all(np.diff(times) > 0)):
             raise RetargetError(f"{source}: times must be finite and strictly increasing")
-
-    def _clamp(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if not self.clamp:
-            return theta, np.zeros(self.robot.nj, dtype=int)
-        low = theta < self.lower - _LIMIT_EPS
-        high = theta > self.upper + _LIMIT_EPS
-        counts = np.sum(low | high, axis=0)
-        return np.clip(theta, self.lower, self.upper), counts
 
     # ------------------------------------------------------------------ public API
     def retarget(
@@ -868,15 +986,10 @@ class Retargeter:
         raw = np.empty((n, self.robot.nj))
         out = np.empty((n, self.robot.nj))
         counts = np.zeros(self.robot.nj, dtype=int)
-        state = FilterState()
-        obs = self._obs_idx
+        state = LiveState()
         for s in starts:
             e = min(s + chunk, n)
-            th, c = self._clamp(self._angles(self._prepare(parts[s:e], cal)))
-            counts += c
-            raw[s:e] = th
-            out[s:e] = th
-            out[s:e, obs], state = _run_filter(self.filter, self.filter_params, t[s:e], th[:, obs], state)
+            state = self._run(t[s:e], parts[s:e], cal, state, raw[s:e], out[s:e], counts)
             if bar is not None:
                 bar.update(e - s)
         if bar is not None:
@@ -904,9 +1017,28 @@ class Retargeter:
             mirrored=self.mirror,
         )
 
+    def _run(
+        self,
+        t: np.ndarray,
+        parts: np.ndarray,
+        cal: Calibration,
+        state: LiveState,
+        raw: np.ndarray,
+        out: np.ndarray,
+        counts: np.ndarray,
+    ) -> LiveState:
+        """Frames (N,) from `state` on: fills raw and out (N, nj), adds to counts (nj,); returns the new state."""
+        th, flags, branch = self._angles(self._prepare(parts, cal), state.branch)
+        counts += np.sum(flags, axis=0)
+        raw[:] = th
+        out[:] = th
+        obs = self._obs_idx
+        out[:, obs], fstate = _run_filter(self.filter, self.filter_params, t, th[:, obs], state.filter)
+        return LiveState(fstate, branch)
+
     def reset(self, calibration: Calibration | None = None) -> None:
         """Start a new live sequence for `step` (filter state cleared, clamp counts zeroed)."""
-        self._state = FilterState()
+        self._state = LiveState()
         self._live_cal = calibration or self.calibration or self.neutral_calibration()
         self.live_clamped_counts = {n: 0 for n in self.joint_names}
 
@@ -923,16 +1055,17 @@ class Retargeter:
                 f"step: part orientations must be ({len(PARTS)}, 3, 3) in wbc.mocap.PARTS order, got {parts.shape}"
             )
         tt = np.array([float(t)])
-        if self._state.t is not None and not tt[0] > self._state.t:
-            raise RetargetError(f"step: time {tt[0]} s does not increase (last frame at {self._state.t} s)")
+        last = self._state.filter.t
+        if last is not None and not tt[0] > last:
+            raise RetargetError(f"step: time {tt[0]} s does not increase (last frame at {last} s)")
         self._check(tt, parts[None], "step")
-        th, c = self._clamp(self._angles(self._prepare(parts[None], self._live_cal)))
-        for i in np.flatnonzero(c):
-            self.live_clamped_counts[self.joint_names[i]] += int(c[i])
-        out = th[0].copy()
-        y, self._state = _run_filter(self.filter, self.filter_params, tt, th[:, self._obs_idx], self._state)
-        out[self._obs_idx] = y[0]
-        return out
+        raw = np.empty((1, self.robot.nj))
+        out = np.empty((1, self.robot.nj))
+        counts = np.zeros(self.robot.nj, dtype=int)
+        self._state = self._run(tt, parts[None], self._live_cal, self._state, raw, out, counts)
+        for i in np.flatnonzero(counts):
+            self.live_clamped_counts[self.joint_names[i]] += int(counts[i])
+        return out[0]
 
 
 # --------------------------------------------------------------------------- the motion reference
@@ -997,7 +1130,9 @@ class MotionReference:
             raise RetargetError(f"{p.name}: not a readable NPZ archive ({exc})") from None
         missing = [k for k in REFERENCE_KEYS if k not in arrays]
         if missing:
-            raise RetargetError(f"{p.name}: missing arrays {missing}; a motion reference has {list(REFERENCE_KEYS)}")
+            raise RetargetError(
+                f"{p.name}: missing arrays {missing}; a motion reference has {list(REFERENCE_KEYS)}"
+            )
         return cls(
             t=arrays["time"],
             theta=arrays["theta_K"],
