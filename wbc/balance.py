@@ -122,7 +122,7 @@ def zmp_from_model(
 class BalanceConfig:
     """Gains of the balance reference. Units: 1/s (γ, k_dcm), 1/s² and 1/s (height PD), m."""
 
-    gamma: float = 1.0  # ZMP P-controller γ_x = γ_y (Eqs. 6-7)
+    gamma: float = 0.3  # ZMP P-controller γ_x = γ_y (Eqs. 6-7); faster loops overshoot on fast arm motions
     k_dcm: float = 3.0  # divergent-component feedback that keeps the integrated pendulum bounded
     k_height: float = 25.0  # height regulator stiffness
     d_height: float = 10.0  # height regulator damping

@@ -71,6 +71,11 @@ class QPConfig:
     w_upper: float = 10.0
     w_posture: float = 1.0
     stack: str = "eq19"  # "eq19": Eq. 14 with Eq. 19 (λ level); "eq13": Section II only
+    pelvis_upright: bool = (
+        False  # an upright-pelvis (roll, pitch) task at the balance level (not in the paper)
+    )
+    pelvis_gain: float = 10.0
+    w_pelvis: float = 30.0
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
@@ -114,6 +119,8 @@ class QPController(ControllerBase):
         self._polygon_constraint: CoGInPolygon | None = None
         self.e_swing = {s: self.stack.add(t, level=1, weight=0.0) for s, t in self.swing_posture.items()}
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
+        if self.pelvis is not None:
+            self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)
         self.e_upper_cog = self.stack.add(self.upper_cog, level=3, weight=0.0)
         self.e_upper_posture = self.stack.add(self.upper_posture, level=3, weight=cfg.w_upper)
         eq13 = cfg.stack == "eq13"

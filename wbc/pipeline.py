@@ -61,6 +61,17 @@ class ImitationConfig:
     video_size: tuple[int, int] = (640, 480)
     qp: QPConfig | None = None
     analytic: AnalyticConfig | None = None
+    # An upright-pelvis task (base roll and pitch at zero) at the balance level for both controllers. Not in
+    # the paper: without it the legs' null-space imitation tilts the pelvis by up to 20° on real clips, and
+    # fast arm motions then tip the robot over (measured on cmu-13_26 and Boxing_Toes).
+    pelvis_upright: bool = True
+    # The analytic controller's pseudoinverses, damped in closed loop (μ, reported in metrics.json): with the
+    # upright-pelvis rows its legs' J̃ is square and turns singular as a knee straightens (measured: exact
+    # pseudoinverses blow up within 2 s on Boxing_Toes). AnalyticController itself stays exact by default.
+    analytic_damping: float = 0.02
+    min_single_support: float = 0.5  # [s] shorter human single-support phases stay double support
+    weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
+    lift_margin: float = 0.01  # [m] the ZMP must be this far inside the stance foot before a lift
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -79,11 +90,15 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig):
         qp = cfg.qp or QPConfig()
         qp.mode = "strict" if cfg.controller == "qp-strict" else "weighted"
         qp.dt = dt
+        qp.pelvis_upright = cfg.pelvis_upright
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = cfg.analytic or AnalyticConfig()
         an.mode = "eq19" if cfg.controller == "analytic-eq19" else "eq15"
         an.dt = dt
+        an.pelvis_upright = cfg.pelvis_upright
+        if cfg.analytic is None:
+            an.damping = cfg.analytic_damping
         return AnalyticController(robot, an)
     return None  # direct
 
@@ -136,6 +151,31 @@ def _tilt_deg(plant: Plant) -> float:
     return float(np.degrees(np.arccos(np.clip(zz, -1.0, 1.0))))
 
 
+def plan_support(phase: np.ndarray, rate: float, min_single: float = 0.5, pre_shift: float = 0.6):
+    """The robot's support plan from the human's phases (N,) at the control rate.
+
+    Single-support phases shorter than `min_single` [s] (a human's shuffle while turning) stay double support;
+    for the others the weight shifts over the stance foot during `pre_shift` [s] of double support before
+    the lift. Returns (planned (N,) phase codes, shift (N,) stance-foot codes for the weight shift, 0 none).
+    """
+    planned = np.zeros(len(phase), dtype=int)
+    shift = np.zeros(len(phase), dtype=int)
+    n_min, n_pre = int(round(min_single * rate)), int(round(pre_shift * rate))
+    i = 0
+    while i < len(phase):
+        j = i
+        while j < len(phase) and phase[j] == phase[i]:
+            j += 1
+        if phase[i] != 0 and j - i >= n_min:
+            planned[i:j] = phase[i]
+            lo = i - n_pre
+            while lo > 0 and planned[lo - 1] != 0:  # stay clear of the previous single support
+                lo += 1
+            shift[max(lo, 0) : i] = phase[i]
+        i = j
+    return planned, shift
+
+
 def cog_heights(robot: RobotModel, theta: np.ndarray, every: int = 10) -> np.ndarray:
     """CoG height [m] of the robot standing (soles on the floor) at each θ_K (N, nj): the height regulator's
     target, so that the robot squats when the human does. Computed every `every` samples, interpolated."""
@@ -171,6 +211,10 @@ def run_imitation(
     theta0 = robot.q_nominal[7:]
     z0 = plant.base_height()
     heights = cog_heights(robot, motion.theta[:n_motion])
+    planned, shift = plan_support(
+        np.asarray(motion.phase[:n_motion]), cfg.rate, cfg.min_single_support, cfg.weight_shift_seconds
+    )
+    current = 0  # the phase the robot is in (a lift waits until the weight is over the stance foot)
     q_cmd = plant.q()
     runlog = RunLog()
     measured = _PolygonCache()
@@ -191,21 +235,37 @@ def run_imitation(
             t_motion = 0.0
         else:
             i = k - n_settle
-            th_K, thd_K, code = motion.theta[i], motion.theta_dot[i], int(motion.phase[i])
+            th_K, thd_K = motion.theta[i], motion.theta_dot[i]
             t_motion = float(motion.t[i])
         height = heights[0] if k < n_settle else heights[k - n_settle]
-        support = PHASES.get(code, "double")
         # measured ZMP from the sole sensors (Eq. 1) and the measured support polygon
         feet = plant.feet()
         zmp = plant.cop(feet=feet)
         loaded = plant.feet_in_contact(feet=feet)
         polygon = measured.polygon(loaded, feet, zmp)
+        shift_to = None
+        if k >= n_settle:
+            want, pre = int(planned[k - n_settle]), int(shift[k - n_settle])
+            if want != 0 and current == 0:  # lift only with the measured ZMP well inside the stance foot
+                stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
+                if zmp is not None and stance.distance(zmp) >= cfg.lift_margin:
+                    current = want
+                else:
+                    shift_to = PHASES[want]
+            elif want == 0:
+                current = 0
+                if pre:
+                    shift_to = PHASES[pre]
+        code = current
+        support = PHASES[code]
         t0 = time.perf_counter()
         if controller is None:
             q_cmd[7:] = th_K
         else:
             state.update(q_cmd)
-            ref = Reference(theta_K=th_K, theta_dot_K=thd_K, support=support, zmp=zmp, height=height)
+            ref = Reference(
+                theta_K=th_K, theta_dot_K=thd_K, support=support, zmp=zmp, height=height, shift_to=shift_to
+            )
             v = controller.step(state, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)
         tick = (time.perf_counter() - t0) * 1e6

@@ -23,10 +23,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
 from tasks.base import Task
-from tasks.kinematic import CoGTask, FootContactTask, PostureTask
+from tasks.kinematic import CoGTask, FootContactTask, FrameTask, PostureTask
 from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, blend_lambda
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
@@ -122,6 +123,8 @@ class Reference:
     `zmp` (2,) [m]: the measured ZMP (pressure sensors, Eq. 1); when None the CoG ground projection.
     `lam`: force λ(x_ZMP) (e.g. 0 or 1); when None it is computed from Eq. 16.
     `height`: CoG height target for the height regulator [m]; when None the height at reset.
+    `shift_to`: in double support, balance over this foot alone ("left"/"right"): the balance reference uses
+    its polygon, so the CoG moves over it before the other foot lifts (both feet stay held).
     """
 
     theta_K: np.ndarray
@@ -133,6 +136,7 @@ class Reference:
     zmp: np.ndarray | None = None
     lam: float | None = None
     height: float | None = None
+    shift_to: str | None = None
 
 
 @dataclass
@@ -147,6 +151,10 @@ class AnalyticConfig:
     foot_gain: float = 200.0
     damping: float = 0.0  # pseudoinverse damping μ (0: exact)
     dt: float = 0.002  # [s] control period, used by the balance reference
+    pelvis_upright: bool = (
+        False  # add the base's roll/pitch = 0 rows to J̃ (not in the paper; see wbc.pipeline)
+    )
+    pelvis_gain: float = 10.0
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
@@ -168,6 +176,13 @@ class ControllerBase:
         self.contacts = {s: FootContactTask(robot, s, gain=cfg.foot_gain) for s in ("left", "right")}
         self.posture = PostureTask(robot, gain=cfg.posture_gain)
         self.balance = BalanceReference(cfg.balance)
+        self.pelvis: FrameTask | None = None
+        if getattr(cfg, "pelvis_upright", False):
+            # the base's roll and pitch held at zero (yaw free): an upright-pelvis task at the balance level
+            self.pelvis = FrameTask(
+                robot, robot.config.root_link, gain=cfg.pelvis_gain, name="pelvis_upright"
+            )
+            self.pelvis.set_mask(np.array([False, False, False, True, True, True]))
         self.idx_upper = robot.indices(robot.config.upper_body)
         self.idx_leg = {
             "left": robot.indices(robot.config.groups["left_leg"]),
@@ -176,10 +191,12 @@ class ControllerBase:
         self.info: dict = {}
         self._support: str | None = None
         self._polygon: SupportPolygon | None = None
+        self._polygon_key: str | None = None
 
     def reset(self) -> None:
         """Forget the support phase and the balance reference (the next step re-initializes both)."""
         self._support = None
+        self._polygon_key = None
         self.balance.initialized = False
 
     # -- per-tick pieces shared with the QP controller ---------------------------------------------
@@ -198,6 +215,7 @@ class ControllerBase:
         """Set the task targets for this tick; returns (polygon, ZMP, λ)."""
         if ref.support not in SUPPORTS:
             raise ConfigError(f"unknown support {ref.support!r}; valid: {', '.join(SUPPORTS)}")
+        balance_on = ref.shift_to if (ref.support == "double" and ref.shift_to) else ref.support
         if ref.support != self._support:
             if self._support is None:
                 self.hold_feet(state)
@@ -205,12 +223,22 @@ class ControllerBase:
                 # touch-down: the landing foot is held where it landed
                 self.contacts["left" if self._support == "right" else "right"].hold(state)
             self._support = ref.support
-            self._polygon = self.polygon(state, ref.support)  # the held feet do not move: computed once
+            self._polygon_key = None
+        if balance_on != self._polygon_key:
+            self._polygon = self.polygon(state, balance_on)  # the held feet do not move: computed on change
+            self._polygon_key = balance_on
         polygon = self._polygon
         assert polygon is not None  # set on the first call  # noqa: S101
         zmp = state.p_world_com[:2].copy() if ref.zmp is None else np.asarray(ref.zmp, dtype=float)
         if not self.balance.initialized:
             self.balance.reset(state.p_world_com, zmp)
+            if self.pelvis is not None:
+                R = state.R_world_base
+                yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+                c, s_ = np.cos(yaw), np.sin(yaw)
+                self.pelvis.set_target(
+                    pin.SE3(np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+                )
         if ref.height is not None:
             self.balance.height_target = ref.height
         if ref.p_com_des is None:
@@ -251,6 +279,10 @@ class AnalyticController(ControllerBase):
             A_o, b_o = basis.reduce(*self.contacts[other].residual(state))
             rows_A.append(A_o)
             rows_b.append(b_o)
+        if self.pelvis is not None:  # optional upright pelvis, with the balance rows
+            A_p, b_p = basis.reduce(*self.pelvis.residual(state))
+            rows_A.append(A_p)
+            rows_b.append(b_p)
         J_t = np.vstack(rows_A)  # J̃ (Eq. 12)
         x_t = np.concatenate(rows_b)  # x̃̇
         _, theta_dot_K = self.posture.residual(state)  # θ̇_K = K(θ_K − θ) + θ̇_K,ref (all joints)
