@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import pinocchio as pin
 
 from robots import SIDES
 from wbc.balance import SupportPolygon
@@ -69,6 +70,7 @@ class ImitationConfig:
     # upright-pelvis rows its legs' J̃ is square and turns singular as a knee straightens (measured: exact
     # pseudoinverses blow up within 2 s on Boxing_Toes). AnalyticController itself stays exact by default.
     analytic_damping: float = 0.02
+    min_cog_height: float = 0.7  # the CoG height target's floor, as a fraction of the nominal pose's
     min_single_support: float = 0.5  # [s] shorter human single-support phases stay double support
     weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
     lift_margin: float = 0.01  # [m] the ZMP must be this far inside the stance foot before a lift
@@ -211,6 +213,9 @@ def run_imitation(
     theta0 = robot.q_nominal[7:]
     z0 = plant.base_height()
     heights = cog_heights(robot, motion.theta[:n_motion])
+    # the robot crouches with the human, but not to the floor (Boxing_Toes goes down to the canvas)
+    z_nominal = float(pin.centerOfMass(robot.model, robot.data, robot.q_nominal)[2])
+    heights = np.clip(heights, cfg.min_cog_height * z_nominal, 1.05 * z_nominal)
     planned, shift = plan_support(
         np.asarray(motion.phase[:n_motion]), cfg.rate, cfg.min_single_support, cfg.weight_shift_seconds
     )
@@ -414,6 +419,23 @@ def save_run(
     plot_run(out, robot, runlog)
 
 
+def limit_rate(theta: np.ndarray, dt: float, max_rate: float) -> tuple[np.ndarray, int]:
+    """θ (N, nj) with no sample-to-sample change faster than `max_rate` [rad/s] (causal); returns the
+    limited trajectory and the number of limited samples. Retargeting can jump by up to π where a limb passes
+    a gimbal lock of its joint chain (e.g. Boxing_Toes, right shoulder, t ≈ 14.3 s); played as it is, such a
+    jump throws the arm and the robot over."""
+    out = np.array(theta, dtype=float)
+    step = max_rate * dt
+    limited = 0
+    for i in range(1, len(out)):
+        d = out[i] - out[i - 1]
+        over = np.abs(d) > step
+        if over.any():
+            limited += 1
+            out[i, over] = out[i - 1, over] + np.sign(d[over]) * step
+    return out, limited
+
+
 def load_reference(
     robot: RobotModel,
     motion: str | Path | None,
@@ -421,16 +443,30 @@ def load_reference(
     fmt: str | None = None,
     scale: float | str | None = None,
     mirror: bool = False,
+    max_rate: float = 10.0,
 ):
     """The motion reference at the control rate: a mocap file retargeted to the robot, with support phases
-    inferred from the human's feet; without a file, the embedded default (waving while squatting)."""
+    inferred from the human's feet; without a file, the embedded default (waving while squatting). Joint
+    rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples)."""
     from wbc.mocap import infer_support, load_motion
     from wbc.mocap.default_motion import default_motion
     from wbc.mocap.retarget import Retargeter, make_reference
 
     skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
     result = Retargeter(robot, mirror=mirror).retarget(skeleton)
-    return make_reference(result, infer_support(skeleton), rate=rate)
+    ref = make_reference(result, infer_support(skeleton), rate=rate)
+    if max_rate and max_rate > 0:
+        theta, n = limit_rate(ref.theta, 1.0 / rate, max_rate)
+        if n:
+            log.warning(
+                "%s: %d reference samples exceeded %.1f rad/s and were rate-limited",
+                skeleton.source,
+                n,
+                max_rate,
+            )
+            ref.theta = theta
+            ref.theta_dot = np.gradient(theta, np.asarray(ref.t), axis=0)
+    return ref
 
 
 def imitate(robot: RobotModel, motion, cfg: ImitationConfig, out: Path, progress: bool = True) -> dict:
