@@ -127,7 +127,7 @@ class BalanceConfig:
     k_height: float = 25.0  # height regulator stiffness
     d_height: float = 10.0  # height regulator damping
     zmp_margin: float = 0.01  # the commanded ZMP is kept this far inside the polygon
-    max_target_speed: float = 0.2  # [m/s] bound on how fast the ZMP loop moves the CoG target
+    max_target_speed: float = 0.15  # [m/s] bound on how fast the CoG target moves (ZMP loop, weight shifts)
     g: float = 9.81
 
 
@@ -166,15 +166,27 @@ class BalanceReference:
         self.initialized = True
 
     def step(
-        self, dt: float, polygon: SupportPolygon, zmp_measured: np.ndarray
+        self,
+        dt: float,
+        polygon: SupportPolygon,
+        zmp_measured: np.ndarray,
+        target_polygon: SupportPolygon | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s]."""
+        """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s].
+
+        `polygon` is the support polygon (where the ZMP can be); `target_polygon`, if given, where the CoG
+        should go (a weight shift onto one foot: x_P is that foot's centre), else `polygon`.
+        """
         cfg = self.config
-        rate = cfg.gamma * (polygon.centre - zmp_measured)  # Eqs. 6-7
-        speed = float(np.hypot(rate[0], rate[1]))
-        if speed > cfg.max_target_speed:
-            rate *= cfg.max_target_speed / speed
-        self.target = polygon.clamp(self.target + rate * dt, cfg.zmp_margin)
+        goal = polygon if target_polygon is None else target_polygon
+        rate = cfg.gamma * (goal.centre - zmp_measured)  # Eqs. 6-7
+        # every move of the target, the clamp into a new (e.g. one-foot) polygon included, at most
+        # max_target_speed: a weight shift onto one foot is a ramp, not a step
+        step = goal.clamp(self.target + rate * dt, cfg.zmp_margin) - self.target
+        norm = float(np.hypot(step[0], step[1]))
+        if norm > cfg.max_target_speed * dt:
+            step *= cfg.max_target_speed * dt / norm
+        self.target = self.target + step
         a_z = cfg.k_height * (self.height_target - self.p[2]) - cfg.d_height * self.v[2]
         omega = float(np.sqrt((a_z + cfg.g) / max(self.p[2], 1e-3)))  # Eq. 5 (ground at z = 0)
         xi = self.p[:2] + self.v[:2] / omega

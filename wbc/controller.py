@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from tasks.kinematic import CoGTask
 from tasks.limits import CoGInPolygon, JointPositionLimits, JointVelocityLimits
@@ -67,6 +68,7 @@ class QPConfig:
     cog_in_polygon: bool = False  # CoG ground projection kept `cog_margin` inside the polygon
     cog_margin: float = 0.01
     w_swing: float = 100.0
+    w_swing_foot: float = 300.0
     w_balance: float = 100.0
     w_upper: float = 10.0
     w_posture: float = 1.0
@@ -118,6 +120,17 @@ class QPController(ControllerBase):
             self.stack.bounds.append(JointVelocityLimits(robot, cfg.velocity_scale))
         self._polygon_constraint: CoGInPolygon | None = None
         self.e_swing = {s: self.stack.add(t, level=1, weight=0.0) for s, t in self.swing_posture.items()}
+        # the swing sole's height and flatness (walking: it lands flat at z = 0), with the swing leg's posture
+        from tasks.kinematic import FootContactTask
+
+        self.swing_foot = {}
+        self.e_swing_foot = {}
+        for side in ("left", "right"):
+            task = FootContactTask(robot, side, gain=cfg.posture_gain, log_jacobian=True)
+            task.name = f"swing_foot_{side}"
+            task.set_mask(np.array([False, False, True, True, True, False]))
+            self.swing_foot[side] = task
+            self.e_swing_foot[side] = self.stack.add(task, level=1, weight=0.0)
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         if self.pelvis is not None:
             self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)
@@ -171,6 +184,17 @@ class QPController(ControllerBase):
                 entry.weight = cfg.w_swing if side == swing else 0.0
                 if entry.weight:
                     self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
+                foot = self.e_swing_foot[side]
+                foot.weight = 0.0
+                if side == swing and ref.swing_height is not None:
+                    T = state.T_world_sole(side)
+                    yaw = float(np.arctan2(T.rotation[1, 0], T.rotation[0, 0]))
+                    c, s_ = np.cos(yaw), np.sin(yaw)
+                    R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+                    self.swing_foot[side].set_target(
+                        pin.SE3(R, np.array([T.translation[0], T.translation[1], ref.swing_height]))
+                    )
+                    foot.weight = cfg.w_swing_foot
             lam_n = lam**cfg.n
             self.upper_cog.follow(self.cog)
             on = cfg.stack == "eq19"

@@ -74,6 +74,7 @@ class ImitationConfig:
     min_single_support: float = 0.5  # [s] shorter human single-support phases stay double support
     weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
     lift_margin: float = 0.01  # [m] the ZMP must be this far inside the stance foot before a lift
+    swing_height: float = 0.05  # [m] apex of the swing sole (QP controllers)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -219,6 +220,10 @@ def run_imitation(
     planned, shift = plan_support(
         np.asarray(motion.phase[:n_motion]), cfg.rate, cfg.min_single_support, cfg.weight_shift_seconds
     )
+    seg_end = np.zeros(len(planned), dtype=int)  # the last tick of each tick's planned phase
+    for i in range(len(planned) - 1, -1, -1):
+        seg_end[i] = i if (i == len(planned) - 1 or planned[i + 1] != planned[i]) else seg_end[i + 1]
+    lift_tick = 0
     current = 0  # the phase the robot is in (a lift waits until the weight is over the stance foot)
     q_cmd = plant.q()
     runlog = RunLog()
@@ -255,6 +260,7 @@ def run_imitation(
                 stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
                 if zmp is not None and stance.distance(zmp) >= cfg.lift_margin:
                     current = want
+                    lift_tick = k - n_settle
                 else:
                     shift_to = PHASES[want]
             elif want == 0:
@@ -263,13 +269,24 @@ def run_imitation(
                     shift_to = PHASES[pre]
         code = current
         support = PHASES[code]
+        swing_height = None
+        if code != 0:  # the swing sole rises and lands flat: z = h sin(π s) over the remaining single support
+            span = max(int(seg_end[k - n_settle]) - lift_tick, 1)
+            s_ = min(max((k - n_settle - lift_tick) / span, 0.0), 1.0)
+            swing_height = cfg.swing_height * float(np.sin(np.pi * s_))
         t0 = time.perf_counter()
         if controller is None:
             q_cmd[7:] = th_K
         else:
             state.update(q_cmd)
             ref = Reference(
-                theta_K=th_K, theta_dot_K=thd_K, support=support, zmp=zmp, height=height, shift_to=shift_to
+                theta_K=th_K,
+                theta_dot_K=thd_K,
+                support=support,
+                zmp=zmp,
+                height=height,
+                shift_to=shift_to,
+                swing_height=swing_height,
             )
             v = controller.step(state, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)
@@ -444,16 +461,23 @@ def load_reference(
     scale: float | str | None = None,
     mirror: bool = False,
     max_rate: float = 10.0,
+    time_scale: float = 1.0,
 ):
     """The motion reference at the control rate: a mocap file retargeted to the robot, with support phases
     inferred from the human's feet; without a file, the embedded default (waving while squatting). Joint
-    rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples)."""
+    rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples).
+    `time_scale` > 1 plays the motion that many times slower."""
     from wbc.mocap import infer_support, load_motion
     from wbc.mocap.default_motion import default_motion
     from wbc.mocap.retarget import Retargeter, make_reference
 
     skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
     result = Retargeter(robot, mirror=mirror).retarget(skeleton)
+    if time_scale <= 0:
+        raise ConfigError(f"time_scale must be > 0 (1 plays the motion as recorded), got {time_scale}")
+    if time_scale != 1.0:  # the paper's demonstrator walked slowly for the robot; this plays a clip slower
+        result.times = np.asarray(result.times) * time_scale
+        skeleton.times = np.asarray(skeleton.times) * time_scale
     ref = make_reference(result, infer_support(skeleton), rate=rate)
     if max_rate and max_rate > 0:
         theta, n = limit_rate(ref.theta, 1.0 / rate, max_rate)

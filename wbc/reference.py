@@ -137,6 +137,7 @@ class Reference:
     lam: float | None = None
     height: float | None = None
     shift_to: str | None = None
+    swing_height: float | None = None  # [m] in single support: the swing sole's height target (QP controller)
 
 
 @dataclass
@@ -192,6 +193,7 @@ class ControllerBase:
         self._support: str | None = None
         self._polygon: SupportPolygon | None = None
         self._polygon_key: str | None = None
+        self._target_polygon: SupportPolygon | None = None
 
     def reset(self) -> None:
         """Forget the support phase and the balance reference (the next step re-initializes both)."""
@@ -215,7 +217,7 @@ class ControllerBase:
         """Set the task targets for this tick; returns (polygon, ZMP, λ)."""
         if ref.support not in SUPPORTS:
             raise ConfigError(f"unknown support {ref.support!r}; valid: {', '.join(SUPPORTS)}")
-        balance_on = ref.shift_to if (ref.support == "double" and ref.shift_to) else ref.support
+        shift = ref.shift_to if (ref.support == "double" and ref.shift_to) else None
         if ref.support != self._support:
             if self._support is None:
                 self.hold_feet(state)
@@ -223,10 +225,10 @@ class ControllerBase:
                 # touch-down: the landing foot is held where it landed
                 self.contacts["left" if self._support == "right" else "right"].hold(state)
             self._support = ref.support
-            self._polygon_key = None
-        if balance_on != self._polygon_key:
-            self._polygon = self.polygon(state, balance_on)  # the held feet do not move: computed on change
-            self._polygon_key = balance_on
+            self._polygon = self.polygon(state, ref.support)  # the held feet do not move: computed on change
+        if shift != self._polygon_key:  # the weight shift's goal: one foot's polygon
+            self._target_polygon = None if shift is None else self.polygon(state, shift)
+            self._polygon_key = shift
         polygon = self._polygon
         assert polygon is not None  # set on the first call  # noqa: S101
         zmp = state.p_world_com[:2].copy() if ref.zmp is None else np.asarray(ref.zmp, dtype=float)
@@ -242,7 +244,7 @@ class ControllerBase:
         if ref.height is not None:
             self.balance.height_target = ref.height
         if ref.p_com_des is None:
-            p_des, v_des = self.balance.step(self.config.dt, polygon, zmp)
+            p_des, v_des = self.balance.step(self.config.dt, polygon, zmp, self._target_polygon)
         else:
             p_des = np.asarray(ref.p_com_des, dtype=float)
             v_des = np.zeros(3) if ref.v_com_des is None else np.asarray(ref.v_com_des, dtype=float)
