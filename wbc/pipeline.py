@@ -11,6 +11,7 @@ targets; the physics advances by one control period.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -148,10 +149,10 @@ class _PolygonCache:
 
 
 def _tilt_deg(plant: Plant) -> float:
-    w, x, y, z = plant.data.qpos[3:7]
-    # angle between the base z axis and the world z axis
+    """Angle [deg] between the base's z axis and the world's z axis."""
+    w, x, y, z = plant.data.qpos[3:7].tolist()
     zz = 1.0 - 2.0 * (x * x + y * y)
-    return float(np.degrees(np.arccos(np.clip(zz, -1.0, 1.0))))
+    return math.degrees(math.acos(min(1.0, max(-1.0, zz))))
 
 
 def plan_support(phase: np.ndarray, rate: float, min_single: float = 0.5, pre_shift: float = 0.6):

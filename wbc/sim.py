@@ -248,6 +248,8 @@ class Plant:
         self.sensor_site = {s: np.array([m.site(f"{s}_sensor_{k}").id for k in range(4)]) for s in SIDES}
         self.sole_site = {s: m.site(f"{s}_sole").id for s in SIDES}
         self.foot_geoms = {s: {m.geom(f"{s}_sensor_{k}").id for k in range(4)} for s in SIDES}
+        self._all_adr = np.concatenate([self.sensor_adr[s] for s in SIDES])  # (8,) left then right
+        self._all_site = np.concatenate([self.sensor_site[s] for s in SIDES])
         self.root_body = m.body(robot.config.root_link).id
         self.reset()
 
@@ -291,16 +293,19 @@ class Plant:
         )
 
     def feet(self) -> list[FootReading]:
-        """Both soles' sensor read-outs, [left, right]."""
-        return [self.foot(s) for s in SIDES]
+        """Both soles' sensor read-outs, [left, right] (one read of the 8 sensors and their points)."""
+        forces = self.data.sensordata[self._all_adr]
+        points = self.data.site_xpos[self._all_site]
+        return [FootReading(forces[:4], points[:4]), FootReading(forces[4:], points[4:])]
 
     def cop(self, threshold: float = 1e-6, feet: list[FootReading] | None = None) -> np.ndarray | None:
         """CoP of both feet together (Eq. 1) (2,) [m], or None in flight."""
         feet = self.feet() if feet is None else feet
-        total = sum(f.total for f in feet)
+        forces = np.concatenate([f.forces for f in feet])
+        total = float(forces.sum())
         if total <= threshold:
             return None
-        return sum(f.forces @ f.points[:, :2] for f in feet) / total
+        return forces @ np.concatenate([f.points[:, :2] for f in feet]) / total
 
     def feet_in_contact(
         self, min_force: float | None = None, feet: list[FootReading] | None = None
