@@ -61,7 +61,9 @@ def _cmd_imitate(args: argparse.Namespace) -> int:
     from wbc.pipeline import imitate, load_reference
 
     robot = RobotModel(args.robot)
-    motion = load_reference(robot, args.motion, args.rate, args.format, args.scale, args.mirror)
+    motion = load_reference(
+        robot, args.motion, args.rate, args.format, args.scale, args.mirror, time_scale=args.time_scale
+    )
     metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
     print(json.dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2, default=str))
     return 1 if metrics["fell"] else 0
@@ -74,7 +76,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from wbc.pipeline import compare, load_reference
 
     robot = RobotModel(args.robot)
-    motion = load_reference(robot, args.motion, args.rate, args.format, args.scale, args.mirror)
+    motion = load_reference(
+        robot, args.motion, args.rate, args.format, args.scale, args.mirror, time_scale=args.time_scale
+    )
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     table = compare(
         robot,
@@ -109,6 +113,13 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     )
     p.add_argument("--mirror", action="store_true", help="mirror the human (left ↔ right)")
     p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        help="play the motion this many times slower (default 1; the paper's walking demonstrator "
+        "moved slowly)",
+    )
     p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-video", action="store_true", help="do not render video.mp4")

@@ -59,8 +59,8 @@ class ImitationConfig:
     fall_tilt_deg: float = 45.0  # or the base tilts more than this
     stop_on_fall: bool = True
     video: bool = False
-    video_fps: int = 30
-    video_size: tuple[int, int] = (640, 480)
+    video_fps: int = 25
+    video_size: tuple[int, int] = (480, 360)
     qp: QPConfig | None = None
     analytic: AnalyticConfig | None = None
     # An upright-pelvis task (base roll and pitch at zero) at the balance level for both controllers. Not in
@@ -505,7 +505,9 @@ def imitate(robot: RobotModel, motion, cfg: ImitationConfig, out: Path, progress
     def make_recorder(plant):
         nonlocal video_error
         try:
-            recorder["r"] = VideoRecorder(plant, out / "video.mp4", fps=cfg.video_fps, size=cfg.video_size)
+            recorder["r"] = VideoRecorder(
+                plant, out / "video.mp4", fps=cfg.video_fps, size=cfg.video_size, progress=progress
+            )
             return recorder["r"]
         except VideoUnavailable as exc:
             video_error = str(exc)
