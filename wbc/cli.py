@@ -188,12 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compare)
 
-    try:
-        from wbc.mocap import retarget_cli  # type: ignore[attr-defined]
-    except ImportError:  # pragma: no cover
-        retarget_cli = None
-    if retarget_cli is not None:
-        retarget_cli.add_parser(sub)
+    from wbc.mocap import retarget_cli
+
+    retarget_cli.add_parser(sub)
     return parser
 
 
