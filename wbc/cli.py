@@ -188,9 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compare)
 
+    from wbc.live import cli as live_cli
     from wbc.mocap import retarget_cli
 
     retarget_cli.add_parser(sub)
+    live_cli.add_parsers(sub)
     return parser
 
 

@@ -1,0 +1,309 @@
+"""The live loop in one process: InProcessRobot with scripted mocap feeds and faulty robot links; the loop's
+pieces (ticker, hold blend, extrapolation, command limits, config errors); the mocap worker process."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from wbc.errors import ConfigError, StreamError
+from wbc.live.inproc import InProcessRobot
+from wbc.live.interface import RobotState, Ticker
+from wbc.live.loop import (
+    CommandLimiter,
+    HoldBlend,
+    LiveConfig,
+    LiveReference,
+    MocapInput,
+    MocapSample,
+    StandingHeight,
+    parse_udp_url,
+    plant_timestep,
+    run_live,
+    save_live,
+)
+from wbc.sim import Plant
+
+JOINT = "left_elbow_joint"
+
+
+class FakeFeed:
+    """Mocap samples at `rate` Hz: the nominal pose with a sine on one joint; nothing inside `gaps` (s from
+    the first poll)."""
+
+    def __init__(self, robot, rate=60.0, gaps=(), amp=0.3, freq=0.5, offset=None):
+        self.robot, self.rate, self.gaps, self.amp, self.freq = robot, rate, gaps, amp, freq
+        self.j = robot.joint_index[JOINT]
+        self.base = robot.q_nominal[7:].copy() if offset is None else offset
+        self.height = StandingHeight(robot)
+        self.t0: float | None = None
+        self.next = 0.0
+        self.n = 0
+
+    def theta(self, e: float) -> tuple[np.ndarray, np.ndarray]:
+        th, thd = self.base.copy(), np.zeros(self.robot.nj)
+        th[self.j] += self.amp * math.sin(2 * math.pi * self.freq * e)
+        thd[self.j] = self.amp * 2 * math.pi * self.freq * math.cos(2 * math.pi * self.freq * e)
+        return th, thd
+
+    def poll(self) -> list[MocapSample]:
+        now = time.monotonic()
+        if self.t0 is None:
+            self.t0 = now
+        e = now - self.t0
+        if any(a <= e < b for a, b in self.gaps) or e < self.next:
+            return []
+        self.next = e + 1.0 / self.rate
+        th, thd = self.theta(e)
+        self.n += 1
+        return [MocapSample(now, e, now, self.n, th, thd, self.height(th))]
+
+    def alive(self) -> bool:
+        return True
+
+    def stats(self) -> dict:
+        return {"samples": self.n}
+
+
+class Recording(InProcessRobot):
+    """InProcessRobot that records commands and can freeze (stop producing states) or report a gap."""
+
+    def __init__(self, plant, dt, freeze_after=None, gap_after=None):
+        super().__init__(plant, dt)
+        self.commands: list[tuple[np.ndarray, np.ndarray]] = []
+        self.freeze_after, self.gap_after = freeze_after, gap_after
+        self.frozen_at: int | None = None
+        self._frozen_state: RobotState | None = None
+
+    def read_state(self) -> RobotState:
+        n = len(self.commands)
+        if self.freeze_after is not None and n >= self.freeze_after:
+            if self._frozen_state is None:
+                self._frozen_state = super().read_state()
+                self.frozen_at = n
+            return self._frozen_state
+        s = super().read_state()
+        s.lost = 2 if self.gap_after is not None and n == self.gap_after else 0
+        return s
+
+    def send_command(self, theta_target, theta_dot_target) -> None:
+        self.commands.append((theta_target.copy(), theta_dot_target.copy()))
+        super().send_command(theta_target, theta_dot_target)
+
+
+def _max_rate(t: np.ndarray, x: np.ndarray) -> float:
+    """Largest |dx/dt| between ticks (ticks may be skipped on a loaded machine)."""
+    return float(np.max(np.abs(np.diff(x, axis=0)) / np.diff(t)[:, None]))
+
+
+def _link(robot, cfg, **kw) -> Recording:
+    return Recording(Plant(robot, timestep=plant_timestep(cfg.rate)), cfg.dt, **kw)
+
+
+def test_tracks_holds_through_a_dropout_and_resumes(g1, tmp_path) -> None:
+    cfg = LiveConfig(seconds=5.0, blend_seconds=0.3)
+    feed = FakeFeed(g1, gaps=[(2.0, 3.5)])
+    res = run_live(g1, _link(g1, cfg), cfg, feed)
+    m = res.metrics
+    assert res.reason == "completed" and res.exit_code == 0 and not m["fell"]
+    t = np.asarray(res.runlog.t)
+    w = res.timing["hold"]
+    j = g1.joint_index[JOINT]
+    th_K = np.asarray(res.runlog.theta_K)
+    q = np.asarray(res.runlog.q)[:, 7 + j]
+    assert w[0] < 1.0 and np.all(w[(t > 0.4) & (t < 2.0)] == 0.0)  # tracking
+    assert np.all(w[(t > 2.55) & (t < 3.5)] == 1.0)  # mocap older than 0.2 s, blended to hold in 0.3 s
+    assert np.all(w[t > 3.9] == 0.0) and m["hold_entries"] == 1  # frames back: tracking again
+    assert _max_rate(t, th_K) < 10.0  # θ_K continuous through both blends [rad/s]; a jump would be >> 10
+    held = (t > 2.6) & (t < 3.5)
+    assert np.ptp(th_K[held, j]) < 1e-9  # holding one posture
+    for sel in ((t > 1.0) & (t < 2.0), t > 4.2):  # the joint follows the moving reference
+        ref = np.array([feed.theta(x)[0][j] for x in t[sel]])
+        assert np.ptp(q[sel]) > 0.2 and np.sqrt(np.mean((q[sel] - ref) ** 2)) < 0.08
+    assert m["mocap_samples"] > 150 and m["latency_ms_p50"] is not None
+    for key in ("period_jitter_us_p99", "deadline_miss_fraction", "latency_ms_p50", "latency_ms_p99"):
+        assert m[key] is not None and m[key] >= 0
+    save_live(tmp_path, g1, res, cfg)
+    for f in ("metrics.json", "trajectories.npz", "reference.npz", "timing.npz"):
+        assert (tmp_path / f).is_file()
+    assert list(tmp_path.glob("*.png"))
+
+
+def test_stale_robot_state_stops_commanding(g1) -> None:
+    cfg = LiveConfig(seconds=3.0)
+    link = _link(g1, cfg, freeze_after=300)
+    res = run_live(g1, link, cfg, FakeFeed(g1))
+    assert res.reason == "robot_state_stale" and res.exit_code == 3
+    assert "robot state is" in res.message and "stopped commanding" in res.message
+    extra = len(link.commands) - link.frozen_at
+    assert extra <= 4  # detected within 3 periods (+ the detecting tick), nothing sent afterwards
+    assert res.metrics["fault"]["state_age_ms"] > 6.0 and res.metrics["fault"]["state_age_ms"] < 10.0
+    assert res.metrics["ticks"] == len(link.commands)
+
+
+def test_sequence_gap_stops_commanding(g1) -> None:
+    cfg = LiveConfig(seconds=2.0)
+    link = _link(g1, cfg, gap_after=100)
+    res = run_live(g1, link, cfg, None)
+    assert res.reason == "robot_seq_gap" and res.exit_code == 3 and "2 state(s) lost" in res.message
+    assert len(link.commands) == 100
+
+
+def test_every_command_within_position_and_velocity_limits(g1) -> None:
+    cfg = LiveConfig(seconds=1.5, controller="direct", blend_seconds=0.1)
+    far = g1.q_upper + 0.5  # beyond every upper limit; the direct controller asks for huge rates
+    link = _link(g1, cfg)
+    res = run_live(g1, link, cfg, FakeFeed(g1, offset=far, amp=0.0))
+    lim = CommandLimiter(g1, cfg.dt)
+    th = np.array([c[0] for c in link.commands])
+    thd = np.array([c[1] for c in link.commands])
+    assert np.all(th >= g1.q_lower - 1e-12) and np.all(th <= g1.q_upper + 1e-12)
+    assert np.all(np.abs(np.diff(th, axis=0)) <= lim.v_max * cfg.dt + 1e-9)
+    assert np.all(np.abs(thd) <= lim.v_max + 1e-9)
+    assert res.metrics["commands_clamped"]["velocity"] > 0 and res.metrics["commands_clamped"]["step"] > 0
+
+
+def test_interrupt_ramps_to_hold_then_stops(g1) -> None:
+    cfg = LiveConfig(seconds=6.0, stop_seconds=0.4, blend_seconds=0.2)
+    stop = threading.Event()
+    timer = threading.Timer(1.5, stop.set)
+    timer.start()
+    try:
+        res = run_live(g1, _link(g1, cfg), cfg, FakeFeed(g1, freq=1.0), interrupt=stop)
+    finally:
+        timer.cancel()
+    assert res.reason == "interrupted" and res.exit_code == 0
+    t, w = np.asarray(res.runlog.t), res.timing["hold"]
+    assert 1.9 < t[-1] < 2.3  # 1.5 s + 0.4 s ramp + 0.1 s held
+    ramp = (t > 1.5) & (w > 0) & (w < 1)
+    assert 0.3 < np.ptp(t[ramp]) < 0.45 and w[-1] == 1.0
+    assert _max_rate(t, np.asarray(res.runlog.theta_K)) < 10.0
+
+
+def test_abort_stops_at_once(g1) -> None:
+    cfg = LiveConfig(seconds=3.0)
+    abort = threading.Event()
+    abort.set()
+    res = run_live(g1, _link(g1, cfg), cfg, None, abort=abort)
+    assert res.reason == "aborted" and res.exit_code == 130 and res.metrics["ticks"] == 0
+
+
+def test_ticker_absolute_deadlines_and_skips() -> None:
+    tk = Ticker(0.001, spin=100e-6)
+    starts, deadlines = [], []
+    for k in range(200):
+        d = tk.wait()
+        starts.append(time.monotonic())
+        deadlines.append(d)
+        if k == 100:
+            time.sleep(0.0055)  # a stall of 5.5 periods
+    d = np.asarray(deadlines)
+    assert np.all(np.asarray(starts) >= d)
+    assert tk.skipped >= 4
+    steps = np.round(np.diff(d - tk.t0) / 0.001)
+    assert np.allclose(np.diff(d), steps * 0.001, atol=1e-9)  # on the grid: no drift
+    late = np.asarray(starts) - d
+    assert np.median(late) < 200e-6
+    with pytest.raises(ValueError, match="positive"):
+        Ticker(0.0)
+
+
+def test_hold_blend_is_smooth_and_bounded() -> None:
+    b = HoldBlend()
+    dt, seconds = 0.002, 0.5
+    ws = [b.step(False, dt, seconds)[0] for _ in range(400)] + [
+        b.step(True, dt, seconds)[0] for _ in range(400)
+    ]
+    w = np.asarray(ws)
+    assert w.min() == 0.0 and w.max() == 1.0 and w[-1] == 1.0
+    assert np.max(np.abs(np.diff(w))) < 1.6 * dt / seconds * math.pi / 2
+    assert int(np.argmax(w[:400] == 0.0)) == 249  # released after 0.5 s (250 steps)
+
+
+def test_live_reference_extrapolates_then_holds(g1) -> None:
+    ref = LiveReference(g1, max_extrapolation=0.05)
+    with pytest.raises(StreamError, match="no mocap sample"):
+        ref.at(0.0)
+    th = g1.q_nominal[7:].copy()
+    thd = np.zeros(g1.nj)
+    thd[3] = 1.0
+    ref.add(MocapSample(10.0, 0.0, 10.0, 0, th, thd, 0.6))
+    a, ad, h = ref.at(10.02)
+    assert a[3] == pytest.approx(th[3] + 0.02) and ad[3] == 1.0 and h == 0.6
+    b, bd, _ = ref.at(10.5)
+    assert b[3] == pytest.approx(th[3] + 0.05) and bd[3] == 0.0
+    assert ref.age(10.5) == pytest.approx(0.5)
+
+
+def test_config_and_url_errors() -> None:
+    with pytest.raises(ConfigError, match=r"expected udp://HOST:PORT"):
+        parse_udp_url("tcp://1.2.3.4:5", "--source")
+    with pytest.raises(ConfigError, match=r"expected udp://HOST:PORT"):
+        parse_udp_url("udp://host", "--robot-link")
+    with pytest.raises(ConfigError, match="unknown controller"):
+        LiveConfig(controller="magic")
+    with pytest.raises(ConfigError, match="rate must be in"):
+        LiveConfig(rate=0.0)
+    with pytest.raises(ConfigError, match="mocap_timeout must be a positive"):
+        LiveConfig(mocap_timeout=-1.0)
+    assert plant_timestep(500.0) == 0.002 and plant_timestep(1000.0) == 0.001
+    assert plant_timestep(300.0) == pytest.approx(1 / 600)
+
+
+def test_mocap_worker_process(g1) -> None:
+    """The worker retargets a (synthetic) stream causally; no shared files needed."""
+    from wbc.mocap import neutral_pose, replay
+
+    sk = neutral_pose()
+    n = 45
+    pos = np.repeat(sk.joint_positions, n, axis=0)
+    pos[:, sk.joint_names.index("left_wrist"), 2] += np.linspace(0.0, 0.3, n)  # raise the left forearm
+    from wbc.mocap import Skeleton
+
+    clip = Skeleton(sk.joint_names, pos, np.arange(n) / 30.0, source="synthetic")
+    mi = MocapInput(g1, LiveConfig(source="udp://127.0.0.1:0", calibrate_seconds=0.3))
+    try:
+        mi.start(timeout=60.0)
+        assert mi.port > 0
+        sender = threading.Thread(target=replay, args=(clip, mi.port))
+        sender.start()
+        samples: list[MocapSample] = []
+        deadline = time.monotonic() + 10.0
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline and (sender.is_alive() or time.monotonic() - quiet_since < 0.5):
+            new = mi.poll()
+            if new:
+                samples += new
+                quiet_since = time.monotonic()
+            time.sleep(0.005)
+        sender.join()
+        assert mi.alive()
+    finally:
+        mi.stop()
+    assert not mi.alive()
+    assert mi.calibration is not None and "stature_scale" in mi.calibration
+    st = mi.stats()
+    assert st["frames"] == n and st["source"]["good"] == n and n - 12 <= st["samples"] == len(samples) < n
+    th = np.array([s.theta for s in samples])
+    assert np.all(np.isfinite(th)) and np.all(th >= g1.q_lower - 1e-9) and np.all(th <= g1.q_upper + 1e-9)
+    assert np.all(np.diff([s.t for s in samples]) > 0)
+    assert all(s.recv_time <= s.done_time for s in samples) and all(0.3 < s.height < 1.0 for s in samples)
+    assert np.ptp(th[:, g1.joint_index[JOINT]]) > 0.05  # the elbow bends as the wrist rises
+
+
+def test_mocap_worker_bind_error_is_clear(g1) -> None:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        mi = MocapInput(g1, LiveConfig(source=f"udp://127.0.0.1:{s.getsockname()[1]}"))
+        with pytest.raises(StreamError, match="cannot bind UDP"):
+            mi.start(timeout=60.0)
+        assert not mi.alive()
+    finally:
+        s.close()

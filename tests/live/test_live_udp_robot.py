@@ -1,0 +1,170 @@
+"""UdpRobot against a scripted robot socket, and against SimRobotServer (in a thread): handshake, decoding,
+staleness, gaps, foreign and malformed packets dropped and counted."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from wbc.errors import StreamError
+from wbc.live.protocol import (
+    FLAG_BASE_POSITION,
+    MessageType,
+    StateLayout,
+    decode,
+    encode,
+    payload_doubles,
+)
+from wbc.live.udp_robot import UdpRobot
+
+NAMES = tuple(f"j{i}" for i in range(5))
+NJ = len(NAMES)
+L = StateLayout(NJ)
+
+
+@pytest.fixture
+def robot_sock():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(2.0)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def link(robot_sock):
+    r = UdpRobot("127.0.0.1", robot_sock.getsockname()[1], NAMES)
+    yield r
+    r.close()
+
+
+def _state(seq: int, value: float = 0.0, base: bool = False) -> bytes:
+    p = np.zeros(payload_doubles(MessageType.STATE, NJ))
+    p[L.t_robot] = seq * 0.002
+    p[L.theta] = value + np.arange(NJ)
+    p[L.theta_dot] = -value
+    p[L.quat] = (1.0, 0.0, 0.0, 0.0)
+    p[L.gyro] = (0.1, 0.2, 0.3)
+    p[L.forces] = np.arange(8.0)
+    p[L.base] = (0.0, 0.0, 0.7) if base else np.nan
+    return encode(MessageType.STATE, NJ, seq, time.monotonic(), p, flags=FLAG_BASE_POSITION if base else 0)
+
+
+def _wait_for(link: UdpRobot, key: str, n: int, timeout: float = 2.0) -> None:
+    deadline = time.monotonic() + timeout
+    while link.stats[key] < n and time.monotonic() < deadline:
+        try:
+            link.read_state()
+        except StreamError:
+            pass
+        time.sleep(0.001)
+
+
+def test_handshake_state_and_command(link, robot_sock) -> None:
+    result: dict = {}
+
+    def robot() -> None:
+        data, addr = robot_sock.recvfrom(2048)
+        result["hello"] = decode(data, NJ, tuple(MessageType))
+        robot_sock.sendto(_state(0, 1.0, base=True), addr)
+
+    th = threading.Thread(target=robot)
+    th.start()
+    state = link.connect(timeout=2.0)
+    th.join()
+    assert result["hello"].kind == MessageType.HELLO
+    np.testing.assert_array_equal(state.theta, 1.0 + np.arange(NJ))
+    np.testing.assert_array_equal(state.forces, np.arange(8.0).reshape(2, 4))
+    np.testing.assert_array_equal(state.gyro, (0.1, 0.2, 0.3))
+    assert state.seq == 0 and state.lost == 0 and state.tilt_deg() == 0.0
+    np.testing.assert_array_equal(state.p_world_base, (0.0, 0.0, 0.7))
+    link.send_command(np.full(NJ, 0.5), np.full(NJ, -0.5))
+    msg = decode(robot_sock.recv(2048), NJ, tuple(MessageType))
+    assert msg.kind == MessageType.COMMAND and msg.ack == 0
+    np.testing.assert_array_equal(msg.payload, np.r_[np.full(NJ, 0.5), np.full(NJ, -0.5)])
+    link.close()
+    assert decode(robot_sock.recv(2048), NJ, tuple(MessageType)).kind == MessageType.BYE
+
+
+def test_no_robot_is_a_clear_error() -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nobody listens there
+    r = UdpRobot("127.0.0.1", port, NAMES)
+    try:
+        with pytest.raises(StreamError, match=r"no state from the robot within 0.2 s.*sim-robot --port"):
+            r.connect(timeout=0.2)
+        with pytest.raises(StreamError, match="no state received"):
+            r.read_state()
+    finally:
+        r.close()
+
+
+def test_newest_state_stale_gap_and_foreign_packets(link, robot_sock) -> None:
+    addr = link.local_address
+    for seq in (0, 1, 2):
+        robot_sock.sendto(_state(seq, seq), addr)
+    _wait_for(link, "good", 3)
+    s = link.read_state()
+    assert s.seq == 2 and s.lost == 0 and s.theta[0] == 2.0
+    again = link.read_state()  # nothing new: the same sample, same arrival time
+    assert again.seq == 2 and again.recv_time == s.recv_time
+    robot_sock.sendto(_state(1), addr)  # old
+    robot_sock.sendto(_state(6), addr)  # 3 lost
+    time.sleep(0.05)  # both delivered (localhost); read once: the gap is reported by that read
+    s = link.read_state()
+    assert s.seq == 6 and s.lost == 3
+    assert link.read_state().lost == 0  # reported once
+    # malformed datagrams from the robot's address, and anything from another address
+    robot_sock.sendto(b"hello", addr)
+    robot_sock.sendto(_state(7)[:-1] + b"\x00", addr)
+    robot_sock.sendto(encode(MessageType.COMMAND, NJ, 8, 0.0, np.zeros(2 * NJ)), addr)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.sendto(_state(9), addr)
+    other.close()
+    _wait_for(link, "received", 9)
+    st = link.stats
+    assert st["stale"] == 1 and st["seq_gaps"] == 1 and st["short"] == 1
+    assert st["bad_crc"] == 1 and st["unexpected_type"] == 1 and st["foreign_sender"] == 1
+    assert st["good"] == 4 and link.read_state().seq == 6
+
+
+def test_sim_robot_server_in_a_thread(g1) -> None:
+    from wbc.live.sim_robot import SimRobotServer
+
+    server = SimRobotServer(g1, port=0, rate=500.0)
+    stop = threading.Event()
+    out: dict = {}
+    th = threading.Thread(target=lambda: out.update(server.run(stop=stop)), daemon=True)
+    th.start()
+    link = UdpRobot("127.0.0.1", server.port, g1.joint_names)
+    garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s0 = link.connect(timeout=3.0)
+        target = g1.q_nominal[7:].copy()
+        j = g1.joint_index["left_elbow_joint"]
+        target[j] += 0.3
+        deadline = time.monotonic() + 0.6
+        while time.monotonic() < deadline:
+            link.read_state()  # keep the receive buffer drained, as the loop does
+            link.send_command(target, np.zeros(g1.nj))
+            garbage.sendto(b"\x00" * 40, ("127.0.0.1", server.port))  # malformed, foreign sender
+            time.sleep(0.005)
+        s1 = link.read_state()
+    finally:
+        stop.set()
+        th.join(timeout=5.0)
+        link.close()
+        garbage.close()
+        server.close()
+    assert s1.seq > s0.seq and s1.p_world_base is not None
+    assert abs(s1.theta[j] - target[j]) < 0.05  # the servo followed the command
+    assert s1.forces.sum() > 0.8 * g1.mass * 9.81  # standing on its sole sensors
+    st = out["stats"]
+    assert st["commands"] > 50 and st["hellos"] >= 1 and st["short"] + st["foreign"] >= 50
+    assert out["fell"] is False

@@ -1,0 +1,374 @@
+"""Command line of the live pipeline: ``wbc live``, ``wbc stream-replay`` and ``wbc sim-robot``.
+
+`add_parsers(subparsers)` registers the three commands on the `wbc` parser; ``python -m wbc.live.cli``
+runs them on their own (`main`).
+
+Exit codes of ``wbc live``: 0 completed or interrupted (Ctrl-C: ramp to hold, then stop), 1 the robot fell,
+2 bad arguments or set-up error, 3 robot link fault (state too old or a sequence gap: commanding stopped),
+130 a second Ctrl-C stopped it at once. The logs are written in every case once the loop has started.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from wbc.errors import WbcError
+
+log = logging.getLogger(__name__)
+
+
+class _Signals:
+    """SIGINT/SIGTERM handlers for the duration of a command: the first sets `first`, later ones `again`."""
+
+    def __init__(self) -> None:
+        self.first = threading.Event()
+        self.again = threading.Event()
+        self._old: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.first.is_set():
+            self.again.set()
+        self.first.set()
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def raise_priority(priority: int = 20) -> str:
+    """Best effort: real-time scheduling (SCHED_FIFO at `priority`, not inherited by child processes),
+    else nice -10; returns what was obtained ("fifo:20", "nice:-10" or "normal", with a warning)."""
+    import os
+
+    try:
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+        return f"fifo:{priority}"
+    except (AttributeError, OSError, PermissionError):
+        pass
+    try:
+        os.nice(-10)
+        return "nice:-10"
+    except OSError:
+        log.warning("--realtime: no permission to raise the scheduling priority; running at normal priority")
+        return "normal"
+
+
+def normal_priority() -> None:
+    """Back to normal scheduling after `raise_priority` (best effort; nice stays)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
+def _print_json(obj: dict) -> None:
+    print(json.dumps(obj, indent=2, default=str), flush=True)
+
+
+# ------------------------------------------------------------------------------------------ wbc live
+def _cmd_live(args: argparse.Namespace) -> int:
+    from wbc.live.loop import LIVE_METRIC_KEYS, LiveConfig, MocapInput, parse_udp_url, run_live, save_live
+    from wbc.model import RobotModel
+    from wbc.pipeline import METRIC_KEYS
+
+    cfg = LiveConfig(
+        source=args.source,
+        rate=args.rate,
+        seconds=args.seconds,
+        controller=args.controller,
+        mocap_timeout=args.mocap_timeout,
+        blend_seconds=args.blend_seconds,
+        stop_seconds=args.stop_seconds,
+        state_timeout_periods=args.state_timeout_periods,
+        max_extrapolation=args.max_extrapolation,
+        calibrate_seconds=args.calibrate_seconds,
+        filter=args.filter,
+        mirror=args.mirror,
+        spin_us=args.spin_us,
+        connect_timeout=args.connect_timeout,
+    )
+    link_url = args.robot_link
+    if link_url != "inproc":
+        link_host, link_port = parse_udp_url(link_url, "--robot-link")
+    out = Path(args.out)
+    robot = RobotModel(args.robot)
+    mocap = MocapInput(robot, cfg, fifo=10 if args.realtime else None)
+    mocap.launch()
+    link: Any = None
+    priority = "normal"
+    try:
+        if link_url == "inproc":
+            from wbc.live.inproc import InProcessRobot
+            from wbc.live.loop import plant_timestep
+            from wbc.sim import Plant
+
+            link = InProcessRobot(Plant(robot, timestep=plant_timestep(cfg.rate)), cfg.dt)
+        else:
+            from wbc.live.udp_robot import UdpRobot
+
+            link = UdpRobot(link_host, link_port, robot.joint_names, local_port=args.local_port)
+        mocap.wait_ready(cfg.source_timeout)
+        priority = raise_priority() if args.realtime else "normal"  # after the worker started: not inherited
+        local = getattr(link, "local_address", None)
+        print(
+            f"wbc live: {robot.config.name} at {cfg.rate:g} Hz; mocap source {mocap.url}; robot link "
+            f"{link_url}" + (f" (local udp://{local[0]}:{local[1]})" if local else "") + f"; logs to {out}",
+            flush=True,
+        )
+        with _Signals() as sig:
+            result = run_live(robot, link, cfg, mocap, interrupt=sig.first, abort=sig.again)
+    finally:
+        if priority != "normal":
+            normal_priority()
+        mocap.stop()
+        if link is not None:
+            link.close()
+    result.metrics["mocap"] = mocap.stats()
+    result.metrics["priority"] = priority
+    if mocap.calibration is not None:
+        result.metrics["mocap_calibration"] = mocap.calibration
+    save_live(out, robot, result, cfg)
+    keys = ("stop_reason", "message", *LIVE_METRIC_KEYS, *METRIC_KEYS, "hold_entries", "mocap_samples")
+    _print_json({k: result.metrics.get(k) for k in keys})
+    if result.error is not None and not isinstance(result.error, WbcError):
+        raise result.error
+    if result.exit_code != 0:
+        print(f"wbc live: error: {result.message}; logs written to {out}", file=sys.stderr, flush=True)
+    return result.exit_code
+
+
+# ------------------------------------------------------------------------------------ wbc stream-replay
+def pausing_clock(
+    pause_at: float | None, pause_for: float, base: Callable[[], float] = time.monotonic
+) -> Callable[[], float]:
+    """A clock that stops for `pause_for` [s] once `pause_at` [s] have passed since it was made (the replay
+    then sends nothing during the pause and resumes where it stopped)."""
+    t0 = base()
+    if pause_at is None or pause_for <= 0:
+        return base
+
+    def clock() -> float:
+        e = base() - t0
+        if e >= pause_at + pause_for:
+            e -= pause_for
+        elif e >= pause_at:
+            e = pause_at
+        return t0 + e
+
+    return clock
+
+
+def _cmd_stream_replay(args: argparse.Namespace) -> int:
+    from wbc.errors import ConfigError
+    from wbc.mocap import load_motion
+    from wbc.mocap.stream import replay
+
+    if (args.pause_at is None) != (args.pause_for is None):
+        raise ConfigError("stream-replay: give --pause-at and --pause-for together")
+    if args.pause_at is not None and not (args.pause_at >= 0 and args.pause_for > 0):
+        raise ConfigError(
+            f"stream-replay: --pause-at must be >= 0 and --pause-for > 0 s, got {args.pause_at}, {args.pause_for}"
+        )
+    sk = load_motion(args.file, format=args.format, scale=args.scale)
+    print(
+        f"wbc stream-replay: {args.file} ({sk.n_frames} frames, {sk.rate:.4g} Hz, {sk.duration:.2f} s) "
+        f"to udp://{args.host}:{args.port}" + (" looping" if args.loop else ""),
+        flush=True,
+    )
+    with _Signals() as sig:  # Ctrl-C / SIGTERM set sig.first, which stops the replay
+        clock = pausing_clock(args.pause_at, args.pause_for or 0.0)
+        sent = replay(
+            sk,
+            args.port,
+            args.host,
+            rate_scale=args.rate_scale,
+            loop=args.loop,
+            stop_event=sig.first,
+            clock=clock,
+        )
+    print(f"wbc stream-replay: sent {sent} frames", flush=True)
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ wbc sim-robot
+def _cmd_sim_robot(args: argparse.Namespace) -> int:
+    from wbc.live.sim_robot import SimRobotServer
+    from wbc.model import RobotModel
+
+    robot = RobotModel(args.robot)
+    server = SimRobotServer(robot, port=args.port, host=args.host, rate=args.rate, timestep=args.timestep)
+    priority = raise_priority() if args.realtime else "normal"
+    print(
+        f"wbc sim-robot: {robot.config.name} listening on {server.url} at {server.rate:g} Hz "
+        f"({server.n_sub} physics step(s) of {server.plant.dt:g} s per period; priority {priority})",
+        flush=True,
+    )
+    try:
+        with _Signals() as sig:
+            summary = server.run(seconds=args.seconds, stop=sig.first)
+    finally:
+        server.close()
+    if args.summary:
+        Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.summary).write_text(json.dumps(summary, indent=2, default=str))
+    _print_json(summary)
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ parsers
+def add_parsers(subparsers: Any) -> None:
+    """Register ``live``, ``stream-replay`` and ``sim-robot`` on the `wbc` sub-command parsers."""
+    from wbc.pipeline import CONTROLLERS
+
+    p = subparsers.add_parser(
+        "live",
+        help="track a live mocap stream on a robot at a fixed control rate, with watchdogs",
+        description="Retarget a live UDP skeleton stream causally and run the balance controller at a fixed "
+        "rate against a robot (in-process MuJoCo, or a robot process over UDP such as `wbc sim-robot`). "
+        "Mocap older than --mocap-timeout blends to holding the posture (balance active); a robot state older "
+        "than --state-timeout-periods periods, or a state sequence gap, stops commanding (exit 3); Ctrl-C ramps "
+        "to hold and exits. Writes the `wbc imitate` outputs plus timing.npz into --out.",
+    )
+    p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
+    p.add_argument(
+        "--source",
+        default="udp://127.0.0.1:9870",
+        help="mocap stream to listen on, udp://HOST:PORT (port 0: any)",
+    )
+    p.add_argument(
+        "--robot-link",
+        default="inproc",
+        help="`inproc` (MuJoCo in this process) or udp://HOST:PORT of a robot process (default inproc)",
+    )
+    p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
+    p.add_argument(
+        "--seconds", type=float, default=None, help="stop after S seconds (default: run until Ctrl-C)"
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controller", default="qp", choices=CONTROLLERS, help="controller (default qp)")
+    p.add_argument(
+        "--mocap-timeout", type=float, default=0.2, help="mocap older than this [s] → hold (default 0.2)"
+    )
+    p.add_argument(
+        "--blend-seconds", type=float, default=0.5, help="hold ↔ live blend time [s] (default 0.5)"
+    )
+    p.add_argument("--stop-seconds", type=float, default=0.5, help="Ctrl-C ramp to hold [s] (default 0.5)")
+    p.add_argument(
+        "--state-timeout-periods",
+        type=float,
+        default=3.0,
+        help="robot state older than this many control periods stops commanding (default 3)",
+    )
+    p.add_argument(
+        "--max-extrapolation",
+        type=float,
+        default=0.05,
+        help="extrapolate the newest mocap sample for at most this long [s], then hold (0: hold; default 0.05)",
+    )
+    p.add_argument(
+        "--calibrate-seconds",
+        type=float,
+        default=1.0,
+        help="calibrate the retargeter on the first S s of frames (stand still; 0: neutral; default 1)",
+    )
+    p.add_argument(
+        "--filter", default=None, help="retarget filter: one_euro, lowpass, none (default: config)"
+    )
+    p.add_argument("--mirror", action="store_true", help="mirror the human (left ↔ right)")
+    p.add_argument(
+        "--local-port", type=int, default=0, help="local UDP port of the robot link (default: any)"
+    )
+    p.add_argument(
+        "--spin-us", type=float, default=200.0, help="busy-wait before each deadline [µs] (default 200)"
+    )
+    p.add_argument(
+        "--connect-timeout", type=float, default=5.0, help="wait this long for the first robot state [s]"
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="real-time scheduling: the control loop SCHED_FIFO 20 (else nice -10), the mocap worker SCHED_FIFO 10 "
+        "(best effort)",
+    )
+    p.set_defaults(func=_cmd_live)
+
+    p = subparsers.add_parser(
+        "stream-replay",
+        help="send a mocap recording over UDP in real time (the live stream schema)",
+        description="Replay any mocap file (BVH, NTU, UTKinect, MSR, NPZ) as a live UDP skeleton stream at its "
+        "own rate (x --rate-scale), optionally looping and pausing once (a dropout).",
+    )
+    p.add_argument("file", help="mocap file")
+    p.add_argument("--port", type=int, required=True, help="destination UDP port")
+    p.add_argument("--host", default="127.0.0.1", help="destination host (default 127.0.0.1)")
+    p.add_argument("--loop", action="store_true", help="repeat the clip")
+    p.add_argument("--rate-scale", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--pause-at", type=float, default=None, help="pause after T seconds of sending")
+    p.add_argument("--pause-for", type=float, default=None, help="pause for D seconds (with --pause-at)")
+    p.add_argument("--format", default=None, help="file format when the extension does not tell")
+    p.add_argument("--scale", default=None, help="metres per file unit, or m/cm/mm/inch/cmu for BVH")
+    p.set_defaults(func=_cmd_stream_replay)
+
+    p = subparsers.add_parser(
+        "sim-robot",
+        help="a MuJoCo robot in its own process, in real time, behind the UDP robot protocol",
+        description="Simulate the robot in MuJoCo in real time and serve it over UDP (wbc.live.protocol): "
+        "STATE messages at --rate to the last client that said HELLO, COMMAND messages applied each period.",
+    )
+    p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
+    p.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any; printed)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--rate", type=float, default=500.0, help="state/command rate [Hz] (default 500)")
+    p.add_argument(
+        "--timestep", type=float, default=None, help="physics step [s] (default min(0.002, 1/rate))"
+    )
+    p.add_argument("--seconds", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--summary", default=None, help="write the summary JSON (truth: fell, heights) here")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="real-time scheduling (SCHED_FIFO 20, else nice -10; best effort)",
+    )
+    p.set_defaults(func=_cmd_sim_robot)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m wbc.live.cli {live,stream-replay,sim-robot} ...``"""
+    parser = argparse.ArgumentParser(prog="wbc", description="Live mocap → robot commands.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    add_parsers(sub)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except WbcError as exc:
+        print(f"wbc: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

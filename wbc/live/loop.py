@@ -1,0 +1,1069 @@
+"""The live loop: a live mocap stream retargeted causally, the balance controller at a fixed rate, a robot.
+
+Process layout::
+
+    mocap sender ──UDP JSON──► mocap worker process ──pipe──► control loop ──RobotInterface──► robot
+                               (UdpSkeletonSource, part         (fixed rate,       (InProcessRobot, or
+                                frames, causal Retargeter,       absolute           UdpRobot ─UDP─► sim-robot
+                                θ̇ and CoG height per frame)      deadlines)         or real hardware)
+
+The mocap worker is a separate process so that retargeting (a few ms of numpy per frame) never delays a
+control tick. Per frame it computes the Skeleton part frames, `Retargeter.step` (causal filter, no
+look-ahead), θ̇ as the low-passed finite difference of the filtered θ over the sender's time stamps, and the
+CoG height target: the CoG height of the robot standing at that θ (as `wbc.pipeline.cog_heights`). The
+first `calibrate_seconds` of frames calibrate the retargeter (flat-foot pitch, scales; the subject should
+stand still); `calibrate_seconds = 0` uses the neutral calibration.
+
+Each control tick (period 1/rate, absolute deadlines, sleep then spin):
+
+1. read the robot state; stop commanding and exit with an error if it is older than
+   `state_timeout_periods` periods (not counting time this process itself was held up, e.g. a stall of
+   the whole computer, since that state came) or a sequence gap was seen (watchdog);
+2. take the new mocap samples; θ_K, θ̇_K at the tick time: the newest sample extrapolated to first order
+   with its θ̇ for at most `max_extrapolation` s, then held (θ̇_K = 0);
+3. mocap older than `mocap_timeout` (or none yet, or a stop request) blends smoothly (C¹ cosine ramp over
+   `blend_seconds`) to holding the current commanded posture, balance still active; fresh frames blend back;
+4. support phase: live input is always double support (no causal stepping detection: the feet stay
+   where they are, the legs imitate in the null space of the foot and balance tasks);
+5. measured ZMP (Eq. 1) from the sole pressure forces at the sensor positions of the model FK of the
+   commanded configuration q_cmd; the controller runs on q_cmd (as in `wbc.pipeline.run_imitation`); its θ̇
+   is integrated into q_cmd; the joint targets are clamped to the position limits, to a step of v_max·dt
+   and the velocity targets to ±v_max, and sent.
+
+Ctrl-C (or SIGTERM) ramps to hold over `stop_seconds`, then the loop ends cleanly; a second Ctrl-C ends it
+at once. Every ending writes the logs (`save_live`). The robot falls (stop, exit 1) when its base tilts
+more than `fall_tilt_deg` or, if the robot reports its base position (a simulator), drops below
+`fall_height_fraction` of its start height; otherwise when both feet carry no load for
+`unloaded_fall_seconds`.
+
+Timing figures (`live_metrics`, in metrics.json): `deadline_miss_fraction` (ticks whose command went out
+after the next deadline, plus skipped deadlines, over all deadlines), `period_jitter_us_p99`
+(|t_start[k] − t_start[k−1] − 1/rate|), `latency_ms_p50/p99` (a mocap frame's arrival in the source to the
+first command sent after its sample reached the loop: retargeting plus up to one control period), and the
+worker's share `retarget_ms_p50/p99`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+from urllib.parse import urlparse
+
+import numpy as np
+
+from robots import SIDES
+from wbc.balance import SupportPolygon
+from wbc.errors import ConfigError, StreamError, WbcError
+from wbc.live.interface import QuietGc, RobotInterface, RobotState, Ticker
+from wbc.model import RobotModel
+from wbc.pipeline import (
+    CONTROLLERS,
+    METRIC_KEYS,
+    ImitationConfig,
+    RunLog,
+    compute_metrics,
+    make_controller,
+    save_run,
+)
+from wbc.reference import Reference
+from wbc.state import KinematicState
+
+log = logging.getLogger(__name__)
+
+GRAVITY = 9.81
+
+#: Exit codes of `wbc live` by stop reason.
+EXIT_CODES = {
+    "completed": 0,
+    "interrupted": 0,
+    "fell": 1,
+    "error": 2,
+    "robot_state_stale": 3,
+    "robot_seq_gap": 3,
+    "aborted": 130,
+}
+
+LIVE_METRIC_KEYS = (
+    "period_jitter_us_p99",
+    "deadline_miss_fraction",
+    "latency_ms_p50",
+    "latency_ms_p99",
+)
+
+
+def parse_udp_url(url: str, what: str) -> tuple[str, int]:
+    """(host, port) of ``udp://HOST:PORT``; raises ConfigError otherwise."""
+    u = urlparse(url)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if u.scheme != "udp" or not u.hostname or port is None:
+        raise ConfigError(f"{what}: expected udp://HOST:PORT (e.g. udp://127.0.0.1:9870), got {url!r}")
+    return u.hostname, port
+
+
+@dataclass
+class LiveConfig:
+    """Options of the live loop (times in s, rates in Hz)."""
+
+    source: str = "udp://127.0.0.1:9870"  # mocap stream (wbc.mocap.stream schema)
+    rate: float = 500.0  # control rate
+    seconds: float | None = None  # stop after this long (None: until Ctrl-C)
+    controller: str = "qp"
+    mocap_timeout: float = 0.2  # older mocap → blend to hold
+    blend_seconds: float = 0.5  # hold ↔ live blend duration
+    stop_seconds: float = 0.5  # Ctrl-C: ramp to hold over this long, then exit
+    state_timeout_periods: float = 3.0  # robot state older than this many periods → stop commanding
+    max_lost_states: int = 0  # more robot states lost in a gap → stop commanding
+    max_extrapolation: float = 0.05  # first-order extrapolation of the newest sample, then hold
+    velocity_cutoff: float = 10.0  # low-pass of the finite-difference θ̇ [Hz]
+    calibrate_seconds: float = 1.0  # first frames used to calibrate the retargeter (0: neutral)
+    filter: str | None = None  # retarget filter (default: the robot config's)
+    mirror: bool = False
+    spin_us: float = 200.0  # busy-wait this long before each deadline [µs]
+    connect_timeout: float = 5.0  # wait for the first robot state
+    source_timeout: float = 60.0  # wait for the mocap worker to start
+    fall_height_fraction: float = 0.6
+    fall_tilt_deg: float = 45.0
+    stop_on_fall: bool = True
+    unloaded_fall_seconds: float = 0.5  # without base height: both feet unloaded this long = fell
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if not (math.isfinite(self.rate) and 10.0 <= self.rate <= 5000.0):
+            raise ConfigError(f"live: rate must be in 10..5000 Hz, got {self.rate}")
+        for name in ("mocap_timeout", "blend_seconds", "stop_seconds", "state_timeout_periods"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"live: {name} must be a positive number, got {v}")
+        for name in ("max_extrapolation", "calibrate_seconds", "spin_us"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"live: {name} must be >= 0, got {v}")
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"live: seconds must be positive, got {self.seconds}")
+        parse_udp_url(self.source, "--source")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+    def imitation_config(self) -> ImitationConfig:
+        """The `ImitationConfig` equivalent (controller, rate) with this config in `extra`."""
+        return ImitationConfig(
+            controller=self.controller,
+            rate=self.rate,
+            physics_dt=plant_timestep(self.rate),
+            seconds=self.seconds,
+            fall_height_fraction=self.fall_height_fraction,
+            fall_tilt_deg=self.fall_tilt_deg,
+            stop_on_fall=self.stop_on_fall,
+            extra={"live": asdict(self)},
+        )
+
+
+def plant_timestep(rate: float, max_step: float = 0.002) -> float:
+    """The largest physics step [s] <= `max_step` that divides the control period 1/rate."""
+    dt = 1.0 / rate
+    n = max(1, math.ceil(dt / max_step - 1e-9))
+    return dt / n
+
+
+# ---------------------------------------------------------------------------------------------- samples
+_SAMPLE_HEAD = struct.Struct("<ddddq")  # recv_time, t_sender, done_time, height, seq
+
+
+@dataclass
+class MocapSample:
+    """One retargeted frame: arrival time in the source [s] (time.monotonic), sender time [s], time the
+    worker finished it [s], frame seq, θ_K and θ̇_K (nj,) [rad, rad/s], CoG height target [m]."""
+
+    recv_time: float
+    t: float
+    done_time: float
+    seq: int
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    height: float
+
+    def pack(self) -> bytes:
+        return (
+            b"S"
+            + _SAMPLE_HEAD.pack(self.recv_time, self.t, self.done_time, self.height, self.seq)
+            + np.ascontiguousarray(self.theta, dtype="<f8").tobytes()
+            + np.ascontiguousarray(self.theta_dot, dtype="<f8").tobytes()
+        )
+
+    @classmethod
+    def unpack(cls, data: bytes, nj: int) -> MocapSample:
+        recv, t, done, h, seq = _SAMPLE_HEAD.unpack_from(data, 1)
+        arr = np.frombuffer(data, dtype="<f8", count=2 * nj, offset=1 + _SAMPLE_HEAD.size)
+        return cls(recv, t, done, seq, arr[:nj].copy(), arr[nj:].copy(), h)
+
+
+class MocapFeed(Protocol):
+    """What the loop needs from a live mocap input (`MocapInput`, or a test double)."""
+
+    def poll(self) -> list[MocapSample]: ...
+
+    def alive(self) -> bool: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+
+class StandingHeight:
+    """CoG height [m] of the robot standing with its lower sole on z = 0 at joint angles θ (nj,), on a
+    private pinocchio data (safe to call between the controller's kinematic updates)."""
+
+    def __init__(self, robot: RobotModel) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.q = pin.neutral(robot.model)
+        self.soles = list(robot.sole_frame_id.values())
+
+    def __call__(self, theta: np.ndarray) -> float:
+        pin = self._pin
+        self.q[7:] = theta
+        pin.framesForwardKinematics(self.model, self.data, self.q)
+        z = min(float(self.data.oMf[f].translation[2]) for f in self.soles)
+        com = pin.centerOfMass(self.model, self.data, self.q, False)
+        return float(com[2] - z)
+
+
+# ---------------------------------------------------------------------------------------------- worker
+def _robot_spec(robot: RobotModel) -> str:
+    src = Path(str(robot.config.source))
+    return str(src) if src.is_file() else robot.config.name
+
+
+def _send(sock: socket.socket, data: bytes) -> None:
+    try:
+        sock.send(data)
+    except (BlockingIOError, InterruptedError):
+        pass  # the parent is not reading: drop (it will see the mocap as stale)
+    except OSError:
+        pass
+
+
+def _send_json(sock: socket.socket, kind: str, **payload: Any) -> None:
+    _send(sock, b"J" + json.dumps({"kind": kind, **payload}, default=str).encode())
+
+
+def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str, Any]) -> None:  # noqa: C901
+    """The mocap worker process: receive frames, retarget each one causally, send `MocapSample`s to the
+    parent over the SOCK_SEQPACKET socket `fd`; ends on b"stop" or when the parent is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
+    conn = socket.socket(fileno=fd)
+    fifo = opts.get("fifo")
+    try:
+        if fifo:  # below the control loop's real-time priority, above everything else
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(fifo)))
+        else:
+            os.nice(int(opts.get("nice", 0)))
+    except (AttributeError, OSError):
+        pass
+    try:
+        from wbc.mocap.retarget import Retargeter
+        from wbc.mocap.skeleton import Skeleton, part_orientations
+        from wbc.mocap.stream import UdpSkeletonSource
+
+        source = UdpSkeletonSource(port, host)
+        robot = RobotModel(robot_spec)
+        retargeter = Retargeter(robot, mirror=bool(opts["mirror"]), filter=opts["filter"])
+        retargeter.reset()
+        height = StandingHeight(robot)
+    except WbcError as exc:
+        _send_json(conn, "error", message=str(exc))
+        return
+    except Exception as exc:  # noqa: BLE001 - report anything to the parent, which raises it
+        _send_json(conn, "error", message=f"{type(exc).__name__}: {exc}")
+        return
+    conn.setblocking(False)
+    _send_json(conn, "ready", port=source.port, host=source.host)
+    sock_fd = source._sock.fileno()  # noqa: SLF001 - select() on the source's socket
+    conn_fd = conn.fileno()
+    nj = robot.nj
+    cutoff = float(opts["velocity_cutoff"])
+    calib_seconds = float(opts["calibrate_seconds"])
+    calib: list[Any] = []
+    calibrated = calib_seconds <= 0
+    calibration: Any = None  # a wbc.mocap.retarget.Calibration once estimated
+    prev_t: float | None = None
+    prev_theta = np.zeros(nj)
+    theta_dot = np.zeros(nj)
+    counters = {"frames": 0, "samples": 0, "skipped_backlog": 0, "retarget_errors": 0, "restarts": 0}
+    last_stats = time.monotonic()
+
+    def stats() -> dict[str, Any]:
+        return {**counters, "source": source.stats, "dropped": source.dropped}
+
+    def process(frame: Any) -> None:
+        nonlocal calibrated, calib, calibration, prev_t, prev_theta, theta_dot
+        counters["frames"] += 1
+        if not calibrated:
+            if calib and calib[0].names != frame.names:
+                calib = []
+            calib.append(frame)
+            if frame.t - calib[0].t >= calib_seconds and len(calib) >= 5:
+                sk = Skeleton(
+                    calib[0].names,
+                    np.stack([f.positions for f in calib]),
+                    np.array([f.t for f in calib]),
+                    source="live calibration",
+                    confidence=np.stack([f.confidence for f in calib]),
+                )
+                calibration = retargeter.calibrate(sk)
+                retargeter.reset(calibration=calibration)
+                calibrated = True
+                _send_json(conn, "calibration", **calibration.as_dict())
+            return
+        parts = part_orientations(frame.positions[None], frame.names)[0]
+        if prev_t is not None and frame.t <= prev_t:  # a restarted sender: start a new sequence
+            retargeter.reset(calibration=calibration)
+            prev_t = None
+            counters["restarts"] += 1
+        try:
+            theta = retargeter.step(frame.t, parts)
+        except WbcError as exc:
+            counters["retarget_errors"] += 1
+            if counters["retarget_errors"] <= 3:
+                _send_json(conn, "warning", message=f"frame {frame.seq} dropped: {exc}")
+            return
+        if prev_t is None:
+            theta_dot = np.zeros(nj)
+        else:
+            h = frame.t - prev_t
+            raw = (theta - prev_theta) / h
+            r = 2.0 * math.pi * cutoff * h
+            theta_dot = theta_dot + (r / (r + 1.0)) * (raw - theta_dot)
+        prev_t, prev_theta = frame.t, theta
+        sample = MocapSample(
+            frame.recv_time, frame.t, time.monotonic(), frame.seq, theta, theta_dot, height(theta)
+        )
+        counters["samples"] += 1
+        _send(conn, sample.pack())
+
+    try:
+        while True:
+            try:
+                ready, _, _ = select.select([sock_fd, conn_fd], [], [], 0.25)
+            except InterruptedError:
+                continue
+            if conn_fd in ready:
+                try:
+                    msg = conn.recv(64)
+                except (BlockingIOError, InterruptedError):
+                    msg = b"?"
+                except OSError:
+                    msg = b""
+                if msg in (b"", b"stop"):  # stop, or the parent is gone (EOF)
+                    break
+            if sock_fd in ready:
+                frames = []
+                while True:  # one datagram at a time, so that every frame is retargeted
+                    before = source.stats["received"]
+                    frame = source.poll(max_packets=1)
+                    if frame is not None:
+                        frames.append(frame)
+                    if source.stats["received"] == before:
+                        break
+                if len(frames) > 3:  # far behind: keep the newest few (the filter copes with the gap)
+                    counters["skipped_backlog"] += len(frames) - 3
+                    frames = frames[-3:]
+                for frame in frames:
+                    process(frame)
+            now = time.monotonic()
+            if now - last_stats >= 1.0:
+                last_stats = now
+                _send_json(conn, "stats", stats=stats())
+    finally:
+        _send_json(conn, "stats", stats=stats(), final=True)
+        source.close()
+        conn.close()
+
+
+class MocapInput:
+    """The parent's handle on the mocap worker process (`MocapFeed`).
+
+    The worker is ``python -m wbc.live.loop`` (a plain subprocess, single-threaded BLAS), connected by a
+    SOCK_SEQPACKET socket pair. It runs at `nice` +10 so that it never delays a control tick at normal
+    priority, or with `fifo` at that SCHED_FIFO priority (best effort; give one below the control loop's
+    when that runs real-time). `start()` spawns it and waits until its UDP source is bound (`port` then
+    holds the bound port, useful with port 0); `poll()` returns the samples that came since the last call;
+    `stop()` ends it.
+    """
+
+    def __init__(self, robot: RobotModel, cfg: LiveConfig, nice: int = 10, fifo: int | None = None) -> None:
+        self.host, self.port = parse_udp_url(cfg.source, "--source")
+        self.nj = robot.nj
+        self.cfg = cfg
+        self._robot_spec = _robot_spec(robot)
+        self._opts = {
+            "mirror": cfg.mirror,
+            "filter": cfg.filter,
+            "velocity_cutoff": cfg.velocity_cutoff,
+            "calibrate_seconds": cfg.calibrate_seconds,
+            "nice": nice,
+            "fifo": fifo,
+        }
+        self._proc: subprocess.Popen | None = None
+        self._sock: socket.socket | None = None
+        self._buf = bytearray(1 << 16)
+        self._stats: dict[str, Any] = {}
+        self.calibration: dict[str, Any] | None = None
+        self.warnings: list[str] = []
+
+    @property
+    def url(self) -> str:
+        return f"udp://{self.host}:{self.port}"
+
+    def start(self, timeout: float = 60.0) -> None:
+        """Spawn the worker and wait until it is ready; raises StreamError if its source cannot start
+        within `timeout` [s]."""
+        self.launch()
+        self.wait_ready(timeout)
+
+    def launch(self) -> None:
+        """Spawn the worker (returns at once; then `wait_ready`)."""
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        env = dict(os.environ)
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = "1"
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        args = [
+            sys.executable,
+            "-m",
+            "wbc.live.loop",
+            str(child.fileno()),
+            self._robot_spec,
+            self.host,
+            str(self.port),
+            json.dumps(self._opts),
+        ]
+        try:
+            self._proc = subprocess.Popen(args, pass_fds=(child.fileno(),), env=env, stdin=subprocess.DEVNULL)
+        except OSError as exc:
+            parent.close()
+            raise StreamError(f"mocap source {self.url}: cannot start the worker process: {exc}") from exc
+        finally:
+            child.close()
+        parent.setblocking(False)
+        self._sock = parent
+
+    def _recv(self) -> bytes | None:
+        if self._sock is None:
+            return None
+        try:
+            n = self._sock.recv_into(self._buf)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            return None
+        return bytes(self._buf[:n]) if n else None
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Wait until the worker's UDP source is bound; raises StreamError on failure or timeout [s]."""
+        deadline = time.monotonic() + timeout
+        while True:
+            data = self._recv()
+            if data is None:
+                if not self.alive():
+                    self.stop()
+                    raise StreamError(f"mocap source {self.url}: the worker process ended at start")
+                if time.monotonic() > deadline:
+                    self.stop()
+                    raise StreamError(
+                        f"mocap source {self.url}: the worker did not start within {timeout:g} s"
+                    )
+                time.sleep(0.01)
+                continue
+            if data[:1] != b"J":
+                continue
+            msg = json.loads(data[1:])
+            if msg["kind"] == "ready":
+                self.host, self.port = msg["host"], int(msg["port"])
+                return
+            if msg["kind"] == "error":
+                self.stop()
+                raise StreamError(f"mocap source {self.url}: {msg['message']}")
+
+    def poll(self) -> list[MocapSample]:
+        out: list[MocapSample] = []
+        while True:
+            data = self._recv()
+            if data is None:
+                return out
+            if data[:1] == b"S":
+                out.append(MocapSample.unpack(data, self.nj))
+            elif data[:1] == b"J":
+                self._info(json.loads(data[1:]))
+
+    def _info(self, msg: dict[str, Any]) -> None:
+        kind = msg.get("kind")
+        if kind == "stats":
+            self._stats = msg["stats"]
+        elif kind == "calibration":
+            self.calibration = {k: v for k, v in msg.items() if k != "kind"}
+            log.info("live: retargeter calibrated: %s", self.calibration)
+        elif kind == "warning":
+            self.warnings.append(str(msg.get("message")))
+            log.warning("live mocap: %s", msg.get("message"))
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self._stats)
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Ask the worker to stop, collect its final counters, and make sure it is gone (idempotent)."""
+        proc, sock = self._proc, self._sock
+        if proc is None or sock is None:
+            return
+        try:
+            sock.send(b"stop")
+        except OSError:
+            pass
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            data = self._recv()
+            if data is None:
+                if proc.poll() is not None:
+                    break
+                time.sleep(0.005)
+                continue
+            if data[:1] == b"J":
+                msg = json.loads(data[1:])
+                self._info(msg)
+                if msg.get("final"):
+                    break
+        try:
+            proc.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=2.0)
+        sock.close()
+        self._proc = self._sock = None
+
+
+# ---------------------------------------------------------------------------------------------- reference
+class LiveReference:
+    """θ_K, θ̇_K and the height target at any time from the newest mocap sample: first-order
+    extrapolation with its θ̇ for at most `max_extrapolation` [s], then held with θ̇_K = 0."""
+
+    def __init__(self, robot: RobotModel, max_extrapolation: float) -> None:
+        self.lower, self.upper = robot.q_lower, robot.q_upper
+        self.max_extrapolation = max_extrapolation
+        self.latest: MocapSample | None = None
+
+    def add(self, sample: MocapSample) -> None:
+        if self.latest is None or sample.recv_time >= self.latest.recv_time:
+            self.latest = sample
+
+    def age(self, now: float) -> float:
+        """Seconds since the newest sample arrived (inf before the first)."""
+        return math.inf if self.latest is None else now - self.latest.recv_time
+
+    def at(self, now: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(θ_K (nj,) [rad], θ̇_K (nj,) [rad/s], height [m]) at time `now` [s]; needs a sample."""
+        s = self.latest
+        if s is None:
+            raise StreamError("live reference: no mocap sample yet")
+        h = now - s.recv_time
+        if h <= self.max_extrapolation:
+            theta = s.theta + s.theta_dot * max(h, 0.0)
+            theta_dot = s.theta_dot
+        else:
+            theta = s.theta + s.theta_dot * self.max_extrapolation
+            theta_dot = np.zeros_like(s.theta_dot)
+        return np.clip(theta, self.lower, self.upper), theta_dot, s.height
+
+
+class HoldBlend:
+    """The hold weight w ∈ [0, 1] (0: follow the mocap, 1: hold): a linear ramp u moved towards its target
+    at 1/seconds per second, w = (1 − cos πu)/2 (continuous rate). Starts at hold (u = 1)."""
+
+    def __init__(self) -> None:
+        self.u = 1.0
+
+    def step(self, hold: bool, dt: float, seconds: float) -> tuple[float, float]:
+        """Advance by dt [s]; returns (w, dw/dt [1/s])."""
+        du = dt / seconds
+        u_new = min(1.0, self.u + du) if hold else max(0.0, self.u - du)
+        rate = (u_new - self.u) / dt
+        self.u = u_new
+        w = 0.5 - 0.5 * math.cos(math.pi * u_new)
+        return w, 0.5 * math.pi * math.sin(math.pi * u_new) * rate
+
+
+class CommandLimiter:
+    """Clamps every command: θ to [q_lower, q_upper], the step from the previous θ to ±v_max·dt, θ̇ to
+    ±v_max (joints with no finite positive velocity limit are not rate-limited). Counts the clamped
+    commands and logs the first one."""
+
+    def __init__(self, robot: RobotModel, dt: float) -> None:
+        self.lower, self.upper = robot.q_lower.copy(), robot.q_upper.copy()
+        vmax = np.asarray(robot.v_max, dtype=float)
+        self.v_max = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)
+        self.dt = dt
+        self.prev: np.ndarray | None = None
+        self.clamped = {"position": 0, "step": 0, "velocity": 0}
+        self._warned = False
+        self.names = robot.joint_names
+
+    def reset(self, theta: np.ndarray) -> None:
+        self.prev = np.clip(theta, self.lower, self.upper)
+
+    def __call__(self, theta: np.ndarray, theta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        th = np.clip(theta, self.lower, self.upper)
+        hit_pos = bool(np.any(th != theta))
+        hit_step = False
+        if self.prev is not None:
+            lim = self.v_max * self.dt
+            stepped = np.clip(th, self.prev - lim, self.prev + lim)
+            hit_step = bool(np.any(stepped != th))
+            th = stepped
+        thd = np.clip(theta_dot, -self.v_max, self.v_max)
+        hit_vel = bool(np.any(thd != theta_dot))
+        if hit_pos or hit_step or hit_vel:
+            self.clamped["position"] += hit_pos
+            self.clamped["step"] += hit_step
+            self.clamped["velocity"] += hit_vel
+            if not self._warned:
+                self._warned = True
+                bad = np.flatnonzero((th != theta) | (thd != theta_dot))
+                log.warning(
+                    "live: command clamped to the joint position/velocity limits (%s); counted in "
+                    "metrics 'commands_clamped'",
+                    ", ".join(self.names[i] for i in bad[:6]),
+                )
+        self.prev = th
+        return th, thd
+
+
+class MeasuredPolygon:
+    """The support polygon of the loaded feet (sensor points (4, 3) per side), recomputed only when the
+    loaded feet change, a point moved by more than `tol` [m], or the ZMP is within `edge` [m] of its
+    boundary (the convex hull is the costly part; same rule as the imitation pipeline's cache)."""
+
+    def __init__(self, tol: float = 5e-4, edge: float = 2e-3) -> None:
+        self.tol, self.edge = tol, edge
+        self.key: tuple[int, ...] = ()
+        self.points: np.ndarray | None = None
+        self.value: SupportPolygon | None = None
+
+    def get(
+        self, loaded: tuple[int, ...], pts: list[np.ndarray], zmp: np.ndarray | None
+    ) -> SupportPolygon | None:
+        if not loaded:
+            return None
+        p = np.vstack([pts[i][:, :2] for i in loaded])
+        stale = loaded != self.key or self.points is None or np.abs(p - self.points).max() > self.tol
+        if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
+            stale = True
+        if stale:
+            self.key, self.points, self.value = loaded, p, SupportPolygon.from_points(p)
+        return self.value
+
+
+# ---------------------------------------------------------------------------------------------- run
+@dataclass
+class LiveMotion:
+    """What the run followed, in the `wbc.pipeline.MotionLike` form (times on the run clock, s from the
+    first tick): θ_K, θ̇_K per tick; the mocap samples' arrival times and θ_K."""
+
+    t: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    phase: np.ndarray
+    t_mocap: np.ndarray
+    theta_mocap: np.ndarray
+
+
+@dataclass
+class LiveResult:
+    """metrics, the run log, per-tick timing arrays, the motion followed, why it stopped, the exit code
+    and message, and an unexpected exception if one ended the run."""
+
+    metrics: dict[str, Any]
+    runlog: RunLog
+    timing: dict[str, np.ndarray]
+    motion: LiveMotion
+    reason: str
+    exit_code: int
+    message: str
+    error: BaseException | None = None
+
+
+@dataclass
+class _Timing:
+    deadline: list = field(default_factory=list)
+    start: list = field(default_factory=list)
+    end: list = field(default_factory=list)
+    state_age: list = field(default_factory=list)
+    mocap_age: list = field(default_factory=list)
+    hold: list = field(default_factory=list)
+    new_samples: list = field(default_factory=list)
+
+
+def _percentile(x: list | np.ndarray, q: float, scale: float = 1.0) -> float | None:
+    a = np.asarray(x, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, q) * scale) if a.size else None
+
+
+def run_live(  # noqa: C901
+    robot: RobotModel,
+    link: RobotInterface,
+    cfg: LiveConfig,
+    mocap: MocapFeed | None = None,
+    *,
+    interrupt: threading.Event | None = None,
+    abort: threading.Event | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> LiveResult:
+    """Run the live loop until `cfg.seconds`, `interrupt` (ramp to hold, then stop), `abort` (stop now), a
+    robot-link fault or a fall. Connects `link` first (waits for its first state; StreamError if none
+    comes). Once the loop runs it never raises: the result says why it stopped (`reason`, `exit_code`,
+    `message`; an unexpected exception is in `error`) and holds the logs."""
+    dt = cfg.dt
+    icfg = cfg.imitation_config()
+    controller = make_controller(robot, icfg)
+    kin = KinematicState(robot)
+    limiter = CommandLimiter(robot, dt)
+    ref = LiveReference(robot, cfg.max_extrapolation)
+    blend = HoldBlend()
+    min_force = 0.02 * robot.mass * GRAVITY
+    state_timeout = cfg.state_timeout_periods * dt
+    n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
+
+    state0 = link.connect(cfg.connect_timeout)
+    theta0 = np.clip(state0.theta, robot.q_lower, robot.q_upper)
+    q_cmd = robot.standing(theta0)
+    kin.update(q_cmd)
+    h_hold = float(kin.p_world_com[2])
+    h_current = h_hold
+    theta_hold = theta0.copy()
+    limiter.reset(theta0)
+    z0 = float(state0.p_world_base[2]) if state0.p_world_base is not None else None
+
+    runlog = RunLog()
+    measured = MeasuredPolygon()
+    tim = _Timing()
+    samples: list[MocapSample] = []
+    latency: list[float] = []
+    theta_dot_log: list[np.ndarray] = []
+    reason, message = "completed", ""
+    error: BaseException | None = None
+    fall_time: float | None = None
+    fault: dict[str, Any] = {}
+    stopping = False
+    stop_tick: int | None = None
+    hold_entries = 0
+    was_live = False
+    unloaded_since: float | None = None
+    worker_dead_logged = False
+    last_cmd_time = math.nan
+    last_state_seq = state0.seq
+    last_recv, held_up = state0.recv_time, 0.0
+    prev_start: float | None = None
+
+    quiet = QuietGc(every=max(1, int(round(cfg.rate))), min_budget=0.6 * dt)
+    k = 0
+
+    def idle(budget: float) -> None:
+        if not quiet.idle(budget):
+            link.wait_readable(budget)  # robot data is taken in as it arrives (accurate state age)
+
+    quiet.__enter__()
+    ticker = Ticker(dt, spin=cfg.spin_us * 1e-6, clock=clock)
+    t0 = ticker.t0
+    wall0 = clock()
+    try:
+        while n_ticks is None or k < n_ticks:
+            if abort is not None and abort.is_set():
+                reason, message = "aborted", "stopped at once by a second interrupt"
+                break
+            deadline = ticker.wait(idle)
+            t_start = clock()
+            state: RobotState = link.read_state()
+            # -- robot watchdogs: stop commanding on a stale state or a sequence gap. The age the robot is
+            # answerable for excludes the time this process itself was held up since that state came (a
+            # stall of the whole computer delays both; the robot then answers within a period)
+            age = clock() - state.recv_time
+            if state.recv_time != last_recv:
+                last_recv, held_up = state.recv_time, 0.0
+            elif prev_start is not None:
+                held_up += max(0.0, t_start - prev_start - dt)
+            prev_start = t_start
+            age_robot = age - held_up
+            if state.lost > cfg.max_lost_states:
+                reason = "robot_seq_gap"
+                message = (
+                    f"robot state sequence gap: {state.lost} state(s) lost before seq {state.seq} "
+                    f"(allowed {cfg.max_lost_states}); stopped commanding"
+                )
+                fault = {"lost": state.lost, "seq": state.seq, "t": t_start - t0}
+                break
+            if age_robot > state_timeout:
+                reason = "robot_state_stale"
+                message = (
+                    f"robot state is {age * 1e3:.1f} ms old (limit {cfg.state_timeout_periods:g} control "
+                    f"periods = {state_timeout * 1e3:.1f} ms; last seq {state.seq}): the robot link is down; "
+                    "stopped commanding"
+                )
+                fault = {
+                    "state_age_ms": age * 1e3,
+                    "controller_held_up_ms": held_up * 1e3,
+                    "seq": state.seq,
+                    "t": t_start - t0,
+                }
+                break
+            last_state_seq = state.seq
+            # -- mocap
+            new = mocap.poll() if mocap is not None else []
+            for s in new:
+                ref.add(s)
+                samples.append(s)
+            if mocap is not None and not worker_dead_logged and k % 100 == 0 and not mocap.alive():
+                worker_dead_logged = True
+                log.error("live: the mocap worker process died; holding the posture")
+            if interrupt is not None and interrupt.is_set() and not stopping:
+                stopping = True
+                log.info("live: interrupt: ramping to hold over %.2f s", cfg.stop_seconds)
+            mocap_age = ref.age(t_start)
+            hold = stopping or mocap_age > cfg.mocap_timeout
+            if hold and blend.u == 0.0:  # leaving full tracking: hold the posture commanded now
+                theta_hold = q_cmd[7:].copy()
+                h_hold = h_current
+                if was_live and not stopping:
+                    hold_entries += 1
+                    log.warning("live: mocap is %.0f ms old: holding the posture", mocap_age * 1e3)
+            w, w_dot = blend.step(hold, dt, cfg.stop_seconds if stopping else cfg.blend_seconds)
+            if w == 0.0:
+                was_live = True
+            if ref.latest is not None:
+                th_live, thd_live, h_live = ref.at(t_start)
+                d = theta_hold - th_live
+                th_K = th_live + w * d
+                thd_K = (1.0 - w) * thd_live + w_dot * d
+                h = h_live + w * (h_hold - h_live)
+            else:
+                th_K, thd_K, h = theta_hold, np.zeros(robot.nj), h_hold
+            h_current = h
+            # -- measured ZMP (Eq. 1): sensor forces at the FK sensor points of q_cmd
+            kin.update(q_cmd)
+            pts = [robot.sole_sensors_world(s) for s in SIDES]
+            f = state.forces
+            f_side = f.sum(axis=1)
+            total = float(f_side.sum())
+            zmp = (f[0] @ pts[0][:, :2] + f[1] @ pts[1][:, :2]) / total if total > 1e-6 else None
+            loaded = tuple(i for i in range(2) if f_side[i] > min_force)
+            polygon = measured.get(loaded, pts, zmp)
+            # -- controller on the commanded configuration
+            tc = time.perf_counter()
+            if controller is None:
+                v = np.zeros(robot.nv)
+                v[6:] = (th_K - q_cmd[7:]) / dt
+            else:
+                r = Reference(theta_K=th_K, theta_dot_K=thd_K, support="double", zmp=zmp, height=h)
+                v = controller.step(kin, r)
+            q_new = robot.integrate(q_cmd, v, dt)
+            tick_us = (time.perf_counter() - tc) * 1e6
+            theta_cmd, theta_dot_cmd = limiter(q_new[7:], v[6:])
+            q_new[7:] = theta_cmd
+            q_cmd = q_new
+            link.send_command(theta_cmd, theta_dot_cmd)
+            t_end = clock()
+            last_cmd_time = t_end
+            for s in new:
+                latency.append(t_end - s.recv_time)
+            # -- logs
+            info = getattr(controller, "info", {}) if controller is not None else {}
+            q_meas = q_cmd.copy()
+            if state.p_world_base is not None:
+                q_meas[:3] = state.p_world_base
+            wq, xq, yq, zq = state.quat_wxyz
+            q_meas[3:7] = (xq, yq, zq, wq)
+            q_meas[7:] = state.theta
+            runlog.t.append(t_start - t0)
+            runlog.q.append(q_meas)
+            runlog.q_cmd.append(q_cmd.copy())
+            runlog.theta_K.append(np.array(th_K, dtype=float))
+            theta_dot_log.append(np.array(thd_K, dtype=float))
+            runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
+            runlog.cog.append(kin.p_world_com.copy())
+            runlog.lam.append(float(info.get("lambda", np.nan)))
+            runlog.phase.append(0)
+            runlog.margin.append(
+                polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf
+            )
+            runlog.centre.append(polygon.centre if polygon is not None else np.full(2, np.nan))
+            runlog.polygon.append(polygon.vertices if polygon is not None else None)
+            runlog.foot_height.append([float(p[:, 2].min()) for p in pts])
+            runlog.tick_us.append(tick_us)
+            tim.deadline.append(deadline - t0)
+            tim.start.append(t_start - t0)
+            tim.end.append(t_end - t0)
+            tim.state_age.append(age)
+            tim.mocap_age.append(mocap_age)
+            tim.hold.append(w)
+            tim.new_samples.append(len(new))
+            k += 1
+            quiet.tick()
+            # -- fall
+            tilt = state.tilt_deg()
+            if total < min_force:
+                unloaded_since = t_start if unloaded_since is None else unloaded_since
+            else:
+                unloaded_since = None
+            fell = tilt > cfg.fall_tilt_deg
+            if z0 is not None and state.p_world_base is not None:
+                fell = fell or float(state.p_world_base[2]) < cfg.fall_height_fraction * z0
+            elif unloaded_since is not None and t_start - unloaded_since > cfg.unloaded_fall_seconds:
+                fell = True
+            if fell and fall_time is None:
+                fall_time = t_start - t0
+                log.warning("live: the robot fell at t = %.2f s", fall_time)
+                if cfg.stop_on_fall:
+                    reason, message = "fell", f"the robot fell at t = {fall_time:.2f} s; stopped commanding"
+                    break
+            # -- the end of a stop ramp: hold 0.1 s more, then exit
+            if stopping and w >= 1.0:
+                stop_tick = k if stop_tick is None else stop_tick
+                if k - stop_tick >= int(0.1 * cfg.rate):
+                    reason, message = "interrupted", "interrupted: ramped to hold and stopped"
+                    break
+    except KeyboardInterrupt:
+        reason, message = "aborted", "interrupted (KeyboardInterrupt)"
+    except WbcError as exc:
+        reason, message, error = "error", f"{type(exc).__name__}: {exc}", exc
+    except Exception as exc:  # noqa: BLE001 - logs are written, the caller re-raises
+        reason, message, error = "error", f"unexpected {type(exc).__name__}: {exc}", exc
+    finally:
+        quiet.__exit__()
+    wall = clock() - wall0
+    if reason == "completed":
+        message = f"completed {k} ticks ({k * dt:.2f} s)"
+    if fault:
+        fault["last_command_t"] = last_cmd_time - t0 if math.isfinite(last_cmd_time) else None
+        fault["last_state_seq"] = last_state_seq
+        fault["ticks_run"] = k
+
+    timing = {key: np.asarray(val, dtype=float) for key, val in asdict(tim).items()}
+    t_ticks = np.asarray(runlog.t)
+    in_run = [s for s in samples if s.recv_time - t0 >= 0.0]
+    motion = LiveMotion(
+        t=t_ticks,
+        theta=np.asarray(runlog.theta_K).reshape(-1, robot.nj),
+        theta_dot=np.asarray(theta_dot_log).reshape(-1, robot.nj),
+        phase=np.zeros(len(t_ticks), dtype=np.int8),
+        t_mocap=np.array([s.recv_time - t0 for s in in_run]),
+        theta_mocap=np.asarray([s.theta for s in in_run]).reshape(-1, robot.nj),
+    )
+    if k:
+        metrics = compute_metrics(robot, motion, runlog, fall_time, wall, k * dt, controller)
+    else:  # stopped before the first command
+        metrics = {key: None for key in METRIC_KEYS}
+        metrics.update({"fell": fall_time is not None, "simulated_seconds": 0.0, "motion_seconds": 0.0})
+    metrics.update(
+        live_metrics(timing, latency, dt, ticker.skipped, samples),
+    )
+    metrics.update(
+        {
+            "controller": cfg.controller,
+            "robot": robot.config.name,
+            "rate_hz": cfg.rate,
+            "ticks": k,
+            "stop_reason": reason,
+            "exit_code": EXIT_CODES.get(reason, 2),
+            "message": message,
+            "fault": fault or None,
+            "commands_clamped": dict(limiter.clamped),
+            "hold_entries": hold_entries,
+            "hold_fraction": float(np.mean(timing["hold"] >= 1.0)) if k else None,
+            "mocap_samples": len(samples),
+            "mocap_worker_died": worker_dead_logged,
+            "mocap": mocap.stats() if mocap is not None else None,
+            "robot_link": link.stats,
+        }
+    )
+    return LiveResult(metrics, runlog, timing, motion, reason, EXIT_CODES.get(reason, 2), message, error)
+
+
+def live_metrics(
+    timing: dict[str, np.ndarray], latency: list[float], dt: float, skipped: int, samples: list[MocapSample]
+) -> dict[str, Any]:
+    """The loop's timing figures.
+
+    period_jitter_us_p99: p99 of |t_start[k] − t_start[k−1] − dt| [µs]. deadline_miss_fraction: ticks whose
+    command went out after the next deadline, plus skipped deadlines, over all deadlines. latency_ms_*: from
+    a mocap frame's arrival in the source to the first command sent after its sample reached the loop.
+    """
+    start, end, deadline = timing["start"], timing["end"], timing["deadline"]
+    n = start.size
+    periods = np.diff(start)
+    jitter = np.abs(periods - dt) * 1e6
+    misses = int(np.sum(end > deadline + dt)) if n else 0
+    lateness = (start - deadline) * 1e6
+    loop_us = (end - start) * 1e6
+    retarget = [s.done_time - s.recv_time for s in samples]
+    return {
+        "period_jitter_us_p99": _percentile(jitter, 99),
+        "period_jitter_us_max": float(jitter.max()) if jitter.size else None,
+        "deadline_miss_fraction": (misses + skipped) / (n + skipped) if n + skipped else None,
+        "deadline_misses": misses,
+        "skipped_ticks": int(skipped),
+        "start_lateness_us_p99": _percentile(lateness, 99),
+        "loop_us_median": _percentile(loop_us, 50),
+        "loop_us_p99": _percentile(loop_us, 99),
+        "latency_ms_p50": _percentile(latency, 50, 1e3),
+        "latency_ms_p99": _percentile(latency, 99, 1e3),
+        "latency_ms_max": float(np.max(latency) * 1e3) if latency else None,
+        "retarget_ms_p50": _percentile(retarget, 50, 1e3),
+        "retarget_ms_p99": _percentile(retarget, 99, 1e3),
+        "state_age_ms_p99": _percentile(timing["state_age"], 99, 1e3),
+        "state_age_ms_max": float(timing["state_age"].max() * 1e3) if n else None,
+    }
+
+
+def save_live(out: Path, robot: RobotModel, result: LiveResult, cfg: LiveConfig) -> None:
+    """The `wbc imitate` outputs (metrics.json with the live figures, trajectories.npz, reference.npz,
+    plots) plus timing.npz (per tick [s from the first deadline]: deadline, start, end, state_age,
+    mocap_age, hold weight, new_samples)."""
+    out = Path(out)
+    icfg = cfg.imitation_config()
+    if result.runlog.t:
+        save_run(out, robot, result.metrics, result.runlog, icfg, result.motion)
+    else:  # nothing to plot: the metrics (why it stopped) only
+        out.mkdir(parents=True, exist_ok=True)
+        cfg_dict = {k: v for k, v in asdict(icfg).items() if k not in ("qp", "analytic")}
+        (out / "metrics.json").write_text(
+            json.dumps({**result.metrics, "config": cfg_dict}, indent=2, default=str)
+        )
+    arrays: dict[str, Any] = {**result.timing, "rate": np.array(cfg.rate)}
+    np.savez(out / "timing.npz", **arrays)
+
+
+if __name__ == "__main__":  # the mocap worker process (spawned by MocapInput)
+    mocap_worker(int(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4]), json.loads(sys.argv[5]))
