@@ -136,6 +136,17 @@ _EPS = 1e-9
 
 
 # --------------------------------------------------------------------------- small vector helpers
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis (3,); np.cross costs ~16 µs of overhead per call on small arrays."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def _unit(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
     """Normalise (..., 3) vectors; where the norm is ~0 use `fallback` (already unit) if given."""
     n = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -156,10 +167,10 @@ def _swing_apply(a: np.ndarray, b: np.ndarray, v: np.ndarray, alt: np.ndarray) -
     At the singular point b = -a the rotation is a half turn about `alt` (a unit vector orthogonal
     to a).
     """
-    k = np.cross(a, b)
+    k = _cross(a, b)
     c = np.sum(a * b, axis=-1, keepdims=True)
-    kv = np.cross(k, v)
-    out = v + kv + np.cross(k, kv) / np.maximum(1.0 + c, 1e-12)
+    kv = _cross(k, v)
+    out = v + kv + _cross(k, kv) / np.maximum(1.0 + c, 1e-12)
     flip = (1.0 + c) < 1e-9
     if np.any(flip):
         # half turn about alt: v -> 2 (alt.v) alt - v
@@ -171,14 +182,14 @@ def _swing_apply(a: np.ndarray, b: np.ndarray, v: np.ndarray, alt: np.ndarray) -
 def _frame_from_zx(z: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Orthonormal frames (T, 3, 3) with columns x, y = z x x, z from unit z and a rough x."""
     x = _unit(_perp(x, z))
-    y = np.cross(z, x)
+    y = _cross(z, x)
     return np.stack([x, y, z], axis=-1)
 
 
 def _frame_from_yz(y_raw: np.ndarray, z: np.ndarray, y_fallback: np.ndarray) -> np.ndarray:
     """Frames (T, 3, 3) with exact z and y = y_raw made orthogonal to z (fallback if degenerate)."""
     y = _unit(_perp(y_raw, z), fallback=_unit(_perp(y_fallback, z)))
-    x = np.cross(y, z)
+    x = _cross(y, z)
     return np.stack([x, y, z], axis=-1)
 
 
@@ -192,7 +203,7 @@ def _swing_frame(parent: np.ndarray, col: int, target: np.ndarray) -> np.ndarray
     other = _swing_apply(a, target, parent[..., nxt], parent[..., nxt])
     other = _unit(_perp(other, target), fallback=_unit(_perp(parent[..., last], target)))
     cols: list[np.ndarray] = [target, target, target]
-    cols[col], cols[nxt], cols[last] = target, other, np.cross(target, other)
+    cols[col], cols[nxt], cols[last] = target, other, _cross(target, other)
     return np.stack(cols, axis=-1)
 
 
@@ -228,7 +239,7 @@ def part_orientations(positions: np.ndarray, joint_names: tuple[str, ...] | list
     # pelvis: y across the hips, z towards the spine
     y_p = _unit(p("left_hip") - p("right_hip"), fallback=ey)
     z_p = _unit(_perp(p("spine") - p("pelvis"), y_p), fallback=_unit(_perp(ez, y_p)))
-    out["pelvis"] = np.stack([np.cross(y_p, z_p), y_p, z_p], axis=-1)
+    out["pelvis"] = np.stack([_cross(y_p, z_p), y_p, z_p], axis=-1)
 
     # torso: z up the spine, y across the shoulders
     z_t = _unit(p("neck") - p("spine"), fallback=z_p)
@@ -280,7 +291,7 @@ def _rot_z(angle: float) -> np.ndarray:
 
 def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation matrix taking unit vector a onto unit vector b (a != -b)."""
-    k = np.cross(a, b)
+    k = _cross(a, b)
     c = float(a @ b)
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + kx + kx @ kx / max(1.0 + c, 1e-12)
@@ -340,7 +351,7 @@ def normalize_world(
     if np.linalg.norm(left) < 1e-6:
         yaw = 0.0
     else:
-        fwd = np.cross(left, up)
+        fwd = _cross(left, up)
         yaw = float(np.arctan2(fwd[1], fwd[0]))
     rz = _rot_z(-yaw)
     pos = pos @ rz.T
