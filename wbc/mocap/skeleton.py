@@ -138,9 +138,7 @@ _EPS = 1e-9
 # --------------------------------------------------------------------------- small vector helpers
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b over the last axis (3,); np.cross costs ~16 µs of overhead per call on small arrays."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
     out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
     out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
@@ -149,16 +147,16 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _unit(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
     """Normalise (..., 3) vectors; where the norm is ~0 use `fallback` (already unit) if given."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     out = v / np.maximum(n, _EPS)
-    if fallback is not None:
+    if fallback is not None and not (n > 1e-9).all():
         out = np.where(n > 1e-9, out, fallback)
     return out
 
 
 def _perp(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """Component of v orthogonal to the unit vector `axis`, (..., 3)."""
-    return v - np.sum(v * axis, axis=-1, keepdims=True) * axis
+    return v - np.einsum("...i,...i->...", v, axis)[..., None] * axis
 
 
 def _swing_apply(a: np.ndarray, b: np.ndarray, v: np.ndarray, alt: np.ndarray) -> np.ndarray:
