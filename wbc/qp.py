@@ -290,6 +290,9 @@ class QPSolver:
         """
         levels = self.stack.levels()
         E_k, e_k = E, e
+        # orthonormal basis of the row space held so far (hard equalities and solved levels): each level
+        # adds only its new independent directions, so the stacked equalities never become dependent
+        B = np.zeros((0, n)) if E is None else _row_basis(E)
         x = np.zeros(n)
         for k, entries in enumerate(levels):
             last = k == len(levels) - 1
@@ -302,14 +305,15 @@ class QPSolver:
             try:
                 x = self._qp(H, f, E_k, e_k, lb, ub, G, h, backend_reg)
             except SolverError as exc:
-                if E_k is E:
-                    raise
                 log.debug("strict level %d: %s; switching to the null-space method", k + 1, exc)
                 return self._strict_nullspace(state, basis, E, e, lb, ub, G, h, n)
             if not last and rows is not None:
                 A_k = rows[0]
-                E_k = A_k if E_k is None else np.vstack([E_k, A_k])
-                e_k = A_k @ x if e_k is None else np.concatenate([e_k, A_k @ x])
+                new = _row_basis(A_k - (A_k @ B.T) @ B) if B.shape[0] else _row_basis(A_k)
+                if new.shape[0]:
+                    B = np.vstack([B, new])
+                    E_k = new if E_k is None else np.vstack([E_k, new])
+                    e_k = new @ x if e_k is None else np.concatenate([e_k, new @ x])
         return x
 
     def _strict_nullspace(self, state, basis, E, e, lb, ub, G, h, n):
@@ -465,6 +469,15 @@ class QPSolver:
                 f"the QP solution violates its constraints or is not finite (bounds/inequalities by {viol:.2e}, "
                 f"equalities by {info.max_eq_residual:.2e}; tolerance {slack:.0e})"
             )
+
+
+def _row_basis(A: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis (r, n) of the row space of A (m, n)."""
+    if A.shape[0] == 0:
+        return np.zeros((0, A.shape[1]))
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    rank = int(np.sum(s > rtol * max(s[0], 1.0))) if s.size else 0
+    return Vt[:rank]
 
 
 def _null_space(A: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
