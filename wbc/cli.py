@@ -188,10 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compare)
 
+    from wbc.learning import cli as learning_cli
     from wbc.live import cli as live_cli
     from wbc.mocap import retarget_cli
 
     retarget_cli.add_parser(sub)
+    learning_cli.add_parsers(sub)
     live_cli.add_parsers(sub)
     return parser
 

@@ -11,15 +11,18 @@ One rollout (:meth:`Rollout.evaluate`):
    other joints to the run's commanded trajectory ``q_cmd[i, 7:]``, step the physics, then read the
    measured ZMP (CoP of the sole pressure sensors, Eq. 1) and the joint angles.
 
-Scores: ``Delta_ZMP`` (Eq. 25, m²) over the ticks against ``x_P``, the centroid of the double-support
-polygon of the sensor points (computed when the motion starts and re-computed only if a sensor point
-moves by more than 1 mm, i.e. a foot slips or tilts: "remains constant if the supporting feet do not move");
+Scores: ``Delta_ZMP`` (Eq. 25, m²) over the ticks against ``x_P``, the centroid of the support polygon: the convex
+hull of the four sensor points of every foot carrying load (both feet in double support), re-computed only
+when that set of feet changes or one of its points moves by more than 1 mm (a foot lifts, lands, slips or
+tilts), as the paper's polygon "remains constant if the supporting feet do not move";
 ``Delta_KIN`` (Eq. 26, rad²) over the learned DoFs at the mocap sample times ``t_mocap`` inside the
 segment, with the measured joint angles interpolated linearly to those times; ``fell`` (base height below
 ``fall_height_fraction`` of its start height, base tilt above ``fall_tilt_deg``, or a diverged simulation);
-``left_polygon`` (no CoP on some tick, i.e. flight, or the CoP closer than ``min_margin`` m to the polygon
-boundary on some tick: the CoP of pressure sensors is a convex combination of the sensor points, so it
-can only *reach* the boundary, which is exactly when a foot tips about an edge).
+``left_polygon`` (no CoP on some tick, i.e. flight, contact points collinear, or the CoP closer than
+``min_margin`` to the polygon boundary on some tick: the CoP of pressure sensors is a convex combination
+of the sensor points, so it can never be outside, only *on* the boundary, and it is on it exactly when only
+the sensors of one edge carry load, i.e. the feet tip about that edge; the default ``min_margin`` of 1 nm
+detects that up to rounding and accepts a ZMP arbitrarily close to the edge as the imitation runs do).
 
 The DMP output is computed by superposition: Eqs. (20)-(22) are linear in the weights, and so is their
 RK4 integration, so ``y(w) = y_free + Y @ w.T`` with ``y_free`` (N, D) the response with zero weights and
@@ -120,7 +123,9 @@ def load_run(run_dir: str | Path) -> RunData:
         raise LearningError(f"{path}/trajectories.npz: need at least 3 control ticks, got {t.size}")
     dt = np.diff(t)
     if np.any(dt <= 0.0) or np.max(np.abs(dt - dt[0])) > 1e-6 * dt[0]:
-        raise LearningError(f"{path}/trajectories.npz: the time stamps must be uniform (one per control tick)")
+        raise LearningError(
+            f"{path}/trajectories.npz: the time stamps must be uniform (one per control tick)"
+        )
     q_cmd = np.asarray(tr["q_cmd"], dtype=float)
     q = np.asarray(tr["q"], dtype=float)
     if q_cmd.shape != (t.size, nj + 7) or q.shape != (t.size, nj + 7):
@@ -161,7 +166,8 @@ class RolloutResult:
     ``left_polygon`` (CoP missing or within ``min_margin`` of the polygon boundary on some tick);
     ``min_margin`` least signed CoP distance to the polygon boundary [m] (-inf if the CoP was missing);
     ``reward`` Eq. (24) with the spec's gamma, a, b; ``d_center`` distance from x_P to the polygon boundary
-    at the start of the motion [m] (the ``d(x_P)`` of the paper's scale formula); ``fall_time`` [s] or None.
+    at the start of the motion [m] (the ``d(x_P)`` of the paper's scale formula); ``fall_time`` and
+    ``left_time`` [s] the first tick that fell / left the polygon, or None.
     NaN scores mean "undefined" (e.g. no mocap sample before an early fall).
     """
 
@@ -173,6 +179,7 @@ class RolloutResult:
     reward: float
     d_center: float = math.nan
     fall_time: float | None = None
+    left_time: float | None = None
 
     @property
     def valid(self) -> bool:
@@ -193,6 +200,7 @@ class RolloutResult:
             "left_polygon": bool(self.left_polygon),
             "min_margin_m": num(self.min_margin),
             "fall_time_s": self.fall_time,
+            "left_polygon_time_s": self.left_time,
         }
 
 
@@ -222,8 +230,7 @@ class RolloutSpec:
     physics_dt: float = 0.002
     fall_height_fraction: float = 0.6
     fall_tilt_deg: float = 45.0
-    min_margin: float = 0.002
-    extra: dict[str, Any] = field(default_factory=dict)
+    min_margin: float = 1e-9
 
     def with_scales(self, gamma: float, a: float, b: float) -> RolloutSpec:
         """Copy with the reward parameters of Eq. (24) replaced."""
@@ -247,6 +254,17 @@ class _Record:
     polygon: list = field(default_factory=list)
     foot_height: list = field(default_factory=list)
     tick_us: list = field(default_factory=list)
+
+
+def _hull(points: np.ndarray) -> SupportPolygon | None:
+    """Support polygon of contact points (K, 2) [m], or None if there are fewer than 3 non-collinear ones
+    (no support, or the feet tip about an edge)."""
+    if len(points) < 3:
+        return None
+    try:
+        return SupportPolygon.from_points(points)
+    except WbcError:
+        return None
 
 
 def _tilt_deg(qpos: np.ndarray) -> float:
@@ -275,10 +293,18 @@ class Rollout:
             raise LearningError(
                 f"spec.dofs lists {self.dofs.size} joints but the DMP has {self.dmp.n_dofs} DoFs; expected equal"
             )
-        if self.dofs.size and (self.dofs.min() < 0 or self.dofs.max() >= nj or np.unique(self.dofs).size != self.dofs.size):
-            raise LearningError(f"spec.dofs must be distinct joint indices in [0, {nj}), got {self.dofs.tolist()}")
+        if self.dofs.size and (
+            self.dofs.min() < 0 or self.dofs.max() >= nj or np.unique(self.dofs).size != self.dofs.size
+        ):
+            raise LearningError(
+                f"spec.dofs must be distinct joint indices in [0, {nj}), got {self.dofs.tolist()}"
+            )
         self.t = np.asarray(spec.t, dtype=float)
         n = self.t.size
+        if self.t.ndim != 1 or n < 3 or np.any(np.diff(self.t) <= 0.0):
+            raise LearningError(
+                f"spec.t must be increasing control times (N,) with N >= 3, got shape {self.t.shape}"
+            )
         self.reference = np.asarray(spec.reference, dtype=float)
         if self.reference.shape != (n, nj):
             raise LearningError(f"spec.reference has shape {self.reference.shape}, expected ({n}, {nj})")
@@ -298,6 +324,7 @@ class Rollout:
         # superposition basis of the DMP output (see the module docstring)
         self._y_free, self._y_unit = self._superposition_basis()
         self._sensor_sites = np.concatenate([self.plant.sensor_site[s] for s in SIDES])
+        self._sensor_adr = np.concatenate([self.plant.sensor_adr[s] for s in SIDES])
         self._qpos_dofs = self.plant.map.qpos_index[self.dofs]
         self._badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._d_center0: float | None = None
@@ -346,10 +373,10 @@ class Rollout:
         """Distance [m] from x_P to the boundary of the double-support polygon at the start of the motion."""
         if self._d_center0 is None:
             self._settle()
-            poly = self.plant.support_polygon(list(SIDES))
-            if poly is None:
-                raise LearningError("no support polygon after the blend to the motion's start pose")
-            self._d_center0 = float(poly.distance(poly.centre))
+        if self._d_center0 is None or not math.isfinite(self._d_center0):
+            raise LearningError(
+                "no support polygon after the blend to the motion's start pose (robot not standing)"
+            )
         return self._d_center0
 
     # ------------------------------------------------------------------ simulation
@@ -366,6 +393,11 @@ class Rollout:
             s = 0.5 - 0.5 * math.cos(math.pi * k / n)
             plant.set_targets((1.0 - s) * theta0 + s * start)
             plant.step(self.n_sub)
+        if self._d_center0 is None:  # d(x_P) of the polygon the motion starts on (the same for every theta)
+            data = plant.data
+            loaded = np.repeat(data.sensordata[self._sensor_adr].reshape(len(SIDES), 4).sum(axis=1) > 0.0, 4)
+            poly = _hull(data.site_xpos[self._sensor_sites[loaded], :2])
+            self._d_center0 = math.nan if poly is None else float(poly.distance(poly.centre))
         return z0
 
     def evaluate(self, theta: Any) -> RolloutResult:
@@ -383,16 +415,16 @@ class Rollout:
         plant = self.plant
         data = plant.data
         z0 = self._settle()
-        pts_ref = data.site_xpos[self._sensor_sites, :2].copy()
-        polygon = SupportPolygon.from_points(pts_ref)
-        if self._d_center0 is None:
-            self._d_center0 = float(polygon.distance(polygon.centre))
+        polygon: SupportPolygon | None = None
+        loaded_ref = np.zeros(self._sensor_sites.size, dtype=bool)
+        pts_ref = np.zeros((self._sensor_sites.size, 2))
         n = self.t.size
         q_meas = np.empty((n, self.dofs.size))
         sum_sq, n_zmp = 0.0, 0
         min_margin = math.inf
         left_polygon = False
         fall_time: float | None = None
+        left_time: float | None = None
         rec = _Record() if record else None
         n_done = 0
         for i in range(n):
@@ -400,24 +432,34 @@ class Rollout:
             plant.step(self.n_sub)
             n_done = i + 1
             q_meas[i] = data.qpos[self._qpos_dofs]
+            # support polygon: hull of the sensor points of the feet carrying load, re-computed only when
+            # that set of feet changes or one of its points moves (a foot lifts, lands, slips or tilts)
+            loaded = np.repeat(data.sensordata[self._sensor_adr].reshape(len(SIDES), 4).sum(axis=1) > 0.0, 4)
             pts = data.site_xpos[self._sensor_sites, :2]
-            if np.max(np.abs(pts - pts_ref)) > POLYGON_RECOMPUTE_M:
-                pts_ref = pts.copy()
-                try:
-                    polygon = SupportPolygon.from_points(pts_ref)
-                except WbcError:  # degenerate hull (feet collapsed onto a line): certainly unstable
-                    left_polygon = True
+            if not np.array_equal(loaded, loaded_ref) or (
+                loaded.any() and np.max(np.abs(pts[loaded] - pts_ref[loaded])) > POLYGON_RECOMPUTE_M
+            ):
+                loaded_ref, pts_ref = loaded, pts
+                polygon = _hull(pts_ref[loaded])
             zmp = plant.cop()
-            if zmp is None:
-                left_polygon = True
-                margin = -math.inf
-            else:
+            margin = -math.inf
+            if zmp is not None and polygon is not None:
                 margin = polygon.distance(zmp)
+                if margin < POLYGON_RECOMPUTE_M and not np.array_equal(pts[loaded], pts_ref[loaded]):
+                    # near the edge the cached polygon's error (< 1 mm) matters: use the exact one
+                    pts_ref = pts
+                    polygon = _hull(pts_ref[loaded])
+                    margin = polygon.distance(zmp) if polygon is not None else -math.inf
+            if zmp is None or polygon is None:
+                left_polygon = True
+            else:
                 dx = zmp - polygon.centre
                 sum_sq += float(dx @ dx)
                 n_zmp += 1
                 if margin < spec.min_margin:
                     left_polygon = True
+            if left_polygon and left_time is None:
+                left_time = float(self.t[i])
             min_margin = min(min_margin, margin)
             if rec is not None:
                 self._record(rec, i, targets[i], zmp, margin, polygon)
@@ -435,7 +477,10 @@ class Rollout:
         t_done = self.t[:n_done]
         sel = self.t_kin <= t_done[-1] + 1e-12
         if sel.any() and n_done >= 2:
-            q_at = np.stack([np.interp(self.t_kin[sel], t_done, q_meas[:n_done, j]) for j in range(self.dofs.size)], axis=1)
+            q_at = np.stack(
+                [np.interp(self.t_kin[sel], t_done, q_meas[:n_done, j]) for j in range(self.dofs.size)],
+                axis=1,
+            )
             err = q_at - self.q_kin[sel]
             delta_kin = float(np.mean(np.sum(err * err, axis=1)))  # Eq. 26
         else:
@@ -453,12 +498,15 @@ class Rollout:
             left_polygon=bool(left_polygon),
             min_margin=float(min_margin),
             reward=r,
-            d_center=float(self._d_center0),
+            d_center=math.nan if self._d_center0 is None else float(self._d_center0),
             fall_time=fall_time,
+            left_time=left_time,
         )
         return result, rec
 
-    def _record(self, rec: _Record, i: int, target: np.ndarray, zmp: Any, margin: float, polygon: Any) -> None:
+    def _record(
+        self, rec: _Record, i: int, target: np.ndarray, zmp: Any, margin: float, polygon: Any
+    ) -> None:
         plant = self.plant
         q = plant.q()
         q_cmd = q.copy()
@@ -472,6 +520,6 @@ class Rollout:
         rec.lam.append(math.nan)
         rec.phase.append(0)
         rec.margin.append(margin)
-        rec.centre.append(polygon.centre.copy())
-        rec.polygon.append(polygon.vertices.copy())
+        rec.centre.append(np.full(2, np.nan) if polygon is None else polygon.centre.copy())
+        rec.polygon.append(None if polygon is None else polygon.vertices.copy())
         rec.foot_height.append([plant.foot(s).points[:, 2].min() for s in SIDES])
