@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import mocap_file
 
-from tests.conftest import mocap_file
 from wbc.pipeline import METRIC_KEYS, ImitationConfig, load_reference, run_imitation
 
 CLIPS = {
