@@ -434,13 +434,25 @@ class QPSolver:
                 problem, solver="proxqp", eps_abs=self.tol, eps_rel=0.0, backend="dense", max_iter=100000
             )
         else:  # scaling off: OSQP's equilibration fails on the rank-deficient levels of the hierarchy
+            from scipy import sparse
+
+            problem = Problem(
+                sparse.csc_matrix(H),
+                f,
+                None if G is None else sparse.csc_matrix(G),
+                h,
+                None if E is None else sparse.csc_matrix(E),
+                e,
+                problem.lb,
+                problem.ub,
+            )
             sol = solve_problem(
                 problem,
                 solver="osqp",
                 eps_abs=self.tol,
                 eps_rel=0.0,
                 max_iter=400000,
-                polish=True,
+                polishing=True,
                 scaling=0,
                 rho=1e-3,
                 adaptive_rho=True,
