@@ -131,6 +131,7 @@ class QPSolver:
         self.info = QPInfo()
         self._sel_cache: dict[tuple[int, int], np.ndarray] = {}
         self._eq_buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._dependent_stack = False  # strict mode: some level repeats directions of the levels above
         self._bound_template: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- problem data ------------------------------------------------------------------------------
@@ -290,9 +291,7 @@ class QPSolver:
         """
         levels = self.stack.levels()
         E_k, e_k = E, e
-        # orthonormal basis of the row space held so far (hard equalities and solved levels): each level
-        # adds only its new independent directions, so the stacked equalities never become dependent
-        B = np.zeros((0, n)) if E is None else _row_basis(E)
+        held: list[tuple[np.ndarray, np.ndarray]] = []  # each solved level's rows and the x they were held at
         x = np.zeros(n)
         for k, entries in enumerate(levels):
             last = k == len(levels) - 1
@@ -305,15 +304,26 @@ class QPSolver:
             try:
                 x = self._qp(H, f, E_k, e_k, lb, ub, G, h, backend_reg)
             except SolverError as exc:
-                log.debug("strict level %d: %s; switching to the null-space method", k + 1, exc)
-                return self._strict_nullspace(state, basis, E, e, lb, ub, G, h, n)
+                if not held:
+                    raise
+                # the held rows are dependent (a level repeating directions of the ones above): keep only
+                # their independent directions (an orthonormal basis of the held row space) and retry
+                log.debug("strict level %d: %s; holding an independent basis of the rows above", k + 1, exc)
+                E_k, e_k = _independent_rows(E, e, held, n)
+                self._dependent_stack = True  # the stack's structure: remember it for the next ticks
+                try:
+                    x = self._qp(H, f, E_k, e_k, lb, ub, G, h, backend_reg)
+                except SolverError as exc2:
+                    log.debug("strict level %d: %s; switching to the null-space method", k + 1, exc2)
+                    return self._strict_nullspace(state, basis, E, e, lb, ub, G, h, n)
             if not last and rows is not None:
                 A_k = rows[0]
-                new = _row_basis(A_k - (A_k @ B.T) @ B) if B.shape[0] else _row_basis(A_k)
-                if new.shape[0]:
-                    B = np.vstack([B, new])
-                    E_k = new if E_k is None else np.vstack([E_k, new])
-                    e_k = new @ x if e_k is None else np.concatenate([e_k, new @ x])
+                held.append((A_k, x))
+                if self._dependent_stack:  # known to repeat directions: hold the independent ones directly
+                    E_k, e_k = _independent_rows(E, e, held, n)
+                else:
+                    E_k = A_k if E_k is None else np.vstack([E_k, A_k])
+                    e_k = A_k @ x if e_k is None else np.concatenate([e_k, A_k @ x])
         return x
 
     def _strict_nullspace(self, state, basis, E, e, lb, ub, G, h, n):
@@ -481,6 +491,20 @@ class QPSolver:
                 f"the QP solution violates its constraints or is not finite (bounds/inequalities by {viol:.2e}, "
                 f"equalities by {info.max_eq_residual:.2e}; tolerance {slack:.0e})"
             )
+
+
+def _independent_rows(E, e, held, n):
+    """The hard equalities plus, level by level, only the new independent directions of each held level's
+    rows (each row at its held value): a full-rank equality set equivalent to holding every row."""
+    B = np.zeros((0, n)) if E is None else _row_basis(E)
+    E_k, e_k = E, e
+    for A_k, x in held:
+        new = _row_basis(A_k - (A_k @ B.T) @ B) if B.shape[0] else _row_basis(A_k)
+        if new.shape[0]:
+            B = np.vstack([B, new])
+            E_k = new if E_k is None else np.vstack([E_k, new])
+            e_k = new @ x if e_k is None else np.concatenate([e_k, new @ x])
+    return E_k, e_k
 
 
 def _row_basis(A: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
