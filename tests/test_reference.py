@@ -200,7 +200,7 @@ def _closed_loop(robot, config, seconds=2.0, lam=None, dt=0.002):
         # CoG velocity induced by the upper body's imitation term N_λ θ̇_K (Eq. 14)
         U = ctrl.idx_upper
         _, theta_dot_K = ctrl.posture.residual(state)
-        J_U = cog_jacobian_eq9(state, "left")[:2, U]
+        J_U = cog_jacobian_eq9(state, "left")[:, U]
         N = np.eye(len(U)) - pinv(J_U) @ J_U
         lam_n = ctrl.info["lambda_n"]
         N_lam = (1 - lam_n) * np.eye(len(U)) + lam_n * N
@@ -236,7 +236,7 @@ def test_eq19_lambda0_is_free_imitation(g1):
 
 
 def test_eq19_lambda1_is_null_space_imitation(g1):
-    """λ = 1 with Eq. 19: the upper body's imitation induces no horizontal CoG velocity (< 1e-9 m/s)."""
+    """λ = 1 with Eq. 19: the upper body's imitation induces no CoG velocity (< 1e-9 m/s)."""
     log = _closed_loop(g1, AnalyticConfig(mode="eq19"), seconds=0.5, lam=1.0)
     assert log["induced"].max() < 1e-9
     log0 = _closed_loop(g1, AnalyticConfig(mode="eq19"), seconds=0.5, lam=0.0)

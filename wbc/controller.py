@@ -5,7 +5,7 @@ The stack, from most to least important (levels of the strict hierarchy):
 0. hard: the support feet (contacts, Eq. 10); the main foot F is eliminated exactly (Eq. 9).
 1. the swing leg follows θ̇_K (single support; the note after Eq. 13).
 2. balance: the CoG task over all joints (Eqs. 8-9, 11-12), tracking the balance reference (Eqs. 3-7).
-3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG (horizontal rows) with weight λⁿ, and the upper-body imitation
+3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG (3 rows, or 2 horizontal) with weight λⁿ, and the upper-body imitation
    θ̇_U = θ̇_K,U with weight 1 − λⁿ (λ from Eq. 16).
 4. imitation of the upper body, then 5. of the legs, θ̇ = θ̇_K = K(θ_K − θ) + θ̇_K,ref (the analytic path
    settles the upper body first and lets the legs take the rest of the balance task).
@@ -73,10 +73,10 @@ class QPConfig:
     w_upper: float = 10.0
     w_posture: float = 1.0
     stack: str = "eq19"  # "eq19": Eq. 14 with Eq. 19 (λ level); "eq13": Section II only
-    pelvis_upright: bool = (
-        False  # an upright-pelvis (roll, pitch) task at the balance level (not in the paper)
-    )
+    # an upright-pelvis (roll, pitch) task at the balance level (not in the paper)
+    pelvis_upright: bool = False
     pelvis_gain: float = 10.0
+    upper_cog_rows: int = 3  # CoG rows of the upper-body CoG task: 3 (the paper) or 2 (horizontal)
     w_pelvis: float = 30.0
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
@@ -100,8 +100,9 @@ class QPController(ControllerBase):
     def __init__(self, robot: RobotModel, config: QPConfig | None = None):
         super().__init__(robot, config or QPConfig())
         cfg = self.config
-        # horizontal rows only, as in the analytic path (see wbc.reference)
-        self.upper_cog = CoGTask(gain=cfg.cog_gain, axes=(0, 1), joints=self.idx_upper, name="upper_cog")
+        # 3 CoG rows (the paper) or the horizontal ones, as in the analytic path (see wbc.reference)
+        axes = (0, 1, 2)[: cfg.upper_cog_rows]
+        self.upper_cog = CoGTask(gain=cfg.cog_gain, axes=axes, joints=self.idx_upper, name="upper_cog")
         from tasks.kinematic import PostureTask
 
         self.upper_posture = PostureTask(

@@ -67,6 +67,9 @@ class ImitationConfig:
     # the paper: without it the legs' null-space imitation tilts the pelvis by up to 20° on real clips, and
     # fast arm motions then tip the robot over (measured on cmu-13_26 and Boxing_Toes).
     pelvis_upright: bool = True
+    # Eq. 14's upper-body CoG rows, horizontal only in closed loop (see wbc.reference): with all 3 the arms
+    # chase the height regulator's vertical CoG velocity and reach their limits (measured on the default motion)
+    upper_cog_rows: int = 2
     # The analytic controller's pseudoinverses, damped in closed loop (μ, reported in metrics.json): with the
     # upright-pelvis rows its legs' J̃ is square and turns singular as a knee straightens (measured: exact
     # pseudoinverses blow up within 2 s on Boxing_Toes). AnalyticController itself stays exact by default.
@@ -95,12 +98,14 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig):
         qp.mode = "strict" if cfg.controller == "qp-strict" else "weighted"
         qp.dt = dt
         qp.pelvis_upright = cfg.pelvis_upright
+        qp.upper_cog_rows = cfg.upper_cog_rows
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = cfg.analytic or AnalyticConfig()
         an.mode = "eq19" if cfg.controller == "analytic-eq19" else "eq15"
         an.dt = dt
         an.pelvis_upright = cfg.pelvis_upright
+        an.upper_cog_rows = cfg.upper_cog_rows
         if cfg.analytic is None:
             an.damping = cfg.analytic_damping
         return AnalyticController(robot, an)

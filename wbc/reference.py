@@ -12,9 +12,10 @@ N_λ from Eq. 15 (diag N) or Eq. 19 (I). The legs take what the upper body leave
 velocity, x̃̇ − J̃_U θ̇_U, so balance stays strictly first. In single support the swing leg follows θ̇_K
 and its columns are excluded from J̃ (the note after Eq. 13); its effect on the CoG is compensated by
 the stance leg (a known term moved to the right-hand side). Mode "eq13" applies Eq. 13 to the whole body.
-Eq. 14's J_CoG for the upper body uses the horizontal CoG rows: the upper body's share of balance is the
-ZMP's (horizontal) one; the arms can barely move the CoG vertically, and J_U⁺ would turn the height
-regulator's vertical CoG velocity into large arm motions. The legs keep the full 3-D CoG task.
+Eq. 14's J_CoG for the upper body has the 3 CoG rows (`upper_cog_rows=3`, the paper), or the horizontal ones
+only (`upper_cog_rows=2`, used in closed loop by `wbc.pipeline`): the upper body's share of balance is the
+ZMP's (horizontal) one; the arms can barely move the CoG vertically, and J_U⁺ turns the height regulator's
+vertical CoG velocity into large arm motions (measured on the shared clips). The legs keep the 3-D CoG task.
 θ̇_K is feedback imitation, θ̇_K = K(θ_K − θ) + θ̇_K,ref (Section III).
 """
 
@@ -152,10 +153,10 @@ class AnalyticConfig:
     foot_gain: float = 200.0
     damping: float = 0.0  # pseudoinverse damping μ (0: exact)
     dt: float = 0.002  # [s] control period, used by the balance reference
-    pelvis_upright: bool = (
-        False  # add the base's roll/pitch = 0 rows to J̃ (not in the paper; see wbc.pipeline)
-    )
+    # add the base's roll/pitch = 0 rows to J̃ (not in the paper; see wbc.pipeline)
+    pelvis_upright: bool = False
     pelvis_gain: float = 10.0
+    upper_cog_rows: int = 3  # CoG rows of Eq. 14's upper-body Jacobian: 3 (the paper) or 2 (horizontal)
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
@@ -305,14 +306,14 @@ class AnalyticController(ControllerBase):
         else:
             U = self.idx_upper
             L = np.flatnonzero(free & ~np.isin(np.arange(nj), U))
-            J_U = J_t[:2, U]  # horizontal CoG rows over the upper body ("pelvis as the base link")
+            J_U = J_t[: cfg.upper_cog_rows, U]  # CoG rows over the upper body ("pelvis as the base link")
             J_U_pinv = pinv(J_U, cfg.damping)
             N = np.eye(len(U)) - J_U_pinv @ J_U
             if cfg.mode == "eq15":
                 N_lam = (1.0 - lam_n) * np.diag(np.diag(N)) + lam_n * N  # Eq. 15
             else:
                 N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
-            theta_dot[U] = lam_n * J_U_pinv @ x_cog[:2] + N_lam @ theta_dot_K[U]  # Eq. 14
+            theta_dot[U] = lam_n * J_U_pinv @ x_cog[: cfg.upper_cog_rows] + N_lam @ theta_dot_K[U]  # Eq. 14
             theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
         self.info = {
             "lambda": lam,
