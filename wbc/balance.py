@@ -97,6 +97,31 @@ class SupportPolygon:
         return c + min(1.0, float(s.min())) * d
 
 
+class MeasuredPolygon:
+    """The measured support polygon of the loaded feet, recomputed only when the loaded feet change, a
+    sensor point moved by more than `tol` [m], or the ZMP is within `edge` [m] of the cached polygon's
+    boundary (so margins near the edge are exact). The convex hull is the costly part of a tick's
+    read-out; the imitation pipeline and the live loop both use this."""
+
+    def __init__(self, tol: float = 5e-4, edge: float = 2e-3):
+        self.tol, self.edge = tol, edge
+        self.key: tuple = ()
+        self.points: np.ndarray | None = None
+        self.value: SupportPolygon | None = None
+
+    def update(self, key: tuple, points: np.ndarray, zmp: np.ndarray | None) -> SupportPolygon | None:
+        """`key` names the loaded feet (empty: none, returns None); `points` (N, ≥2) their sensor points."""
+        if not key:
+            return None
+        pts = points[:, :2]
+        stale = key != self.key or self.points is None or np.abs(pts - self.points).max() > self.tol
+        if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
+            stale = True
+        if stale:
+            self.key, self.points, self.value = key, pts.copy(), SupportPolygon.from_points(pts)
+        return self.value
+
+
 def blend_lambda(d: float, d_center: float, d_min: float) -> float:
     """λ(x) of Eq. 16: 0 at the polygon centre x_P, rising linearly to 1 at distance d_min from the edge.
 

@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots import SIDES
-from wbc.balance import SupportPolygon
+from wbc.balance import MeasuredPolygon, SupportPolygon
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
@@ -129,30 +129,6 @@ class RunLog:
     tick_us: list = field(default_factory=list)
 
 
-class _PolygonCache:
-    """The measured support polygon, recomputed when the loaded feet change, a sensor point moved by more
-    than `tol` [m], or the ZMP is within `edge` [m] of the cached polygon's boundary (so margins near the
-    edge are exact); the convex hull is the costly part of a tick's read-out."""
-
-    def __init__(self, tol: float = 5e-4, edge: float = 2e-3):
-        self.tol, self.edge = tol, edge
-        self.key: tuple[str, ...] = ()
-        self.points: np.ndarray | None = None
-        self.value: SupportPolygon | None = None
-
-    def polygon(self, loaded: list[str], feet, zmp: np.ndarray | None) -> SupportPolygon | None:
-        if not loaded:
-            return None
-        pts = np.vstack([f.points[:, :2] for s, f in zip(SIDES, feet, strict=True) if s in loaded])
-        key = tuple(loaded)
-        stale = key != self.key or self.points is None or np.abs(pts - self.points).max() > self.tol
-        if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
-            stale = True
-        if stale:
-            self.key, self.points, self.value = key, pts, SupportPolygon.from_points(pts)
-        return self.value
-
-
 def _tilt_deg(plant: Plant) -> float:
     """Angle [deg] between the base's z axis and the world's z axis."""
     w, x, y, z = plant.data.qpos[3:7].tolist()
@@ -233,7 +209,7 @@ def run_imitation(
     current = 0  # the phase the robot is in (a lift waits until the weight is over the stance foot)
     q_cmd = plant.q()
     runlog = RunLog()
-    measured = _PolygonCache()
+    measured = MeasuredPolygon()
     fall_time = None
     video_every = max(1, int(round(cfg.rate / cfg.video_fps)))
     bar = None
@@ -258,7 +234,8 @@ def run_imitation(
         feet = plant.feet()
         zmp = plant.cop(feet=feet)
         loaded = plant.feet_in_contact(feet=feet)
-        polygon = measured.polygon(loaded, feet, zmp)
+        pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
+        polygon = measured.update(tuple(loaded), np.vstack(pts) if pts else np.zeros((0, 3)), zmp)
         shift_to = None
         if k >= n_settle:
             want, pre = int(planned[k - n_settle]), int(shift[k - n_settle])

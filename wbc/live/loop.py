@@ -66,7 +66,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from robots import SIDES
-from wbc.balance import SupportPolygon
+from wbc.balance import MeasuredPolygon
 from wbc.errors import ConfigError, StreamError, WbcError
 from wbc.live.interface import QuietGc, RobotInterface, RobotState, Ticker
 from wbc.model import RobotModel
@@ -661,31 +661,6 @@ class CommandLimiter:
         return th, thd
 
 
-class MeasuredPolygon:
-    """The support polygon of the loaded feet (sensor points (4, 3) per side), recomputed only when the
-    loaded feet change, a point moved by more than `tol` [m], or the ZMP is within `edge` [m] of its
-    boundary (the convex hull is the costly part; same rule as the imitation pipeline's cache)."""
-
-    def __init__(self, tol: float = 5e-4, edge: float = 2e-3) -> None:
-        self.tol, self.edge = tol, edge
-        self.key: tuple[int, ...] = ()
-        self.points: np.ndarray | None = None
-        self.value: SupportPolygon | None = None
-
-    def get(
-        self, loaded: tuple[int, ...], pts: list[np.ndarray], zmp: np.ndarray | None
-    ) -> SupportPolygon | None:
-        if not loaded:
-            return None
-        p = np.vstack([pts[i][:, :2] for i in loaded])
-        stale = loaded != self.key or self.points is None or np.abs(p - self.points).max() > self.tol
-        if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
-            stale = True
-        if stale:
-            self.key, self.points, self.value = loaded, p, SupportPolygon.from_points(p)
-        return self.value
-
-
 # ---------------------------------------------------------------------------------------------- run
 @dataclass
 class LiveMotion:
@@ -879,7 +854,9 @@ def run_live(  # noqa: C901
             total = float(f_side.sum())
             zmp = (f[0] @ pts[0][:, :2] + f[1] @ pts[1][:, :2]) / total if total > 1e-6 else None
             loaded = tuple(i for i in range(2) if f_side[i] > min_force)
-            polygon = measured.get(loaded, pts, zmp)
+            polygon = measured.update(
+                loaded, np.vstack([pts[i] for i in loaded]) if loaded else np.zeros((0, 3)), zmp
+            )
             # -- controller on the commanded configuration
             tc = time.perf_counter()
             if controller is None:
