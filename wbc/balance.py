@@ -39,7 +39,17 @@ class SupportPolygon:
     Edge normals and offsets are computed once, so d(x) of one point is a handful of operations.
     """
 
-    __slots__ = ("vertices", "normals", "offsets", "_edges", "_lengths", "_centre", "_rows", "_depth")
+    __slots__ = (
+        "vertices",
+        "normals",
+        "offsets",
+        "_edges",
+        "_lengths",
+        "_centre",
+        "_rows",
+        "_depth",
+        "_last",
+    )
 
     def __init__(self, vertices: np.ndarray):
         v = np.asarray(vertices, dtype=float)
@@ -57,6 +67,7 @@ class SupportPolygon:
         # (n_x, n_y, offset) per edge as floats: d(x) and the clamp of one point loop over a few edges
         self._rows = [tuple(r) for r in np.column_stack((n, self.offsets)).tolist()]
         self._depth: float | None = None
+        self._last = (math.nan, math.nan, 0.0)  # (x, y, d(x)) of the last call: a tick asks 3 times
 
     @classmethod
     def from_points(cls, points: np.ndarray) -> SupportPolygon:
@@ -73,10 +84,14 @@ class SupportPolygon:
     def distance(self, x: np.ndarray) -> float:
         """d(x): signed distance [m] of x (2,) to the boundary, > 0 inside, < 0 outside."""
         x0, x1 = float(x[0]), float(x[1])
+        last = self._last
+        if x0 == last[0] and x1 == last[1]:
+            return last[2]
         d = min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows)
-        if d >= 0.0:
-            return d
-        return float(self.distances(np.array(((x0, x1),)))[0])
+        if d < 0.0:
+            d = float(self.distances(np.array(((x0, x1),)))[0])
+        self._last = (x0, x1, d)
+        return d
 
     @property
     def centre_depth(self) -> float:
