@@ -21,8 +21,9 @@ the phase has decayed.
 
 How the weights are fitted (``DMP.fit(regression=...)``); Eqs. (20)-(23) themselves are the same for all:
 
-* ``"lwr"`` (default, the paper's "locally weighted regression"): Eqs. (20)-(21) solved for ``f`` with
-  finite-difference velocities and accelerations, each ``w_i`` a local weighted average of ``f_target / x``.
+* ``"lwr"`` (the paper's "locally weighted regression"; the default of :meth:`DMP.fit` called directly, not
+  of the learning pipeline): Eqs. (20)-(21) solved for ``f`` with finite-difference velocities and
+  accelerations, each ``w_i`` a local weighted average of ``f_target / x``.
 * ``"ls"``: one global least-squares fit of the same ``f_target``.
 * ``"trajectory"``: least squares on the *integrated* output instead of on ``f``. Eqs. (20)-(23) and their
   RK4 integration are linear in the weights, ``y(t_k) = y_free(t_k) + Y(t_k) w`` (``Y`` the response to each
@@ -33,7 +34,11 @@ How the weights are fitted (``DMP.fit(regression=...)``); Eqs. (20)-(23) themsel
   :func:`wbc.learning.learn.fit_initial_dmp` uses by default: on 2 s of the waving clip's stabilized run
   (``cmu-13_26``, 17 upper-body DoFs, M = 30) the worst per-DoF RMS is 0.0095 rad against 0.026 (LWR) and
   0.013 (``"ls"``). M Gaussians cannot hold content above about ``M / (2 tau)`` Hz whatever the fit, so
-  longer segments need proportionally more (about 15 per second on that clip for 1e-2 rad).
+  one primitive over the whole 25-s clip reproduces it only to 0.44 rad.
+
+Long demonstrations are encoded as a chain of short primitives (:class:`wbc.learning.sequence.DMPSequence`):
+each primitive is exactly Eqs. (20)-(23) with its own M basis functions, ``tau``, ``g``, ``y0`` and ``z0``,
+and starts from the end state of the one before; a sequence of K primitives has K·M weights per DoF.
 
 Shapes: ``D`` DoFs, ``M`` basis functions, ``T`` samples. Angles in rad, times in s.
 """
@@ -216,8 +221,12 @@ class DMP:
         regression: str = "lwr",
         centers: Any = None,
         widths: Any = None,
+        y0: Any = None,
+        yd0: Any = None,
     ) -> DMP:
-        """Fit the weights, by default by locally weighted regression (LWR, Schaal et al.; Ijspeert et al. 2013).
+        """Fit the weights; this method's default is locally weighted regression (LWR, Schaal et al.; Ijspeert
+        et al. 2013), the learning pipeline's (:func:`wbc.learning.learn.fit_initial_dmp`, ``wbc learn``) is
+        ``regression="trajectory"``.
 
         ``t`` (T,) strictly increasing sample times in s; ``y`` (T, D) joint trajectory in rad (a 1-D ``y``
         is one DoF); ``goal`` ``g`` (D,) in rad, default ``y[-1]`` (in the paper: the human's final
@@ -238,7 +247,10 @@ class DMP:
         period, which must then be uniform) against ``y`` at the samples (module docstring); ``ydd`` is not
         used, ``yd`` only for ``z0``. ``centers`` (M,) and
         ``widths`` (M,) replace the default basis (:func:`basis_centers`, :func:`basis_widths`); then
-        ``n_basis`` and ``width_factor`` are ignored.
+        ``n_basis`` and ``width_factor`` are ignored. ``y0`` (D,) [rad] and ``yd0`` (D,) [rad/s] replace the
+        start state taken from the data (``y[0]``, ``yd[0]``), e.g. the end state of the previous primitive of
+        a :class:`~wbc.learning.sequence.DMPSequence`; with ``"trajectory"`` the weights are then fitted
+        for the rollout that starts there. ``yd0`` and ``start_at_rest=True`` exclude each other.
         """
         if regression not in REGRESSION_CHOICES:
             raise LearningError(f"unknown regression {regression!r}; valid choices: {REGRESSION_CHOICES}")
@@ -286,7 +298,13 @@ class DMP:
             if yd is None
             else _derivative_arg("yd", yd, (n_t, n_d))
         )
-        z0 = np.zeros(n_d) if start_at_rest else tau_v * yd_arr[0]
+        if yd0 is not None and start_at_rest:
+            raise LearningError("pass either yd0 (the start velocity) or start_at_rest=True, not both")
+        y_start = y_arr[0].copy() if y0 is None else _finite_array("y0", y0, (n_d,))
+        if start_at_rest:
+            z0 = np.zeros(n_d)
+        else:
+            z0 = tau_v * (yd_arr[0] if yd0 is None else _finite_array("yd0", yd0, (n_d,)))
         if regression == "trajectory":
             free = cls(
                 alpha_x=float(alpha_x),
@@ -296,7 +314,7 @@ class DMP:
                 widths=widths,
                 weights=np.zeros((n_d, centers.size)),
                 goal=g,
-                y0=y_arr[0].copy(),
+                y0=y_start,
                 tau=tau_v,
                 z0=z0,
             )
@@ -330,7 +348,7 @@ class DMP:
             widths=widths,
             weights=weights,
             goal=g,
-            y0=y_arr[0].copy(),
+            y0=y_start,
             tau=tau_v,
             z0=z0,
         )
@@ -489,7 +507,12 @@ class DMP:
             raise LearningError(f"DMP data must be a dict, got {type(data).__name__}")
         fmt = data.get("format", _FORMAT)
         if fmt != _FORMAT:
-            raise LearningError(f"not a DMP file: format tag is {fmt!r}, expected {_FORMAT!r}")
+            hint = (
+                " (a DMP sequence: read it with wbc.learning.load_dmp)"
+                if fmt == "wbc.learning.DMPSequence"
+                else ""
+            )
+            raise LearningError(f"not a DMP file: format tag is {fmt!r}, expected {_FORMAT!r}{hint}")
         version = int(data.get("version", _FORMAT_VERSION))
         if version != _FORMAT_VERSION:
             raise LearningError(f"unsupported DMP format version {version}; supported: {_FORMAT_VERSION}")
