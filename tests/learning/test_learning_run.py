@@ -4,6 +4,7 @@ result, SIGINT/SIGKILL + resume equals an uninterrupted run byte for byte, `play
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -17,9 +18,10 @@ from conftest import mocap_file
 from test_learning_rollout import make_synthetic_run
 
 from wbc.errors import LearningError
-from wbc.learning import DMP
+from wbc.learning import DMP, DMPSequence, load_dmp
 from wbc.learning.cli import main as cli_main
 from wbc.learning.learn import learn, play
+from wbc.learning.rollout import load_run
 from wbc.model import RobotModel
 from wbc.pipeline import METRIC_KEYS
 
@@ -235,3 +237,45 @@ def test_learning_on_real_clips(g1: RobotModel, tmp_path: Path, clip: str, gamma
     assert doc["after"]["fell"] is False and doc["after"]["left_polygon"] is False
     favoured = "delta_zmp" if gamma > 0.5 else "delta_kin"
     assert doc["reduction_percent"][favoured] > 0.0
+
+
+def test_learning_a_dmp_sequence_resumes_and_plays(run_dir: Path, tmp_path: Path) -> None:
+    """`--segment-seconds`: PoWER over all primitives' weights, resume equality, `wbc play` of the sequence."""
+    settings = {"iterations": 2, "rollouts": 2, "gamma": 0.5, "n_basis": 10, "segment_seconds": 0.5}
+    full = tmp_path / "full"
+    doc = learn(run_dir, out=full, progress=False, backend="serial", **settings)
+    assert doc["config"]["segment_seconds"] == 0.5
+    seq = load_dmp(full / "dmp.json")
+    run = load_run(run_dir)
+    assert isinstance(seq, DMPSequence) and seq.n_basis == 10
+    assert seq.n_segments == math.ceil(run.duration / 0.5 - 1e-9) and seq.tau == pytest.approx(run.duration)
+    assert doc["after"]["fell"] is False and doc["after"]["left_polygon"] is False
+    part = tmp_path / "part"
+    learn(run_dir, out=part, progress=False, backend="serial", **{**settings, "iterations": 1})
+    with pytest.raises(LearningError, match=r"segment_seconds: checkpoint 0.5 vs now 0.75"):
+        learn(run_dir, out=part, progress=False, resume=True, **{**settings, "segment_seconds": 0.75})
+    with pytest.raises(LearningError, match=r"segment_seconds: checkpoint 0.5 vs now None"):
+        learn(run_dir, out=part, progress=False, resume=True, **{**settings, "segment_seconds": 0})
+    args = ["learn", "--run", str(run_dir), "--out", str(part), "--no-progress", "--resume"]
+    args += [
+        "--iterations",
+        "2",
+        "--rollouts",
+        "2",
+        "--gamma",
+        "0.5",
+        "--n-basis",
+        "10",
+        "--segment-seconds",
+        "0.5",
+    ]
+    assert cli_main(args) == 0
+    assert (part / "learning.json").read_bytes() == (full / "learning.json").read_bytes()
+    assert (part / "dmp.json").read_bytes() == (full / "dmp.json").read_bytes()
+    metrics = play(full / "dmp.json", "g1", tmp_path / "play")
+    assert metrics["fell"] is False
+    assert metrics["delta_kin_learned_dofs"] == pytest.approx(doc["after"]["delta_kin"])
+    assert (
+        cli_main(["play", "--dmp", str(full / "dmp.json"), "--robot", "g1", "--out", str(tmp_path / "p2")])
+        == 0
+    )

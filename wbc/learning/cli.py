@@ -63,6 +63,7 @@ def _learn(args: argparse.Namespace, learn: Any) -> dict[str, Any]:
         robot=args.robot,
         min_margin=args.min_margin,
         regression=args.regression,
+        segment_seconds=args.segment_seconds,
     )
 
 
@@ -131,6 +132,15 @@ def add_parsers(subparsers: Any) -> None:
         "(least squares on the DMP's integrated output), lwr (the paper's locally weighted regression on the "
         "forcing term), ls (least squares on the forcing term)",
     )
+    p.add_argument(
+        "--segment-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="encode the run as a chain of DMPs of at most S seconds, --n-basis functions each (a long run "
+        "needs it: one M = 30 DMP cannot follow 25 s of waving; S = 1 reproduces it to 0.0035 rad RMS); "
+        "default: one DMP over the whole run",
+    )
     p.add_argument("--scales", choices=SCALES, default="initial", help="how a, b of Eq. 24 are chosen")
     p.add_argument("--robot", default=None, help="robot name or config path (default: the run's robot)")
     p.add_argument(
@@ -150,7 +160,7 @@ def add_parsers(subparsers: Any) -> None:
         "follow the run's commanded trajectory. Writes metrics.json (the keys of `wbc imitate`), "
         "trajectories.npz and plots.",
     )
-    p.add_argument("--dmp", required=True, help="DMP file (.json or .npz)")
+    p.add_argument("--dmp", required=True, help="DMP or DMP-sequence file (.json or .npz)")
     p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
     p.add_argument(
         "--run", default=None, help="run directory for the other joints and Δ_KIN (default: the DMP's)"

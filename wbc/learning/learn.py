@@ -13,6 +13,17 @@ primitive to reproduce the stabilized run to 1e-2 rad RMS per DoF with M = 30, w
 clip only this fit does (0.0095 rad worst DoF; LWR 0.026). On the 0.75-s segment the clip's learning tests
 use, both do (0.0004 and 0.0032 rad).
 
+Long runs (``segment_seconds``, ``wbc learn --segment-seconds S``). M Gaussians cannot follow more than about
+``M / (2 tau)`` Hz: one M = 30 DMP over the whole 25-s waving clip misses it by 0.44 rad. A
+:class:`~wbc.learning.sequence.DMPSequence` chains primitives of at most S seconds, each exactly Eqs. 20-23
+with M = ``n_basis`` basis functions, fitted one after the other from the previous one's rollout end state;
+with S = 1 s it reproduces the whole clip to 0.0035 rad worst DoF (K = 26 primitives). PoWER then explores
+and updates all K·M weights per DoF as one parameter vector (the exploration profile below is applied
+per primitive and normalised over the whole run); a primitive starts where the one before ends in every
+rollout, so a candidate stays continuous. The default stays one DMP: PoWER learns from short stable segments
+(the paper's, and the 0.75-2.5 s ones of the tests), which one M = 30 primitive already reproduces to
+< 1e-2 rad, and K times the parameters with the same number of rollouts explores more slowly.
+
 Exploration (the only free parameter of PoWER besides the reward). Per DoF ``d`` a joint-space standard
 deviation ``sigma_d = sigma * range_d * l / (l + |J_CoG,xy[:, d]|)`` [rad]: a fraction ``sigma`` of the
 joint's range, shrunk for DoFs with more authority over the centre of gravity (``|J_CoG,xy[:, d]|`` [m/rad]
@@ -67,6 +78,7 @@ from wbc.errors import LearningError
 from wbc.learning.dmp import DMP, REGRESSION_CHOICES
 from wbc.learning.power import PoWER, auto_scales, reward
 from wbc.learning.rollout import Rollout, RolloutResult, RolloutSpec, RunData, load_run
+from wbc.learning.sequence import DMPSequence, load_dmp
 
 __all__ = [
     "BACKENDS",
@@ -132,14 +144,39 @@ def resolve_dofs(robot: Any, dofs: str | Sequence[str]) -> np.ndarray:
     return np.array([robot.joint_index[n] for n in names], dtype=int)
 
 
+def _segment_seconds(value: Any) -> float | None:
+    """``segment_seconds`` normalised: None (one DMP) for None or 0, else a positive finite float [s]."""
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise LearningError(
+            f"segment_seconds must be a number of seconds (0 or None: one DMP over the whole run), got {value!r}"
+        ) from exc
+    if not math.isfinite(v) or v < 0.0:
+        raise LearningError(f"segment_seconds must be > 0 (or 0 / None: one DMP over the whole run), got {v}")
+    return None if v == 0.0 else v
+
+
 def fit_initial_dmp(
-    run: RunData, dofs: np.ndarray, n_basis: int = 30, regression: str = DEFAULT_REGRESSION
-) -> DMP:
+    run: RunData,
+    dofs: np.ndarray,
+    n_basis: int = 30,
+    regression: str = DEFAULT_REGRESSION,
+    segment_seconds: float | None = None,
+) -> DMP | DMPSequence:
     """Eqs. (20)-(23) fitted to the commanded targets ``q_cmd[:, dofs]`` (N, D) of the run with
     ``regression`` (``"trajectory"``, ``"lwr"`` or ``"ls"``, see :meth:`DMP.fit`); ``tau`` = duration [s],
-    ``g`` = the human's configuration at the end of the segment [rad]."""
+    ``g`` = the human's configuration at the end of the segment [rad]. ``segment_seconds`` None or 0: one
+    DMP with M = ``n_basis``; > 0: a :class:`~wbc.learning.sequence.DMPSequence` of primitives of at most
+    that many seconds, M = ``n_basis`` each, the last one converging to ``g``."""
+    seg = _segment_seconds(segment_seconds)
     goal = np.array([np.interp(run.t[-1], run.t_mocap, run.theta_mocap[:, j]) for j in dofs])
-    return DMP.fit(run.t - run.t[0], run.q_cmd[:, dofs], goal=goal, n_basis=n_basis, regression=regression)
+    t, y = run.t - run.t[0], run.q_cmd[:, dofs]
+    if seg is None:
+        return DMP.fit(t, y, goal=goal, n_basis=n_basis, regression=regression)
+    return DMPSequence.fit(t, y, goal, n_basis, segment_seconds=seg, regression=regression)
 
 
 def default_exploration(robot: Any, dofs: np.ndarray, sigma: float = DEFAULT_SIGMA) -> np.ndarray:
@@ -153,9 +190,11 @@ def default_exploration(robot: Any, dofs: np.ndarray, sigma: float = DEFAULT_SIG
     return sigma * span * COG_AUTHORITY_SCALE / (COG_AUTHORITY_SCALE + authority)
 
 
-def exploration_profile(dmp: DMP, dt: float, duration: float) -> np.ndarray:
+def exploration_profile(dmp: DMP | DMPSequence, dt: float, duration: float) -> np.ndarray:
     """Per-basis weight-noise factors p (M,) [1]: ``p_i ∝ 1 / c_i``, scaled so that i.i.d. weight noise
-    ``N(0, p_i²)`` moves the DMP output (Eqs. 20-22) by 1 rad RMS over ``[0, duration]``."""
+    ``N(0, p_i²)`` moves the DMP output (Eqs. 20-22) by 1 rad RMS over ``[0, duration]``. For a
+    :class:`~wbc.learning.sequence.DMPSequence` the same over all K·M weights (each primitive's
+    ``1 / c_i``, one normalisation over the whole chain)."""
     y_unit = dmp.weight_response(dt, t_end=duration)  # (N, M): response to each unit weight
     p = 1.0 / dmp.centers
     std = np.sqrt((y_unit**2) @ (p**2))  # (N,) induced std [rad] per unit sigma
@@ -381,6 +420,7 @@ def learn(
     robot: str | None = None,
     min_margin: float = 1e-9,
     regression: str = DEFAULT_REGRESSION,
+    segment_seconds: float | None = None,
 ) -> dict[str, Any]:
     """Learn a stable DMP from an imitation run with PoWER; returns the content of ``out/learning.json``.
 
@@ -395,7 +435,10 @@ def learn(
     the run's robot); ``min_margin`` [m] a rollout whose measured ZMP comes closer than this to the support
     polygon's boundary has left it (default 1 nm: the sensor CoP reaches the boundary only when the feet
     tip about an edge; a negative value accepts tipping and discards only falls and flight); ``regression``
-    how the initial DMP is fitted (:func:`fit_initial_dmp`: ``"trajectory"``, or the paper's ``"lwr"``). The initial
+    how the initial DMP is fitted (:func:`fit_initial_dmp`: ``"trajectory"``, or the paper's ``"lwr"``);
+    ``segment_seconds`` None/0 (default) one DMP over the run, > 0 a chain of primitives of at most that
+    long with ``n_basis`` each (:class:`~wbc.learning.sequence.DMPSequence`, learned as one parameter
+    vector). The initial
     primitive must be stable by the same rule, else :class:`LearningError` (nothing could be learned). Writes ``learning.json``, ``dmp.json``, ``timings.json``, ``checkpoint.json`` and
     PNG figures to ``out``. Raises :class:`LearningInterrupted` on SIGINT: the first one finishes and
     checkpoints the current iteration, a second one abandons it (the previous checkpoint stays).
@@ -434,6 +477,8 @@ def learn(
             f"unknown regression {regression!r}; valid choices: {', '.join(REGRESSION_CHOICES)}"
         )
 
+    segment_seconds_v = _segment_seconds(segment_seconds)
+
     wall0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -448,7 +493,7 @@ def learn(
     if tuple(model.joint_names) != run.joint_names:
         raise LearningError(f"the run's joints do not match robot {model.config.name!r}'s joints")
     dof_idx = resolve_dofs(model, dofs)
-    dmp0 = fit_initial_dmp(run, dof_idx, n_basis, regression)
+    dmp0 = fit_initial_dmp(run, dof_idx, n_basis, regression, segment_seconds_v)
     sigma_dof = default_exploration(model, dof_idx, sigma_v)
     profile = exploration_profile(dmp0, run.dt, run.duration)
     sigma_param = (sigma_dof[:, None] * profile[None, :]).ravel()
@@ -461,6 +506,7 @@ def learn(
         "dofs": [model.joint_names[i] for i in dof_idx],
         "n_basis": n_basis,
         "regression": regression,
+        "segment_seconds": segment_seconds_v,
         "sigma": sigma_v,
         "n_best": n_best_v,
         "sigma_decay": decay_v,
@@ -622,7 +668,7 @@ def _finish(
     run: RunData,
     model: Any,
     main: Rollout,
-    dmp0: DMP,
+    dmp0: DMP | DMPSequence,
     identity: dict[str, Any],
     iterations: int,
     scale: dict[str, Any],
@@ -643,6 +689,8 @@ def _finish(
         )
     theta = np.asarray(best["theta"], dtype=float)
     learned = dmp0.with_theta(theta)
+    if isinstance(learned, DMPSequence):  # store the start states the learned chain plays
+        learned = learned.chained(run.dt)
     _, rec_init = main.run(dmp0.theta(), record=True)
     r_learn, rec_learn = main.run(theta, record=True)
     names = identity["dofs"]
@@ -711,7 +759,7 @@ def _finish(
 def _write_checkpoint(
     path: Path,
     identity: dict[str, Any],
-    dmp0: DMP,
+    dmp0: DMP | DMPSequence,
     scale: dict[str, Any],
     power: PoWER,
     entries: list[dict[str, Any]],
@@ -766,7 +814,7 @@ def play(
     from wbc.pipeline import METRIC_KEYS, compute_metrics
 
     p = Path(dmp_path)
-    dmp = DMP.load(p)
+    dmp = load_dmp(p)  # a DMP or a DMPSequence
     extra: dict[str, Any] = {}
     if p.suffix.lower() == ".json":
         with contextlib.suppress(OSError, ValueError):

@@ -28,7 +28,9 @@ The DMP output is computed by superposition: Eqs. (20)-(22) are linear in the we
 RK4 integration, so ``y(w) = y_free + Y @ w.T`` with ``y_free`` (N, D) the response with zero weights and
 ``Y`` (N, M) the (DoF-independent) response to each unit weight, both integrated once with
 :meth:`DMP.rollout`. This equals ``DMP.rollout(dt, weights=w)`` up to rounding (~1e-15 rad, tested) and
-costs one small matmul per rollout instead of an RK4 loop.
+costs one small matmul per rollout instead of an RK4 loop. The same holds for a
+:class:`~wbc.learning.sequence.DMPSequence` (``Y`` (N, K·M), the chain of primitives included), which
+``RolloutSpec.dmp`` may hold instead of a single DMP.
 """
 
 from __future__ import annotations
@@ -45,8 +47,8 @@ import numpy as np
 from robots import SIDES
 from wbc.balance import SupportPolygon
 from wbc.errors import LearningError, WbcError
-from wbc.learning.dmp import DMP
 from wbc.learning.power import auto_scales, reward
+from wbc.learning.sequence import dmp_from_dict
 
 __all__ = ["Rollout", "RolloutResult", "RolloutSpec", "RunData", "load_run"]
 
@@ -208,12 +210,13 @@ class RolloutResult:
 class RolloutSpec:
     """Everything a worker needs to build a :class:`Rollout` (picklable, no MuJoCo objects).
 
-    ``robot`` name or config path; ``dmp`` the template DMP as :meth:`DMP.to_dict` (its weights are
-    replaced by the evaluated theta); ``dofs`` (D,) indices of the learned joints; ``t`` (N,) control times
-    [s]; ``reference`` (N, nj) servo targets of all joints [rad] (the run's q_cmd; used for the other
-    joints); ``t_mocap`` (T,) [s] and ``theta_mocap`` (T, nj) [rad] the human demonstration; ``gamma``, ``a``
-    [1/m²], ``b`` [1/rad²] of Eq. (24) (``a``, ``b`` default: :func:`auto_scales` with s = 1 over the
-    learned DoFs and ``d_center``); thresholds for falls and polygon exits.
+    ``robot`` name or config path; ``dmp`` the template DMP as :meth:`DMP.to_dict` or
+    :meth:`DMPSequence.to_dict` (its weights are replaced by the evaluated theta); ``dofs`` (D,) indices of
+    the learned joints; ``t`` (N,) control times [s]; ``reference`` (N, nj) servo targets of all joints
+    [rad] (the run's q_cmd; used for the other joints); ``t_mocap`` (T,) [s] and ``theta_mocap`` (T, nj)
+    [rad] the human demonstration; ``gamma``, ``a`` [1/m²], ``b`` [1/rad²] of Eq. (24) (``a``, ``b``
+    default: :func:`auto_scales` with s = 1 over the learned DoFs and ``d_center``); thresholds for falls
+    and polygon exits.
     """
 
     robot: str
@@ -287,7 +290,7 @@ class Rollout:
         self.spec = spec
         self.robot = robot if robot is not None else RobotModel(spec.robot)
         nj = self.robot.nj
-        self.dmp = DMP.from_dict(spec.dmp)
+        self.dmp = dmp_from_dict(spec.dmp)  # a DMP or a DMPSequence
         self.dofs = np.asarray(spec.dofs, dtype=int)
         if self.dofs.ndim != 1 or self.dofs.size != self.dmp.n_dofs:
             raise LearningError(
