@@ -231,3 +231,48 @@ def test_other_bad_inputs(demo, seq: DMPSequence) -> None:
         DMPSequence.from_dict(bad)
     with pytest.raises(LearningError, match=r"^unknown DMP format tag 'x'; valid choices"):
         dmp_from_dict({"format": "x"})
+
+
+def test_fit_initial_dmp_and_exploration_on_a_sequence(demo, tmp_path) -> None:
+    from wbc.learning.learn import exploration_profile, fit_initial_dmp, learn
+    from wbc.learning.rollout import RunData
+
+    t, y = demo
+    run = RunData(
+        path=tmp_path,
+        robot="g1",
+        t=t,
+        q_cmd=y,
+        q=y,
+        t_mocap=t,
+        theta_mocap=y,
+        joint_names=tuple(f"j{i}" for i in range(5)),
+        metrics={},
+    )
+    dofs = np.arange(5)
+    for off in (None, 0, 0.0):
+        assert isinstance(fit_initial_dmp(run, dofs, M, segment_seconds=off), DMP)
+    seq = fit_initial_dmp(run, dofs, M, segment_seconds=SEG)
+    assert isinstance(seq, DMPSequence) and seq.n_segments == 5
+    np.testing.assert_array_equal(seq.goal, y[-1])  # the human's pose at the end (theta_mocap here)
+    for bad, shown in ((-1.0, "-1.0"), (np.nan, "nan")):
+        msg = rf"^segment_seconds must be > 0 \(or 0 / None: one DMP over the whole run\), got {shown}$"
+        with pytest.raises(LearningError, match=msg):
+            fit_initial_dmp(run, dofs, M, segment_seconds=bad)
+        with pytest.raises(LearningError, match=msg):  # checked before the run is read
+            learn(
+                tmp_path / "no-run",
+                iterations=1,
+                rollouts=1,
+                gamma=0.5,
+                out=tmp_path / "o",
+                segment_seconds=bad,
+            )
+    with pytest.raises(LearningError, match=r"^segment_seconds must be a number of seconds .* got 'x'$"):
+        fit_initial_dmp(run, dofs, M, segment_seconds="x")
+    # PoWER's exploration: one factor per weight (K*M), 1 rad RMS induced over the whole chain
+    p = exploration_profile(seq, DT, seq.tau)
+    assert p.shape == (seq.n_weights,)
+    resp = seq.weight_response(DT)
+    assert np.sqrt(np.mean((resp**2) @ (p**2))) == pytest.approx(1.0)
+    np.testing.assert_allclose(p[:M] * seq.centers[:M], p[M : 2 * M] * seq.centers[M : 2 * M])
