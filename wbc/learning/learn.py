@@ -14,7 +14,7 @@ clip only this fit does (0.0095 rad worst DoF; LWR 0.026). On the 0.75-s segment
 use, both do (0.0004 and 0.0032 rad).
 
 Long runs (``segment_seconds``, ``wbc learn --segment-seconds S``). M Gaussians cannot follow more than about
-``M / (2 tau)`` Hz: one M = 30 DMP over the whole 25-s waving clip misses it by 0.44 rad. A
+``M / (2 tau)`` Hz: one M = 30 DMP over the whole 25-s waving clip reproduces it only to 0.44 rad. A
 :class:`~wbc.learning.sequence.DMPSequence` chains primitives of at most S seconds, each exactly Eqs. 20-23
 with M = ``n_basis`` basis functions, fitted one after the other from the previous one's rollout end state;
 with S = 1 s it reproduces the whole clip to 0.0035 rad worst DoF (K = 26 primitives). PoWER then explores
@@ -22,7 +22,7 @@ and updates all K·M weights per DoF as one parameter vector (the exploration pr
 per primitive and normalised over the whole run); a primitive starts where the one before ends in every
 rollout, so a candidate stays continuous. The default stays one DMP: PoWER learns from short stable segments
 (the paper's, and the 0.75-2.5 s ones of the tests), which one M = 30 primitive already reproduces to
-< 1e-2 rad, and K times the parameters with the same number of rollouts explores more slowly.
+< 1e-2 rad, and a sequence multiplies the number of parameters PoWER explores by K.
 
 Exploration (the only free parameter of PoWER besides the reward). Per DoF ``d`` a joint-space standard
 deviation ``sigma_d = sigma * range_d * l / (l + |J_CoG,xy[:, d]|)`` [rad]: a fraction ``sigma`` of the
