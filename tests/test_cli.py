@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 
+import numpy as np
 import pytest
 
 from wbc.cli import main
@@ -36,3 +37,26 @@ def test_console_script_help():
     for args in (["--help"], ["robots", "--help"], ["stand", "--help"]):
         out = subprocess.run(["wbc", *args], capture_output=True, text=True, check=True).stdout
         assert "usage: wbc" in out
+
+
+def test_imitate_plays_a_part_of_the_recording(tmp_path, capsys):
+    """--start/--stop [s of the recording]: 0.5 s of the walk in 131_01 (from 4.13 s)."""
+    from conftest import mocap_file
+
+    out = tmp_path / "part"
+    args = ["imitate", "--robot", "g1", "--motion", str(mocap_file("131_01.bvh")), "--controller", "qp"]
+    rc = main([*args, "--start", "4.13", "--stop", "4.63", "--no-video", "--out", str(out)])
+    assert rc == 0, capsys.readouterr()
+    t = np.load(out / "trajectories.npz")["time"]
+    assert t[-1] - t[0] == pytest.approx(0.5, abs=0.01)
+
+
+@pytest.mark.parametrize(("start", "stop"), [("5", "4"), ("-1", "4"), ("nan", "4")])
+def test_imitate_refuses_a_bad_part(tmp_path, capsys, start, stop):
+    from conftest import mocap_file
+
+    args = ["imitate", "--robot", "g1", "--motion", str(mocap_file("131_01.bvh")), "--controller", "qp"]
+    assert main([*args, "--start", start, "--stop", stop, "--no-video", "--out", str(tmp_path / "x")]) == 2
+    assert (
+        "expected 0 <= start < stop (seconds of the recording from its first frame" in capsys.readouterr().err
+    )

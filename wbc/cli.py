@@ -62,7 +62,15 @@ def _cmd_imitate(args: argparse.Namespace) -> int:
 
     robot = RobotModel(args.robot)
     motion = load_reference(
-        robot, args.motion, args.rate, args.format, args.scale, args.mirror, time_scale=args.time_scale
+        robot,
+        args.motion,
+        args.rate,
+        args.format,
+        args.scale,
+        args.mirror,
+        time_scale=args.time_scale,
+        start=args.start,
+        stop=args.stop,
     )
     metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
     print(json.dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2, default=str))
@@ -77,7 +85,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     robot = RobotModel(args.robot)
     motion = load_reference(
-        robot, args.motion, args.rate, args.format, args.scale, args.mirror, time_scale=args.time_scale
+        robot,
+        args.motion,
+        args.rate,
+        args.format,
+        args.scale,
+        args.mirror,
+        time_scale=args.time_scale,
+        start=args.start,
+        stop=args.stop,
     )
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     table = compare(
@@ -119,6 +135,16 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         default=1.0,
         help="play the motion this many times slower (default 1; the paper's walking demonstrator "
         "moved slowly)",
+    )
+    p.add_argument(
+        "--start",
+        type=float,
+        default=0.0,
+        help="play the recording from this time [s from its first frame] (default 0; e.g. 4.13 for the walk "
+        "in 131_01.bvh)",
+    )
+    p.add_argument(
+        "--stop", type=float, default=None, help="play the recording up to this time [s] (default: its end)"
     )
     p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
     p.add_argument("--out", required=True, help="output folder")

@@ -789,6 +789,11 @@ def load_reference(
     from wbc.mocap.default_motion import default_motion
     from wbc.mocap.retarget import Retargeter, make_reference
 
+    if not (start >= 0.0 and (stop is None or stop > start)):  # also refuses NaN
+        raise ConfigError(
+            f"start={start} s, stop={stop} s: expected 0 <= start < stop (seconds of the recording from its "
+            "first frame; stop None for its end)"
+        )
     skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
     result = Retargeter(robot, mirror=mirror).retarget(skeleton)
     if time_scale <= 0:
