@@ -54,14 +54,11 @@ def _imitation_config(args: argparse.Namespace, controller: str):
     )
 
 
-def _cmd_imitate(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _reference(robot, args: argparse.Namespace):
+    """The motion reference from the options of `_add_motion_args`."""
+    from wbc.pipeline import load_reference
 
-    from wbc.model import RobotModel
-    from wbc.pipeline import imitate, load_reference
-
-    robot = RobotModel(args.robot)
-    motion = load_reference(
+    return load_reference(
         robot,
         args.motion,
         args.rate,
@@ -72,6 +69,16 @@ def _cmd_imitate(args: argparse.Namespace) -> int:
         start=args.start,
         stop=args.stop,
     )
+
+
+def _cmd_imitate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from wbc.model import RobotModel
+    from wbc.pipeline import imitate
+
+    robot = RobotModel(args.robot)
+    motion = _reference(robot, args)
     metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
     print(json.dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2, default=str))
     return 1 if metrics["fell"] else 0
@@ -81,20 +88,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from wbc.model import RobotModel
-    from wbc.pipeline import compare, load_reference
+    from wbc.pipeline import compare
 
     robot = RobotModel(args.robot)
-    motion = load_reference(
-        robot,
-        args.motion,
-        args.rate,
-        args.format,
-        args.scale,
-        args.mirror,
-        time_scale=args.time_scale,
-        start=args.start,
-        stop=args.stop,
-    )
+    motion = _reference(robot, args)
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     table = compare(
         robot,
