@@ -30,7 +30,7 @@ def test_clip_without_fall(g1, references, clip, controller):
         assert key in metrics
     assert not metrics["fell"], metrics
     assert metrics["zmp_inside_fraction"] >= 0.99, metrics
-    assert metrics["fallback_count"] == 0
+    assert metrics["fallback_count"] == 0 and metrics["truncated_count"] == 0
 
 
 def test_embedded_default_motion(g1):

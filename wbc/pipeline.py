@@ -670,6 +670,8 @@ def compute_metrics(
         "tick_us_median": float(np.median(ticks)) if len(ticks) else None,
         "tick_us_p99": float(np.percentile(ticks, 99)) if len(ticks) else None,
         "fallback_count": int(getattr(controller, "fallback_count", 0)),
+        # strict QP ticks that kept the levels above a failed lower level (QPController.truncated_count)
+        "truncated_count": int(getattr(controller, "truncated_count", 0)),
         "real_time_factor": float(sim_seconds / wall) if wall > 0 else None,
         "simulated_seconds": float(sim_seconds),
         "motion_seconds": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
