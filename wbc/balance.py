@@ -47,6 +47,7 @@ class SupportPolygon:
         "_lengths",
         "_centre",
         "_rows",
+        "_segments",
         "_depth",
         "_last",
     )
@@ -54,18 +55,33 @@ class SupportPolygon:
     def __init__(self, vertices: np.ndarray):
         v = np.asarray(vertices, dtype=float)
         self.vertices = v
-        w = np.concatenate((v[1:], v[:1]))  # the next vertex of each
-        e = w - v
-        self._edges = e
-        self._lengths = np.sqrt((e * e).sum(axis=1))
-        n = e[:, ::-1] / self._lengths[:, None]
-        n[:, 0] *= -1.0
-        self.normals = n  # inward (ccw): (-e_y, e_x) / |e|
-        self.offsets = (n * v).sum(axis=1)
-        cross = v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]
-        self._centre = ((v + w) * cross[:, None]).sum(axis=0) / (3.0 * cross.sum())
-        # (n_x, n_y, offset) per edge as floats: d(x) and the clamp of one point loop over a few edges
-        self._rows = [tuple(r) for r in np.column_stack((n, self.offsets)).tolist()]
+        # on Python floats: a support polygon has a handful of vertices, where numpy's per-call cost dominates
+        pts = v.tolist()
+        nxt = pts[1:] + pts[:1]  # the next vertex of each
+        edges, lengths, rows = [], [], []
+        cross = cx = cy = 0.0
+        for (x0, y0), (x1, y1) in zip(pts, nxt, strict=True):
+            ex, ey = x1 - x0, y1 - y0
+            length = math.hypot(ex, ey)
+            nx, ny = -ey / length, ex / length  # inward (ccw): (-e_y, e_x) / |e|
+            edges.append((ex, ey))
+            lengths.append(length)
+            rows.append((nx, ny, nx * x0 + ny * y0))
+            c = x0 * y1 - x1 * y0
+            cross += c
+            cx += (x0 + x1) * c
+            cy += (y0 + y1) * c
+        self._edges = np.array(edges)
+        self._lengths = np.array(lengths)
+        self.normals = np.array([r[:2] for r in rows])
+        self.offsets = np.array([r[2] for r in rows])
+        self._centre = np.array((cx / (3.0 * cross), cy / (3.0 * cross)))
+        # (n_x, n_y, offset) per edge: d(x) and the clamp of one point loop over a few edges
+        self._rows = rows
+        # (vertex x, y, edge x, y, |edge|²) per edge: d(x) of one point outside
+        self._segments = [
+            (p[0], p[1], e[0], e[1], e[0] * e[0] + e[1] * e[1]) for p, e in zip(pts, edges, strict=True)
+        ]
         self._depth: float | None = None
         self._last = (math.nan, math.nan, 0.0)  # (x, y, d(x)) of the last call: a tick asks 3 times
 
@@ -88,8 +104,14 @@ class SupportPolygon:
         if x0 == last[0] and x1 == last[1]:
             return last[2]
         d = min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows)
-        if d < 0.0:
-            d = float(self.distances(np.array(((x0, x1),)))[0])
+        if d < 0.0:  # outside: minus the distance to the nearest edge segment
+            best = math.inf
+            for vx, vy, ex, ey, ee in self._segments:
+                rx, ry = x0 - vx, x1 - vy
+                t = min(max((rx * ex + ry * ey) / ee, 0.0), 1.0)
+                dx, dy = rx - t * ex, ry - t * ey
+                best = min(best, dx * dx + dy * dy)
+            d = -math.sqrt(best)
         self._last = (x0, x1, d)
         return d
 
