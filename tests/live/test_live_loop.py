@@ -112,9 +112,13 @@ class Recording(InProcessRobot):
             time.sleep(self.stall_at[1])
 
 
-def _max_rate(t: np.ndarray, x: np.ndarray) -> float:
-    """Largest |dx/dt| between ticks (ticks may be skipped on a loaded machine)."""
-    return float(np.max(np.abs(np.diff(x, axis=0)) / np.diff(t)[:, None]))
+def _max_rate(res, x: np.ndarray) -> float:
+    """Largest |Δx| between ticks over the time between them [1/s]: the larger of the start times' and the
+    deadlines' spacing. The live reference moves with the start time and the hold blend per tick, so either
+    clock alone reads a rate several times too high when a loaded machine starts two ticks 0.3 ms apart
+    (one late, the next on time) or 3 ms apart; a real jump (0.3 rad in a tick: 150 rad/s) reads on both."""
+    gap = np.maximum(np.diff(np.asarray(res.runlog.t)), np.diff(res.timing["deadline"]))
+    return float(np.max(np.abs(np.diff(x, axis=0)) / gap[:, None]))
 
 
 def _link(robot, cfg, **kw) -> Recording:
@@ -135,7 +139,7 @@ def test_tracks_holds_through_a_dropout_and_resumes(g1, tmp_path) -> None:
     assert w[0] < 1.0 and np.all(w[(t > 0.4) & (t < 2.0)] == 0.0)  # tracking
     assert np.all(w[(t > 2.55) & (t < 3.5)] == 1.0)  # mocap older than 0.2 s, blended to hold in 0.3 s
     assert np.all(w[t > 3.9] == 0.0) and m["hold_entries"] == 1  # frames back: tracking again
-    assert _max_rate(t, th_K) < 10.0  # θ_K continuous through both blends [rad/s]; a jump would be >> 10
+    assert _max_rate(res, th_K) < 10.0  # θ_K continuous through both blends [rad/s]; a jump would be >> 10
     held = (t > 2.6) & (t < 3.5)
     assert np.ptp(th_K[held, j]) < 1e-9  # holding one posture
     for sel in ((t > 1.0) & (t < 2.0), t > 4.2):  # the joint follows the moving reference
@@ -192,7 +196,7 @@ def test_robot_stall_holds_and_resumes(g1) -> None:
     assert w[after] > 0.99 and np.all(np.diff(w[after : after + 100]) <= 0)
     assert 0.18 < t[np.argmax((t > t[after]) & (w == 0.0))] - t[after] < 0.22
     th_K = np.asarray(res.runlog.theta_K)
-    assert _max_rate(t, th_K) < 10.0  # no jump in the reference
+    assert _max_rate(res, th_K) < 10.0  # no jump in the reference
     j = g1.joint_index[JOINT]
     sel = t > t[after] + 0.5
     ref = np.array([feed.theta(x)[0][j] for x in t[sel]])
@@ -263,7 +267,7 @@ def test_interrupt_ramps_to_hold_then_stops(g1) -> None:
     assert 1.9 < t[-1] < 2.3  # 1.5 s + 0.4 s ramp + 0.1 s held
     ramp = (t > 1.5) & (w > 0) & (w < 1)
     assert 0.3 < np.ptp(t[ramp]) < 0.45 and w[-1] == 1.0
-    assert _max_rate(t, np.asarray(res.runlog.theta_K)) < 10.0
+    assert _max_rate(res, np.asarray(res.runlog.theta_K)) < 10.0
 
 
 def test_abort_stops_at_once(g1) -> None:
