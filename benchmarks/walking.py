@@ -1,6 +1,7 @@
 """Stepping on the shared walking clips (issue #6): how far the G1 gets, per clip, time scale and controller.
 
     PYTHONPATH=. python benchmarks/walking.py [--json OUT.json] [--scales 1,2,3,4,6] [--controllers qp,analytic]
+        [--set FIELD=VALUE ...]   (ImitationConfig fields, VALUE as JSON: --set zmp_admittance=0)
 
 Clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): ``walk1_subject1.bvh`` (all 3.03 s) and the walking part of
 ``131_01.bvh``: 4.13-6.9 s of the recording, from the double support before the first full walking step
@@ -58,11 +59,17 @@ STEP_KEYS = (
 
 
 def run(
-    robot: RobotModel, path: Path, start: float, stop: float | None, scale: float, controller: str
+    robot: RobotModel,
+    path: Path,
+    start: float,
+    stop: float | None,
+    scale: float,
+    controller: str,
+    overrides: dict | None = None,
 ) -> dict:
     ref = load_reference(robot, path, 500.0, time_scale=scale, start=start, stop=stop)
     t0 = time.perf_counter()
-    metrics, log = run_imitation(robot, ref, ImitationConfig(controller=controller))
+    metrics, log = run_imitation(robot, ref, ImitationConfig(controller=controller, **(overrides or {})))
     wall = time.perf_counter() - t0
     played = (log.t_motion[-1] - log.t_motion[0]) if log.t_motion else 0.0
     total = float(ref.t[-1] - ref.t[0])
@@ -92,7 +99,12 @@ def main() -> int:
     ap.add_argument("--scales", default="1,2,3,4,6", help="time scales, comma-separated")
     ap.add_argument("--controllers", default="qp,analytic")
     ap.add_argument("--mocap", type=Path, default=DEFAULT_DIR)
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="ImitationConfig field")
     args = ap.parse_args()
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = json.loads(value)
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
     robot = RobotModel("g1")
@@ -108,7 +120,7 @@ def main() -> int:
     for name, (file, start, stop) in CLIPS.items():
         for controller in controllers:
             for scale in scales:
-                r = run(robot, args.mocap / file, start, stop, scale, controller)
+                r = run(robot, args.mocap / file, start, stop, scale, controller, overrides)
                 r["clip"] = name
                 rows.append(r)
                 clr = r["max_clearance_m"] or [0.0, 0.0]
