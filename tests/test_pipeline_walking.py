@@ -5,10 +5,11 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from conftest import mocap_file
 
-from wbc.pipeline import ImitationConfig, foot_lifts, load_reference, run_imitation
+from wbc.pipeline import CoGStabilizer, ImitationConfig, foot_lifts, load_reference, run_imitation
 
 
 def _runs(phase: np.ndarray) -> list[tuple[int, int]]:
@@ -59,17 +60,66 @@ def test_steps_on_the_spot(g1):
         assert step["touchdown"] == "contact"
         assert step["max_swing_clearance_m"] > 0.03
         assert step["max_stance_tilt_deg"] < 3.0
+    # the stabilizer's estimate of the model error relative to the stance sole, e = (c − p_F) − (c − p_F)_cmd
+    # (encoders, IMU orientation, sole loads; no base position), against MuJoCo's CoG in single support
+    err = np.asarray(log.cog_error)
+    idx = np.flatnonzero(np.asarray(log.phase) != 0)[::25]
+    assert len(idx) > 40
+    d = g1.model.createData()
+    true_e = []
+    for n in idx:
+        F = g1.sole_frame_id["left" if log.phase[n] == 1 else "right"]
+        c_cmd = pin.centerOfMass(g1.model, d, log.q_cmd[n]).copy()
+        pin.updateFramePlacements(g1.model, d)
+        p_cmd = d.oMf[F].translation.copy()
+        pin.framesForwardKinematics(g1.model, d, log.q[n])
+        true_e.append((log.cog[n] - d.oMf[F].translation) - (c_cmd - p_cmd))
+    true_e = np.array(true_e)
+    assert np.abs(true_e[:, :2]).max() > 0.01  # the commanded robot is not the real one
+    assert np.abs(err[idx, :2] - true_e[:, :2]).max() < 0.003
 
 
-def test_walk1_first_two_steps(g1):
-    """walk1_subject1 played 2x slower, to the end of its second single support (4.6 s of the motion, QP): the
-    right foot steps, then the left, each lifted > 2 cm and back on the floor, without a fall. (The third
-    weight shift tips the robot over: see benchmarks/walking.py.)"""
+def test_walk1_all_three_steps(g1):
+    """walk1_subject1 played 2x slower, the whole clip (QP): the human's three single supports (left, right,
+    left stance) are all stepped, each swing sole lifted > 2 cm and back on the floor, without a fall: the
+    right foot twice, the left once, all the clip has. Without the stabilizer (`zmp_admittance=0`) the third
+    weight shift tipped the robot over (measured: fall at 10.5 s)."""
     ref = load_reference(g1, mocap_file("walk1_subject1.bvh"), 500.0, time_scale=2.0)
-    metrics, log = run_imitation(g1, ref, ImitationConfig(controller="qp", seconds=4.6))
+    metrics, log = run_imitation(g1, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics
-    assert metrics["steps_lifted"] == 2
-    assert [s["stance"] for s in log.steps] == ["left", "right"]
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 3
+    assert [s["stance"] for s in log.steps] == ["left", "right", "left"]
+    assert all(s["touchdown"] == "contact" for s in log.steps)
     lifts = foot_lifts(np.asarray(log.foot_height))
-    assert [len(x) for x in lifts] == [1, 1]
+    assert [len(x) for x in lifts] == [1, 2]
     assert min(metrics["max_foot_clearance_m"]) > 0.02
+    assert metrics["zmp_inside_fraction"] >= 0.99
+
+
+def test_stabilizer_law():
+    """CoGStabilizer's sign and rest point on a stub: a measured ZMP ahead of the desired one moves the CoG
+    target forwards (to bring the ZMP back); at rest (ZMP under the CoG) a real CoG ahead of the reference moves
+    it back, and disengaged the offset decays to zero and the stabilizer goes idle."""
+    stab = CoGStabilizer.__new__(CoGStabilizer)
+    stab.gain, stab.admittance, stab.max_offset, stab.leak = 2.0, 5.0, 0.05, 0.5
+    stab.tau, stab.tau_z, stab.g = 0.02, 0.01, 9.81
+    stab.offset, stab.rate, stab.error = np.zeros(3), np.zeros(3), np.zeros(3)
+    stab.c_m, stab.v_m, stab.z_m, stab.running = None, np.zeros(3), None, False
+    c_ref = np.array([0.0, 0.0, 0.7])
+    balance = SimpleNamespace(initialized=True, p=c_ref, v=np.zeros(3), z_cmd=np.zeros(2))
+    controller = SimpleNamespace(balance=balance, _polygon=None)
+
+    def measure(c, z):
+        stab.measure = lambda *_: (np.asarray(c, dtype=float), np.asarray(z, dtype=float))
+
+    measure(c_ref, [0.02, 0.0])  # the ZMP 2 cm ahead of the plan, the CoG on it
+    stab.update(None, None, None, controller, 0.002)
+    assert stab.rate[0] > 0.0 and abs(stab.rate[1]) < 1e-12
+    stab.offset[:], stab.c_m, stab.z_m = 0.0, None, None
+    measure(c_ref + [0.01, 0.0, 0.0], [0.01, 0.0])  # static: the real CoG 1 cm ahead, the ZMP under it
+    for _ in range(50):
+        stab.update(None, None, None, controller, 0.002)
+    assert stab.offset[0] < -1e-4
+    for _ in range(5000):
+        stab.update(None, None, None, controller, 0.002, engaged=False)
+    assert not stab.running and not stab.offset.any()

@@ -102,11 +102,27 @@ class ImitationConfig:
     # single support (kp 600 N·m/rad), which puts the real CoG 2-4 cm outside the commanded one and the ZMP on
     # the sole's edge within 0.3 s (see `ServoDeflection`). Compensated all the time, Boxing_Toes fell at 12 s.
     deflection_joints: tuple[str, ...] = ("hip_roll",)
+    # The stabilizer while stepping (`CoGStabilizer`): DCM tracking (capture point ξ = c + ċ/ω, Eqs. 3-5)
+    # with CoM admittance on the ZMP measured by the sole sensors (Eq. 1), all from encoders, the IMU's base
+    # orientation and the pressure sensors. `zmp_admittance` A [1/s] (0: off), `dcm_gain` k_ξ [1/s], the
+    # offset's bound [m] and its decay [1/s] once disengaged, the measured ZMP's filter [s], and when it is
+    # engaged: "stepping" (a weight shift, a single support, the recentring; as `deflection_joints`) or
+    # "always". Measured on the walking clips (benchmarks/walking.py): without it the real CoG drifted 2-5 cm
+    # from the commanded one in a weight shift and the robot tipped over at the third (walk1_subject1 x2);
+    # A = 20 /s oscillated, and a 30-60 ms ZMP filter lost steps on 131_01.
+    zmp_admittance: float = 5.0
+    dcm_gain: float = 2.0
+    dcm_max_offset: float = 0.05
+    dcm_leak: float = 0.5
+    dcm_zmp_cutoff: float = 0.01
+    dcm_when: str = "stepping"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.dcm_when not in ("stepping", "always"):
+            raise ConfigError(f"dcm_when must be 'stepping' or 'always', got {self.dcm_when!r}")
         steps = round(1.0 / (self.rate * self.physics_dt))
         if steps < 1 or abs(steps * self.physics_dt * self.rate - 1.0) > 1e-9:
             raise ConfigError(
@@ -144,6 +160,9 @@ class RunLog:
     theta_K: list = field(default_factory=list)
     zmp: list = field(default_factory=list)  # measured (NaN in flight)
     cog: list = field(default_factory=list)  # measured
+    cog_ref: list = field(default_factory=list)  # the balance reference's CoG (before a stabilizer's offset)
+    cog_offset: list = field(default_factory=list)  # the stabilizer's offset (`CoGStabilizer`) [m]
+    cog_error: list = field(default_factory=list)  # its estimate of the model error e = c_m − c_cmd [m]
     lam: list = field(default_factory=list)
     phase: list = field(default_factory=list)
     margin: list = field(default_factory=list)  # ZMP distance to the measured support polygon [m]
@@ -196,6 +215,121 @@ class ServoDeflection:
             w[4] = -float(r[:, 0] @ f)
             tau -= pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED).T @ w
         return np.clip(tau[6:] * self.gain, -self.max_offset, self.max_offset)
+
+
+class CoGStabilizer:
+    """DCM tracking with CoM admittance, from what a robot measures: a correction o of the CoG task's target.
+
+    The kinematic controller integrates its joint rates into servo targets (q_cmd), so its CoG is the commanded
+    robot's; under load the real one is elsewhere (servo sag, soles rolling onto an edge: 2-5 cm in a weight
+    shift or on one foot on the G1, measured), and a fast CoG motion of the real robot goes unseen.
+
+    Measured CoG: forward kinematics at the measured joint angles (encoders) and base orientation (IMU) gives
+    the CoG relative to each sole, c − p_f (world axes; no base position needed); the commanded model gives the
+    same vector, and their difference, weighted by the soles' loads (the pressure sensors' normal forces), is
+    the model error e. The measured CoG in the controller's frame is c_m = c_cmd + e (anchored at the soles: a
+    sole on the floor is where the commanded model holds it), ċ_m its low-passed derivative and
+    ξ_m = c_m + ċ_m/ω the measured capture point (Eqs. 3-5, ω² = g/z_CoG). Measured ZMP: each sole's CoP from
+    its 4 sensors in the sole frame (Eq. 1), placed on the commanded sole, weighted by the loads.
+
+    Law (as on position-controlled HRP-4: Englsberger's DCM tracking, Caron's CoM admittance): the desired ZMP
+    is z_d = z_ref + (1 + k_ξ/ω)(ξ_m − ξ_ref), with the balance reference's commanded ZMP z_ref and capture
+    point ξ_ref = p_ref + v_ref/ω (its pendulum, Eqs. 3-4: z_ref = ξ_ref − ξ̇_ref/ω), clamped into the support
+    polygon; the CoG target moves by ȯ = A (z_m − z_d) − leak·o (|o| ≤ `max_offset`): a measured ZMP ahead
+    of the desired one means the real CoG accelerates backwards more than planned, and a forward acceleration
+    of the commanded CoG moves the ZMP back. At rest this is integral action on the CoG error,
+    ȯ ≈ −(A k_ξ/ω)(c_m − p_ref).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        admittance: float,
+        max_offset: float = 0.05,
+        leak: float = 0.5,
+        velocity_cutoff: float = 0.02,
+        zmp_cutoff: float = 0.01,
+        g: float = 9.81,
+    ):
+        self.robot = robot
+        self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
+        self.frames = [robot.sole_frame_id[s] for s in SIDES]
+        self.sensors = [np.asarray(robot.config.soles[s].sensors, dtype=float) for s in SIDES]
+        self.gain, self.admittance, self.max_offset, self.leak = gain, admittance, max_offset, leak
+        self.tau, self.tau_z, self.g = velocity_cutoff, zmp_cutoff, g
+        self.offset = np.zeros(3)
+        self.rate = np.zeros(3)
+        self.error = np.zeros(3)  # e = c_m − c_cmd [m]
+        self.c_m: np.ndarray | None = None
+        self.v_m = np.zeros(3)
+        self.xi_m = np.zeros(2)
+        self.z_m: np.ndarray | None = None
+        self.z_d = np.zeros(2)
+        self.running = False  # engaged, or its offset still decaying
+
+    def measure(
+        self, q_meas: np.ndarray, state: KinematicState, feet
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(c_m (3,), z_m (2,) or None in flight), in the commanded model's frame, from the measured q (nq,)
+        (its base position unused), the commanded kinematic state and the soles' readings ([left, right])."""
+        model, data = self.robot.model, self.data
+        c = pin.centerOfMass(model, data, q_meas, False)
+        loads = [float(f.forces.sum()) for f in feet]
+        total = loads[0] + loads[1]
+        if total <= 1e-6:
+            return state.p_world_com + self.error, None
+        e = np.zeros(3)
+        z = np.zeros(2)
+        c_cmd = state.p_world_com
+        for fid, load, foot, pts in zip(self.frames, loads, feet, self.sensors, strict=True):
+            if load <= 0.0:
+                continue
+            w = load / total
+            p_m = pin.updateFramePlacement(model, data, fid).translation
+            T = state.oMf[fid]
+            e += w * ((c - p_m) - (c_cmd - T.translation))
+            cop = (foot.forces @ pts) / load  # in the sole frame (Eq. 1)
+            z += w * (T.translation[:2] + T.rotation[:2, :] @ cop)
+        self.error = e
+        return c_cmd + e, z
+
+    def update(self, q_meas, state: KinematicState, feet, controller, dt: float, engaged: bool = True):
+        """The offset (3,) [m] and its rate (3,) [m/s] for this tick (`controller`: its balance reference
+        and support polygon are read)."""
+        c_m, z_m = self.measure(q_meas, state, feet)
+        if self.c_m is None:
+            self.v_m = np.zeros(3)
+        else:
+            self.v_m = self.v_m + ((c_m - self.c_m) / dt - self.v_m) * min(dt / self.tau, 1.0)
+        self.c_m = c_m
+        if z_m is not None:
+            self.z_m = z_m if self.z_m is None else self.z_m + (z_m - self.z_m) * min(dt / self.tau_z, 1.0)
+        omega = math.sqrt(self.g / max(float(c_m[2]), 1e-3))
+        self.xi_m = c_m[:2] + self.v_m[:2] / omega
+        balance = controller.balance
+        rate = np.zeros(3)
+        rate[:2] = -self.leak * self.offset[:2]
+        if engaged and balance.initialized and self.z_m is not None:
+            xi_ref = balance.p[:2] + balance.v[:2] / omega
+            z_d = balance.z_cmd + (1.0 + self.gain / omega) * (self.xi_m - xi_ref)
+            polygon = getattr(controller, "_polygon", None)
+            self.z_d = polygon.clamp(z_d) if polygon is not None else z_d
+            rate[:2] += self.admittance * (self.z_m - self.z_d)
+        o = self.offset + rate * dt
+        n = math.hypot(float(o[0]), float(o[1]))
+        if n > self.max_offset:
+            o[:2] *= self.max_offset / n
+        self.rate = (o - self.offset) / dt
+        self.offset = o
+        if not engaged and n < 1e-4:  # decayed: idle until engaged again, the estimate restarted then
+            self.offset = np.zeros(3)
+            self.rate = np.zeros(3)
+            self.c_m = self.z_m = None
+            self.running = False
+        else:
+            self.running = True
+        return self.offset, self.rate
 
 
 class Stepper:
@@ -448,6 +582,18 @@ def run_imitation(
         if cfg.deflection_joints and controller is not None
         else None
     )
+    stabilizer = (
+        CoGStabilizer(
+            robot,
+            cfg.dcm_gain,
+            cfg.zmp_admittance,
+            cfg.dcm_max_offset,
+            cfg.dcm_leak,
+            zmp_cutoff=cfg.dcm_zmp_cutoff,
+        )
+        if cfg.zmp_admittance > 0.0 and controller is not None
+        else None
+    )
     q_cmd = plant.q()
     runlog = RunLog()
     runlog.steps = stepper.steps
@@ -495,6 +641,11 @@ def run_imitation(
         else:
             state.update(q_cmd)
             stepper.level(feet)
+            offset = rate = None
+            if stabilizer is not None:
+                engaged = k >= n_settle and (cfg.dcm_when == "always" or stepper.active)
+                if engaged or stabilizer.running:  # (idle: no cost)
+                    offset, rate = stabilizer.update(plant.q(), state, feet, controller, dt, engaged)
             ref = Reference(
                 theta_K=th_K,
                 theta_dot_K=np.zeros(robot.nj) if hold else thd_K,
@@ -503,6 +654,8 @@ def run_imitation(
                 height=height,
                 shift_to=shift_to,
                 swing_height=swing_height,
+                cog_offset=offset,
+                cog_offset_rate=rate,
             )
             v = controller.step(state, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)
@@ -524,6 +677,10 @@ def run_imitation(
             runlog.theta_K.append(np.asarray(th_K).copy())
             runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
             runlog.cog.append(plant.p_world_com())
+            balance = getattr(controller, "balance", None)
+            runlog.cog_ref.append(balance.p.copy() if balance is not None else np.full(3, np.nan))
+            runlog.cog_offset.append(stabilizer.offset.copy() if stabilizer is not None else np.zeros(3))
+            runlog.cog_error.append(stabilizer.error.copy() if stabilizer is not None else np.zeros(3))
             runlog.lam.append(float(info.get("lambda", np.nan)))
             runlog.phase.append(code)
             runlog.margin.append(

@@ -139,6 +139,10 @@ class Reference:
     height: float | None = None
     shift_to: str | None = None
     swing_height: float | None = None  # [m] in single support: the swing sole's height target (QP controller)
+    # (3,) [m] and (3,) [m/s]: added to the CoG task's target and its velocity (a stabilizer's correction of
+    # the balance reference for the measured robot, `wbc.pipeline.CoGStabilizer`); None: none
+    cog_offset: np.ndarray | None = None
+    cog_offset_rate: np.ndarray | None = None
 
 
 @dataclass
@@ -249,6 +253,10 @@ class ControllerBase:
         else:
             p_des = np.asarray(ref.p_com_des, dtype=float)
             v_des = np.zeros(3) if ref.v_com_des is None else np.asarray(ref.v_com_des, dtype=float)
+        if ref.cog_offset is not None:
+            p_des = p_des + ref.cog_offset
+            if ref.cog_offset_rate is not None:
+                v_des = v_des + ref.cog_offset_rate
         self.cog.set_target(p_des, v_des)
         self.posture.set_target(ref.theta_K, ref.theta_dot_K)
         if ref.lam is None:
