@@ -96,6 +96,20 @@ def test_walk1_all_three_steps(g1):
     assert metrics["zmp_inside_fraction"] >= 0.99
 
 
+def test_131_01_walk_four_steps(g1):
+    """The walking part of 131_01 (4.13-6.9 s of the recording) played 4x slower (QP): its four single supports
+    (right, left, right, left stance) are all stepped and landed on contact, each foot lifted > 2 cm at least
+    twice, no fall over the whole part."""
+    ref = load_reference(g1, mocap_file("131_01.bvh"), 500.0, time_scale=4.0, start=4.13, stop=6.9)
+    metrics, log = run_imitation(g1, ref, ImitationConfig(controller="qp"))
+    assert not metrics["fell"], metrics
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 4
+    assert [s["stance"] for s in log.steps] == ["right", "left", "right", "left"]
+    assert all(s["touchdown"] == "contact" and s["max_swing_clearance_m"] > 0.02 for s in log.steps)
+    assert min(metrics["foot_lifts"]) >= 2
+    assert log.t_motion[-1] == pytest.approx(float(ref.t[-1]))
+
+
 def test_stabilizer_law():
     """CoGStabilizer's sign and rest point on a stub: a measured ZMP ahead of the desired one moves the CoG
     target forwards (to bring the ZMP back); at rest (ZMP under the CoG) a real CoG ahead of the reference moves

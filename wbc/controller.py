@@ -135,6 +135,16 @@ class QPController(ControllerBase):
             task.set_mask(np.array([False, True, True, True, True, False]))
             self.swing_foot[side] = task
             self.e_swing_foot[side] = self.stack.add(task, level=1, weight=0.0)
+        # the same with x and yaw held where the sole was at the lift, until it has cleared the floor
+        # (`Reference.swing_clear`)
+        self.swing_foot_clear = {}
+        self.e_swing_foot_clear = {}
+        for side in ("left", "right"):
+            task = FootContactTask(robot, side, gain=cfg.posture_gain, log_jacobian=True)
+            task.name = f"swing_clear_{side}"
+            self.swing_foot_clear[side] = task
+            self.e_swing_foot_clear[side] = self.stack.add(task, level=1, weight=0.0)
+        self._swing_lift: dict[str, pin.SE3] = {}
         self._swing_lateral: tuple[str, float] | None = None  # (swing side, offset from the stance sole [m])
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         if self.pelvis is not None:
@@ -195,6 +205,7 @@ class QPController(ControllerBase):
                     self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
                 foot = self.e_swing_foot[side]
                 foot.weight = 0.0
+                self.e_swing_foot_clear[side].weight = 0.0
                 if side == swing and ref.swing_height is not None:
                     T = state.T_world_sole(side)
                     yaw = float(np.arctan2(T.rotation[1, 0], T.rotation[0, 0]))
@@ -209,10 +220,19 @@ class QPController(ControllerBase):
                     lateral = float((T.translation - S.translation) @ y_s)
                     if self._swing_lateral is None or self._swing_lateral[0] != side:
                         self._swing_lateral = (side, lateral)
+                        self._swing_lift[side] = pin.SE3(R, T.translation.copy())
                     p = T.translation + (self._swing_lateral[1] - lateral) * y_s
                     p[2] = ref.swing_height
-                    self.swing_foot[side].set_target(pin.SE3(R, p))
-                    foot.weight = cfg.w_swing_foot
+                    hold = float(ref.swing_clear) if side in self._swing_lift else 0.0
+                    if hold > 0.0:  # x and yaw held where the sole was at the lift (rising only), blended
+                        lift = self._swing_lift[side]
+                        p_hold = lift.translation.copy()
+                        p_hold[2] = ref.swing_height
+                        self.swing_foot_clear[side].set_target(pin.SE3(lift.rotation, p_hold))
+                        self.e_swing_foot_clear[side].weight = cfg.w_swing_foot * hold
+                    if hold < 1.0:
+                        self.swing_foot[side].set_target(pin.SE3(R, p))
+                        foot.weight = cfg.w_swing_foot * (1.0 - hold)
             lam_n = lam**cfg.n
             self.upper_cog.follow(self.cog)
             on = cfg.stack == "eq19"

@@ -87,11 +87,16 @@ class ImitationConfig:
     lift_margin: float = 0.01
     lift_timeout: float = 4.0  # [s] the motion waits at most this long for the weight shift, else no step
     swing_height: float = 0.05  # [m] apex of the swing sole (QP controllers)
+    # the swing sole rises without moving forwards or turning until its lowest sensor is this high above the
+    # stance sole's (at most the first half of the single support; 0: off)
+    swing_clear_height: float = 0.015
+    swing_release_seconds: float = 0.3  # [s] then x and yaw are handed over to θ_K
     # The QP's swing-leg imitation weight, below the upright pelvis (w_pelvis = 30): at the QP's own 100 the
     # swing leg's θ_K and the flat swing sole were met by pitching the pelvis (commanded −15° at the lift on
     # walk1_subject1 ×3), and the stance sole slid 4.6 cm and spun about its toe.
     swing_leg_weight: float = 1.0
     land_force: float = 0.05  # touch-down when the swing sole carries this fraction of the weight
+    land_max_tilt: float = 6.0  # [deg] and is tilted less than this from the horizontal
     land_speed: float = 0.1  # [m/s] the swing sole's descent below the floor while the motion waits (QP)
     land_timeout: float = 0.5  # [s] the motion waits at most this long at the end of a single support
     recentre_seconds: float = 1.5  # [s] after a touch-down the weight goes back between the feet
@@ -340,8 +345,12 @@ class Stepper:
       inside the stance sole; the motion is held at its lift sample meanwhile (at most `lift_timeout`, then
       the step is not taken), so the swing leg follows the human's whole swing rather than joining it late.
     - The swing sole rises from where it is and comes down flat: z = z₀ (1 − s) + h sin(π s), s from 0 to 1
-      over the planned single support (the QP's swing-sole task). It touches down when it carries
-      `land_force` of the weight in the second half; the real sole lands before the commanded one does
+      over the planned single support (the QP's swing-sole task). Until its lowest sensor is
+      `swing_clear_height` above the stance sole's (at most half the single support) it keeps its lift
+      position and yaw, then x and yaw are handed over to θ_K over `swing_release_seconds`: following the
+      human's swing at once, it dragged on the floor, and the stance sole spun (131_01, measured). It touches
+      down when it carries `land_force` of the weight in the second half, tilted less than `land_max_tilt`
+      (a scuff on an edge was taken for a landing and the sole held in the air, 131_01 x3); the real sole lands before the commanded one does
       (1-1.3 cm above the floor, servo sag), and pushing the command on to the floor tipped the robot over the
       stance sole (measured). Not down at the end: the motion waits, the sole descends below the floor at
       `land_speed` (at most `land_timeout`).
@@ -374,6 +383,7 @@ class Stepper:
         self.level_goal: pin.SE3 | None = None
         self.prev_code = 0
         self.touched = False
+        self.clearing = 0.0  # 1: the swing sole has not cleared the floor yet (see `swing_clear_height`)
         self.active = False  # stepping: a weight shift onto one sole, a single support, or the recentring
 
     def _record(self, i: int, want: int, margin: float) -> dict[str, Any]:
@@ -388,6 +398,7 @@ class Stepper:
     def decide(self, i: int, feet, zmp, com, com_vel, state, n_log: int):
         """(phase code, shift_to, swing height [m] or None, hold the motion sample) for motion sample i."""
         cfg = self.cfg
+        self.clearing = 0.0
         shift_to: str | None = None
         hold = False
         swing_height = None
@@ -433,7 +444,25 @@ class Stepper:
             s = min(max((i - int(self.first[i])) / span, 0.0), 1.0)
             swing_height = step["z0"] * (1.0 - s) + cfg.swing_height * float(np.sin(np.pi * s))
             swing = SIDES[2 - self.current]
-            if s >= 0.5 and feet[2 - self.current].total > self.land_force:  # touch-down on measured contact
+            if cfg.swing_clear_height > 0.0:
+                if not step.get("cleared"):
+                    sw, st = feet[2 - self.current], feet[self.current - 1]
+                    clear = float(sw.points[:, 2].min()) - float(st.points[:, 2].min())
+                    if s >= 0.5 or (sw.total <= 0.0 and clear > cfg.swing_clear_height):
+                        step["cleared"] = True
+                        step["clear_s"] = s
+                        step["release"] = 0.0
+                    else:
+                        self.clearing = 1.0
+                if step.get("cleared"):
+                    step["release"] += self.dt
+                    self.clearing = max(0.0, 1.0 - step["release"] / max(cfg.swing_release_seconds, 1e-9))
+            sw_foot = feet[2 - self.current]
+            if (  # touch-down on measured contact, the sole flat (a scuff on an edge is no landing)
+                s >= 0.5
+                and sw_foot.total > self.land_force
+                and float(sole_tilts_deg(sw_foot.points)) < cfg.land_max_tilt
+            ):
                 step["touchdown"] = "contact"
                 if self.swing_task:
                     step["z_contact"] = float(state.T_world_sole(swing).translation[2])
@@ -654,6 +683,7 @@ def run_imitation(
                 height=height,
                 shift_to=shift_to,
                 swing_height=swing_height,
+                swing_clear=stepper.clearing,
                 cog_offset=offset,
                 cog_offset_rate=rate,
             )

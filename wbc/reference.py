@@ -139,6 +139,9 @@ class Reference:
     height: float | None = None
     shift_to: str | None = None
     swing_height: float | None = None  # [m] in single support: the swing sole's height target (QP controller)
+    # 1: the swing sole keeps its lift position and yaw (rises only), until it clears the floor; 0: x and yaw
+    # follow θ_K; in between the two swing-sole tasks are blended
+    swing_clear: float = 0.0
     # (3,) [m] and (3,) [m/s]: added to the CoG task's target and its velocity (a stabilizer's correction of
     # the balance reference for the measured robot, `wbc.pipeline.CoGStabilizer`); None: none
     cog_offset: np.ndarray | None = None
