@@ -35,6 +35,8 @@ from wbc.sim import Plant
 from wbc.state import KinematicState
 
 log = logging.getLogger(__name__)
+_NAN3 = np.full(3, np.nan)
+_ZERO3 = np.zeros(3)
 
 CONTROLLERS = ("qp", "qp-strict", "analytic", "analytic-eq19", "direct")
 PHASES = {
@@ -623,6 +625,7 @@ def run_imitation(
         if cfg.zmp_admittance > 0.0 and controller is not None
         else None
     )
+    balance = getattr(controller, "balance", None)
     q_cmd = plant.q()
     runlog = RunLog()
     runlog.steps = stepper.steps
@@ -707,10 +710,10 @@ def run_imitation(
             runlog.theta_K.append(np.asarray(th_K).copy())
             runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
             runlog.cog.append(plant.p_world_com())
-            balance = getattr(controller, "balance", None)
-            runlog.cog_ref.append(balance.p.copy() if balance is not None else np.full(3, np.nan))
-            runlog.cog_offset.append(stabilizer.offset.copy() if stabilizer is not None else np.zeros(3))
-            runlog.cog_error.append(stabilizer.error.copy() if stabilizer is not None else np.zeros(3))
+            # (no copies: the balance reference and the stabilizer make new arrays when these change)
+            runlog.cog_ref.append(balance.p if balance is not None else _NAN3)
+            runlog.cog_offset.append(stabilizer.offset if stabilizer is not None else _ZERO3)
+            runlog.cog_error.append(stabilizer.error if stabilizer is not None else _ZERO3)
             runlog.lam.append(float(info.get("lambda", np.nan)))
             runlog.phase.append(code)
             runlog.margin.append(
