@@ -262,7 +262,7 @@ class CoGStabilizer:
         self.robot = robot
         self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
         self.frames = [robot.sole_frame_id[s] for s in SIDES]
-        self.sensors = [np.asarray(robot.config.soles[s].sensors, dtype=float) for s in SIDES]
+        self._points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
         self.gain, self.admittance, self.max_offset, self.leak = gain, admittance, max_offset, leak
         self.tau, self.tau_z, self.g = velocity_cutoff, zmp_cutoff, g
         self.offset = np.zeros(3)
@@ -277,58 +277,89 @@ class CoGStabilizer:
 
     def measure(
         self, q_meas: np.ndarray, state: KinematicState, feet
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """(c_m (3,), z_m (2,) or None in flight), in the commanded model's frame, from the measured q (nq,)
-        (its base position unused), the commanded kinematic state and the soles' readings ([left, right])."""
+    ) -> tuple[np.ndarray, tuple[float, float] | None]:
+        """(c_m (3,), z_m (x, y) or None in flight), in the commanded model's frame, from the measured q (nq,)
+        (its base position unused), the commanded kinematic state and the soles' readings ([left, right]).
+        (On Python floats: 2- and 3-vectors, where numpy's per-call cost dominates.)"""
         model, data = self.robot.model, self.data
-        c = pin.centerOfMass(model, data, q_meas, False)
-        loads = [float(f.forces.sum()) for f in feet]
+        cx, cy, cz = pin.centerOfMass(model, data, q_meas, False).tolist()
+        forces = (feet[0].forces.tolist(), feet[1].forces.tolist())
+        loads = (sum(forces[0]), sum(forces[1]))
         total = loads[0] + loads[1]
-        if total <= 1e-6:
-            return state.p_world_com + self.error, None
-        e = np.zeros(3)
-        z = np.zeros(2)
         c_cmd = state.p_world_com
-        for fid, load, foot, pts in zip(self.frames, loads, feet, self.sensors, strict=True):
+        if total <= 1e-6:
+            return c_cmd + self.error, None
+        qx, qy, qz = c_cmd.tolist()
+        ex = ey = ez = zx = zy = 0.0
+        for fid, load, f, pts in zip(self.frames, loads, forces, self._points, strict=True):
             if load <= 0.0:
                 continue
             w = load / total
-            p_m = pin.updateFramePlacement(model, data, fid).translation
+            mx, my, mz = pin.updateFramePlacement(model, data, fid).translation.tolist()
             T = state.oMf[fid]
-            e += w * ((c - p_m) - (c_cmd - T.translation))
-            cop = (foot.forces @ pts) / load  # in the sole frame (Eq. 1)
-            z += w * (T.translation[:2] + T.rotation[:2, :] @ cop)
-        self.error = e
-        return c_cmd + e, z
+            tx, ty, tz = T.translation.tolist()
+            ex += w * ((cx - mx) - (qx - tx))
+            ey += w * ((cy - my) - (qy - ty))
+            ez += w * ((cz - mz) - (qz - tz))
+            # the sole's CoP in its frame (Eq. 1), placed on the commanded sole
+            px = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load
+            py = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load
+            pz = (f[0] * pts[0][2] + f[1] * pts[1][2] + f[2] * pts[2][2] + f[3] * pts[3][2]) / load
+            r0, r1, _ = T.rotation.tolist()
+            zx += w * (tx + r0[0] * px + r0[1] * py + r0[2] * pz)
+            zy += w * (ty + r1[0] * px + r1[1] * py + r1[2] * pz)
+        self.error = np.array((ex, ey, ez))
+        return np.array((qx + ex, qy + ey, qz + ez)), (zx, zy)
 
     def update(self, q_meas, state: KinematicState, feet, controller, dt: float, engaged: bool = True):
         """The offset (3,) [m] and its rate (3,) [m/s] for this tick (`controller`: its balance reference
         and support polygon are read)."""
         c_m, z_m = self.measure(q_meas, state, feet)
+        cx, cy, cz = c_m.tolist()
         if self.c_m is None:
-            self.v_m = np.zeros(3)
+            vx = vy = vz = 0.0
         else:
-            self.v_m = self.v_m + ((c_m - self.c_m) / dt - self.v_m) * min(dt / self.tau, 1.0)
+            a = min(dt / self.tau, 1.0)
+            px, py, pz = self.c_m.tolist()
+            vx, vy, vz = self.v_m.tolist()
+            vx += ((cx - px) / dt - vx) * a
+            vy += ((cy - py) / dt - vy) * a
+            vz += ((cz - pz) / dt - vz) * a
+        self.v_m = np.array((vx, vy, vz))
         self.c_m = c_m
         if z_m is not None:
-            self.z_m = z_m if self.z_m is None else self.z_m + (z_m - self.z_m) * min(dt / self.tau_z, 1.0)
-        omega = math.sqrt(self.g / max(float(c_m[2]), 1e-3))
-        self.xi_m = c_m[:2] + self.v_m[:2] / omega
+            if self.z_m is None:
+                self.z_m = np.array(z_m)
+            else:
+                a = min(dt / self.tau_z, 1.0)
+                zx, zy = self.z_m.tolist()
+                self.z_m = np.array((zx + (z_m[0] - zx) * a, zy + (z_m[1] - zy) * a))
+        omega = math.sqrt(self.g / max(cz, 1e-3))
+        xx, xy = cx + vx / omega, cy + vy / omega
+        self.xi_m = np.array((xx, xy))
         balance = controller.balance
-        rate = np.zeros(3)
-        rate[:2] = -self.leak * self.offset[:2]
+        ox, oy, oz = self.offset.tolist()
+        rx, ry = -self.leak * ox, -self.leak * oy
         if engaged and balance.initialized and self.z_m is not None:
-            xi_ref = balance.p[:2] + balance.v[:2] / omega
-            z_d = balance.z_cmd + (1.0 + self.gain / omega) * (self.xi_m - xi_ref)
+            bx, by, _ = balance.p.tolist()
+            bvx, bvy, _ = balance.v.tolist()
+            k = 1.0 + self.gain / omega
+            zc = balance.z_cmd
+            z_d = np.array(
+                (float(zc[0]) + k * (xx - bx - bvx / omega), float(zc[1]) + k * (xy - by - bvy / omega))
+            )
             polygon = getattr(controller, "_polygon", None)
             self.z_d = polygon.clamp(z_d) if polygon is not None else z_d
-            rate[:2] += self.admittance * (self.z_m - self.z_d)
-        o = self.offset + rate * dt
-        n = math.hypot(float(o[0]), float(o[1]))
+            zmx, zmy = self.z_m.tolist()
+            zdx, zdy = self.z_d.tolist()
+            rx += self.admittance * (zmx - zdx)
+            ry += self.admittance * (zmy - zdy)
+        nx, ny = ox + rx * dt, oy + ry * dt
+        n = math.hypot(nx, ny)
         if n > self.max_offset:
-            o[:2] *= self.max_offset / n
-        self.rate = (o - self.offset) / dt
-        self.offset = o
+            nx, ny = nx * self.max_offset / n, ny * self.max_offset / n
+        self.rate = np.array(((nx - ox) / dt, (ny - oy) / dt, 0.0))
+        self.offset = np.array((nx, ny, oz))
         if not engaged and n < 1e-4:  # decayed: idle until engaged again, the estimate restarted then
             self.offset = np.zeros(3)
             self.rate = np.zeros(3)
