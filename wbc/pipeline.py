@@ -123,6 +123,11 @@ class ImitationConfig:
     dcm_leak: float = 0.5
     dcm_zmp_cutoff: float = 0.01
     dcm_when: str = "stepping"
+    # Foot damping while stepping (`AnkleDamping`): the gain [rad/(s·m)] (0: off) and the dead band (a fraction
+    # of the sole's half length/width). Measured (benchmarks/walking.py, 131_01 walk): without it x2 fell at
+    # 10.7 s after 2 of 4 steps, with 2 or 5 all 4 steps and no fall; at 10 x6 fell
+    ankle_damping: float = 5.0
+    ankle_deadband: float = 0.5
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -368,6 +373,62 @@ class CoGStabilizer:
         else:
             self.running = True
         return self.offset, self.rate
+
+
+class AnkleDamping:
+    """Foot damping (after Kajita et al. 2010, "Biped walking stabilization based on linear inverted pendulum
+    tracking"): ankle pitch/roll servo-target offsets that move a loaded sole's CoP (its 4 pressure sensors,
+    Eq. 1, in the sole frame) back from the sole's edges, so that the sole does not roll onto an edge. Per
+    sole, with e the CoP's excess beyond `deadband` (a fraction of the half length/width, from the sole's
+    centre): θ̇_pitch = −k e_x, θ̇_roll = +k e_y (on the G1 a positive ankle pitch puts the toe down, a
+    positive roll lifts the sole's left edge), minus `leak`·θ, |θ| ≤ `max_offset` [rad]. Pressing the toe
+    less moves the CoP back. The commanded model does not see these offsets (as `ServoDeflection`'s)."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        deadband: float = 0.5,
+        leak: float = 2.0,
+        max_offset: float = 0.1,
+    ):
+        self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
+        self.max_offset = max_offset
+        self.joints = [robot.indices((f"{s}_ankle_pitch_joint", f"{s}_ankle_roll_joint")) for s in SIDES]
+        # on Python floats (a handful of numbers per sole, where numpy's per-call cost dominates)
+        self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float)[:, :2].tolist() for s in SIDES]
+        rect = [robot.config.soles[s].rectangle for s in SIDES]
+        self.centre = [((r[0] + r[1]) / 2, (r[2] + r[3]) / 2) for r in rect]
+        self.band = [(deadband * (r[1] - r[0]) / 2, deadband * (r[3] - r[2]) / 2) for r in rect]
+        self.theta = [[0.0, 0.0], [0.0, 0.0]]  # per sole: (pitch, roll) [rad]
+        self.out = np.zeros(robot.nj)
+
+    @property
+    def active(self) -> bool:
+        """Some offset is not zero (still decaying)."""
+        return any(v != 0.0 for th in self.theta for v in th)
+
+    def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
+        """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
+        m, decay = self.max_offset, 1.0 - self.leak * dt
+        for k, foot in enumerate(feet):
+            th = self.theta[k]
+            pitch, roll = th[0] * decay, th[1] * decay
+            f = foot.forces.tolist()
+            load = f[0] + f[1] + f[2] + f[3]
+            if engaged and load > 1e-3:
+                pts, (cx, cy), (bx, by) = self.points[k], self.centre[k], self.band[k]
+                ex = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load - cx
+                ey = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load - cy
+                ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)  # the excess beyond the dead band
+                ey = max(ey - by, 0.0) + min(ey + by, 0.0)
+                pitch -= self.gain * ex * dt
+                roll += self.gain * ey * dt
+            if abs(pitch) < 1e-9 and abs(roll) < 1e-9:
+                pitch = roll = 0.0
+            th[0], th[1] = min(max(pitch, -m), m), min(max(roll, -m), m)
+            self.out[self.joints[k]] = th
+        return self.out
 
 
 class Stepper:
@@ -657,6 +718,11 @@ def run_imitation(
         else None
     )
     balance = getattr(controller, "balance", None)
+    ankle = (
+        AnkleDamping(robot, cfg.ankle_damping, cfg.ankle_deadband)
+        if cfg.ankle_damping > 0.0 and controller is not None
+        else None
+    )
     q_cmd = plant.q()
     runlog = RunLog()
     runlog.steps = stepper.steps
@@ -729,6 +795,8 @@ def run_imitation(
         target = theta_cmd
         if deflection is not None and stepper.active:
             target = np.clip(target + deflection.offsets(plant.q(), feet), robot.q_lower, robot.q_upper)
+        if ankle is not None and (stepper.active or ankle.active):
+            target = np.clip(target + ankle.offsets(feet, dt, stepper.active), robot.q_lower, robot.q_upper)
         plant.set_targets(target)
         plant.step(n_sub)
         t_run = t_start + max(k - n_settle, 0) * dt
