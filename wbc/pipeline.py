@@ -87,6 +87,9 @@ class ImitationConfig:
     weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
     # the ZMP, the CoG and the capture point must be this far inside the stance sole before a lift [m]
     lift_margin: float = 0.01
+    # ... measured as a robot does (the stabilizer's CoG, capture point and ZMP from encoders, IMU orientation
+    # and sole sensors, on the commanded stance sole) rather than the simulator's CoG
+    lift_measured: bool = True
     lift_timeout: float = 4.0  # [s] the motion waits at most this long for the weight shift, else no step
     swing_height: float = 0.05  # [m] apex of the swing sole (QP controllers)
     # the swing sole rises without moving forwards or turning until its lowest sensor is this high above the
@@ -489,8 +492,10 @@ class Stepper:
             "zmp_margin_at_lift_m": float(margin),
         }
 
-    def decide(self, i: int, feet, zmp, com, com_vel, state, n_log: int):
-        """(phase code, shift_to, swing height [m] or None, hold the motion sample) for motion sample i."""
+    def decide(self, i: int, feet, zmp, com, com_vel, state, n_log: int, measured=None):
+        """(phase code, shift_to, swing height [m] or None, hold the motion sample) for motion sample i.
+        `measured`: (CoG (3,), capture point (2,), ZMP (2,)) in the commanded model's frame, from the
+        stabilizer (`CoGStabilizer`); the lift is then decided on them and the commanded stance sole."""
         cfg = self.cfg
         self.clearing = 0.0
         shift_to: str | None = None
@@ -500,8 +505,12 @@ class Stepper:
         if self.current != 0 and want != self.current:  # the planned single support is over: touch-down
             self.current = 0
         if want != 0 and self.current == 0:
-            stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
-            xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
+            if measured is not None and self.cfg.lift_measured:
+                com, xi, zmp = measured
+                stance = SupportPolygon.from_points(self.robot.sole_sensors_world(PHASES[want])[:, :2])
+            else:
+                stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
+                xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
             margin = (
                 min(stance.distance(zmp), stance.distance(xi), stance.distance(com[:2]))
                 if zmp is not None
@@ -760,8 +769,11 @@ def run_imitation(
         com_prev = com
         code, shift_to, swing_height, hold = 0, None, None, False
         if k >= n_settle:
+            measured_cog = None
+            if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
+                measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
             code, shift_to, swing_height, hold = stepper.decide(
-                i, feet, zmp, com, com_vel, state, len(runlog.t)
+                i, feet, zmp, com, com_vel, state, len(runlog.t), measured_cog
             )
         support = PHASES[code]
         t0 = time.perf_counter()
