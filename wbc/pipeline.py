@@ -404,12 +404,8 @@ class AnkleDamping:
         self.centre = [((r[0] + r[1]) / 2, (r[2] + r[3]) / 2) for r in rect]
         self.band = [(deadband * (r[1] - r[0]) / 2, deadband * (r[3] - r[2]) / 2) for r in rect]
         self.theta = [[0.0, 0.0], [0.0, 0.0]]  # per sole: (pitch, roll) [rad]
+        self.active = False  # some offset is not zero (still decaying)
         self.out = np.zeros(robot.nj)
-
-    @property
-    def active(self) -> bool:
-        """Some offset is not zero (still decaying)."""
-        return any(v != 0.0 for th in self.theta for v in th)
 
     def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
         """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
@@ -431,6 +427,7 @@ class AnkleDamping:
                 pitch = roll = 0.0
             th[0], th[1] = min(max(pitch, -m), m), min(max(roll, -m), m)
             self.out[self.joints[k]] = th
+        self.active = any(v != 0.0 for th in self.theta for v in th)
         return self.out
 
 
