@@ -96,18 +96,19 @@ def test_walk1_all_three_steps(g1):
     assert metrics["zmp_inside_fraction"] >= 0.99
 
 
-@pytest.mark.parametrize("scale", [2.0, 4.0])
+@pytest.mark.parametrize("scale", [2.0, 3.0, 4.0])
 def test_131_01_walk_four_steps(g1, scale):
-    """The walking part of 131_01 (4.13-6.9 s of the recording) played 2x and 4x slower (QP): its four single
+    """The walking part of 131_01 (4.13-6.9 s of the recording) played 2-4x slower (QP): its four single
     supports (right, left, right, left stance) are all stepped and landed on contact, each foot lifted > 2 cm
-    at least twice, no fall over the whole part. (x2 fell after 2 steps without the foot damping.)"""
+    twice, no fall over the whole part. (x2 fell after 2 steps without the foot damping, x3 on its last step
+    with a 5-cm swing apex.)"""
     ref = load_reference(g1, mocap_file("131_01.bvh"), 500.0, time_scale=scale, start=4.13, stop=6.9)
     metrics, log = run_imitation(g1, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics
     assert metrics["steps_planned"] == metrics["steps_lifted"] == 4
     assert [s["stance"] for s in log.steps] == ["right", "left", "right", "left"]
     assert all(s["touchdown"] == "contact" and s["max_swing_clearance_m"] > 0.02 for s in log.steps)
-    assert min(metrics["foot_lifts"]) >= 2
+    assert metrics["foot_lifts"] == [2, 2]
     assert log.t_motion[-1] == pytest.approx(float(ref.t[-1]))
 
 

@@ -91,7 +91,9 @@ class ImitationConfig:
     # and sole sensors, on the commanded stance sole) rather than the simulator's CoG
     lift_measured: bool = True
     lift_timeout: float = 4.0  # [s] the motion waits at most this long for the weight shift, else no step
-    swing_height: float = 0.05  # [m] apex of the swing sole (QP controllers)
+    # [m] apex of the swing sole (QP controllers). Measured on benchmarks/walking.py (qp, x1-x6): 5 cm scuffed the
+    # floor mid-swing and 131_01 x3 fell on its last step; 5.5-8 cm all steps of both clips without a fall
+    swing_height: float = 0.07
     # the swing sole rises without moving forwards or turning until its lowest sensor is this high above the
     # stance sole's (at most the first half of the single support; 0: off)
     swing_clear_height: float = 0.015
