@@ -713,6 +713,7 @@ def run_imitation(
         if cfg.deflection_joints and controller is not None
         else None
     )
+    stepping = bool(np.any(stepper.planned))  # (the stabilizers are made only for a run with steps)
     stabilizer = (
         CoGStabilizer(
             robot,
@@ -722,13 +723,13 @@ def run_imitation(
             cfg.dcm_leak,
             zmp_cutoff=cfg.dcm_zmp_cutoff,
         )
-        if cfg.zmp_admittance > 0.0 and controller is not None
+        if cfg.zmp_admittance > 0.0 and controller is not None and (stepping or cfg.dcm_when == "always")
         else None
     )
     balance = getattr(controller, "balance", None)
     ankle = (
         AnkleDamping(robot, cfg.ankle_damping, cfg.ankle_deadband)
-        if cfg.ankle_damping > 0.0 and controller is not None
+        if cfg.ankle_damping > 0.0 and controller is not None and stepping
         else None
     )
     q_cmd = plant.q()
