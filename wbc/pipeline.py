@@ -35,6 +35,8 @@ from wbc.sim import Plant
 from wbc.state import KinematicState
 
 log = logging.getLogger(__name__)
+_NAN3 = np.full(3, np.nan)
+_ZERO3 = np.zeros(3)
 
 CONTROLLERS = ("qp", "qp-strict", "analytic", "analytic-eq19", "direct")
 PHASES = {
@@ -85,13 +87,23 @@ class ImitationConfig:
     weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
     # the ZMP, the CoG and the capture point must be this far inside the stance sole before a lift [m]
     lift_margin: float = 0.01
+    # ... measured as a robot does (the stabilizer's CoG, capture point and ZMP from encoders, IMU orientation
+    # and sole sensors, on the commanded stance sole) rather than the simulator's CoG
+    lift_measured: bool = True
     lift_timeout: float = 4.0  # [s] the motion waits at most this long for the weight shift, else no step
-    swing_height: float = 0.05  # [m] apex of the swing sole (QP controllers)
+    # [m] apex of the swing sole (QP controllers). Measured on benchmarks/walking.py (qp, x1-x6): 5 cm scuffed the
+    # floor mid-swing and 131_01 x3 fell on its last step; 5.5-8 cm all steps of both clips without a fall
+    swing_height: float = 0.07
+    # the swing sole rises without moving forwards or turning until its lowest sensor is this high above the
+    # stance sole's (at most the first half of the single support; 0: off)
+    swing_clear_height: float = 0.015
+    swing_release_seconds: float = 0.3  # [s] then x and yaw are handed over to θ_K
     # The QP's swing-leg imitation weight, below the upright pelvis (w_pelvis = 30): at the QP's own 100 the
     # swing leg's θ_K and the flat swing sole were met by pitching the pelvis (commanded −15° at the lift on
     # walk1_subject1 ×3), and the stance sole slid 4.6 cm and spun about its toe.
     swing_leg_weight: float = 1.0
     land_force: float = 0.05  # touch-down when the swing sole carries this fraction of the weight
+    land_max_tilt: float = 6.0  # [deg] and is tilted less than this from the horizontal
     land_speed: float = 0.1  # [m/s] the swing sole's descent below the floor while the motion waits (QP)
     land_timeout: float = 0.5  # [s] the motion waits at most this long at the end of a single support
     recentre_seconds: float = 1.5  # [s] after a touch-down the weight goes back between the feet
@@ -102,11 +114,32 @@ class ImitationConfig:
     # single support (kp 600 N·m/rad), which puts the real CoG 2-4 cm outside the commanded one and the ZMP on
     # the sole's edge within 0.3 s (see `ServoDeflection`). Compensated all the time, Boxing_Toes fell at 12 s.
     deflection_joints: tuple[str, ...] = ("hip_roll",)
+    # The stabilizer while stepping (`CoGStabilizer`): DCM tracking (capture point ξ = c + ċ/ω, Eqs. 3-5)
+    # with CoM admittance on the ZMP measured by the sole sensors (Eq. 1), all from encoders, the IMU's base
+    # orientation and the pressure sensors. `zmp_admittance` A [1/s] (0: off), `dcm_gain` k_ξ [1/s], the
+    # offset's bound [m] and its decay [1/s] once disengaged, the measured ZMP's filter [s], and when it is
+    # engaged: "stepping" (a weight shift, a single support, the recentring; as `deflection_joints`) or
+    # "always". Measured on the walking clips (benchmarks/walking.py): without it the real CoG drifted 2-5 cm
+    # from the commanded one in a weight shift and the robot tipped over at the third (walk1_subject1 x2);
+    # A = 20 /s oscillated, and a 30-60 ms ZMP filter lost steps on 131_01.
+    zmp_admittance: float = 5.0
+    dcm_gain: float = 2.0
+    dcm_max_offset: float = 0.05
+    dcm_leak: float = 0.5
+    dcm_zmp_cutoff: float = 0.01
+    dcm_when: str = "stepping"
+    # Foot damping while stepping (`AnkleDamping`): the gain [rad/(s·m)] (0: off) and the dead band (a fraction
+    # of the sole's half length/width). Measured (benchmarks/walking.py, 131_01 walk): without it x2 fell at
+    # 10.7 s after 2 of 4 steps, with 2 or 5 all 4 steps and no fall; at 10 x6 fell
+    ankle_damping: float = 5.0
+    ankle_deadband: float = 0.5
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.dcm_when not in ("stepping", "always"):
+            raise ConfigError(f"dcm_when must be 'stepping' or 'always', got {self.dcm_when!r}")
         steps = round(1.0 / (self.rate * self.physics_dt))
         if steps < 1 or abs(steps * self.physics_dt * self.rate - 1.0) > 1e-9:
             raise ConfigError(
@@ -144,6 +177,9 @@ class RunLog:
     theta_K: list = field(default_factory=list)
     zmp: list = field(default_factory=list)  # measured (NaN in flight)
     cog: list = field(default_factory=list)  # measured
+    cog_ref: list = field(default_factory=list)  # the balance reference's CoG (before a stabilizer's offset)
+    cog_offset: list = field(default_factory=list)  # the stabilizer's offset (`CoGStabilizer`) [m]
+    cog_error: list = field(default_factory=list)  # its estimate of the model error e = c_m − c_cmd [m]
     lam: list = field(default_factory=list)
     phase: list = field(default_factory=list)
     margin: list = field(default_factory=list)  # ZMP distance to the measured support polygon [m]
@@ -198,6 +234,205 @@ class ServoDeflection:
         return np.clip(tau[6:] * self.gain, -self.max_offset, self.max_offset)
 
 
+class CoGStabilizer:
+    """DCM tracking with CoM admittance, from what a robot measures: a correction o of the CoG task's target.
+
+    The kinematic controller integrates its joint rates into servo targets (q_cmd), so its CoG is the commanded
+    robot's; under load the real one is elsewhere (servo sag, soles rolling onto an edge: 2-5 cm in a weight
+    shift or on one foot on the G1, measured), and a fast CoG motion of the real robot goes unseen.
+
+    Measured CoG: forward kinematics at the measured joint angles (encoders) and base orientation (IMU) gives
+    the CoG relative to each sole, c − p_f (world axes; no base position needed); the commanded model gives the
+    same vector, and their difference, weighted by the soles' loads (the pressure sensors' normal forces), is
+    the model error e. The measured CoG in the controller's frame is c_m = c_cmd + e (anchored at the soles: a
+    sole on the floor is where the commanded model holds it), ċ_m its low-passed derivative and
+    ξ_m = c_m + ċ_m/ω the measured capture point (Eqs. 3-5, ω² = g/z_CoG). Measured ZMP: each sole's CoP from
+    its 4 sensors in the sole frame (Eq. 1), placed on the commanded sole, weighted by the loads.
+
+    Law (as on position-controlled HRP-4: Englsberger's DCM tracking, Caron's CoM admittance): the desired ZMP
+    is z_d = z_ref + (1 + k_ξ/ω)(ξ_m − ξ_ref), with the balance reference's commanded ZMP z_ref and capture
+    point ξ_ref = p_ref + v_ref/ω (its pendulum, Eqs. 3-4: z_ref = ξ_ref − ξ̇_ref/ω), clamped into the support
+    polygon; the CoG target moves by ȯ = A (z_m − z_d) − leak·o (|o| ≤ `max_offset`): a measured ZMP ahead
+    of the desired one means the real CoG accelerates backwards more than planned, and a forward acceleration
+    of the commanded CoG moves the ZMP back. At rest this is integral action on the CoG error,
+    ȯ ≈ −(A k_ξ/ω)(c_m − p_ref).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        admittance: float,
+        max_offset: float = 0.05,
+        leak: float = 0.5,
+        velocity_cutoff: float = 0.02,
+        zmp_cutoff: float = 0.01,
+        g: float = 9.81,
+    ):
+        self.robot = robot
+        self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
+        self.frames = [robot.sole_frame_id[s] for s in SIDES]
+        self._points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
+        self.gain, self.admittance, self.max_offset, self.leak = gain, admittance, max_offset, leak
+        self.tau, self.tau_z, self.g = velocity_cutoff, zmp_cutoff, g
+        self.offset = np.zeros(3)
+        self.rate = np.zeros(3)
+        self.error = np.zeros(3)  # e = c_m − c_cmd [m]
+        self.c_m: np.ndarray | None = None
+        self.v_m = np.zeros(3)
+        self.xi_m = np.zeros(2)
+        self.z_m: np.ndarray | None = None
+        self.z_d = np.zeros(2)
+        self.running = False  # engaged, or its offset still decaying
+
+    def measure(
+        self, q_meas: np.ndarray, state: KinematicState, feet
+    ) -> tuple[np.ndarray, tuple[float, float] | None]:
+        """(c_m (3,), z_m (x, y) or None in flight), in the commanded model's frame, from the measured q (nq,)
+        (its base position unused), the commanded kinematic state and the soles' readings ([left, right]).
+        (On Python floats: 2- and 3-vectors, where numpy's per-call cost dominates.)"""
+        model, data = self.robot.model, self.data
+        cx, cy, cz = pin.centerOfMass(model, data, q_meas, False).tolist()
+        forces = (feet[0].forces.tolist(), feet[1].forces.tolist())
+        loads = (sum(forces[0]), sum(forces[1]))
+        total = loads[0] + loads[1]
+        c_cmd = state.p_world_com
+        if total <= 1e-6:
+            return c_cmd + self.error, None
+        qx, qy, qz = c_cmd.tolist()
+        ex = ey = ez = zx = zy = 0.0
+        for fid, load, f, pts in zip(self.frames, loads, forces, self._points, strict=True):
+            if load <= 0.0:
+                continue
+            w = load / total
+            mx, my, mz = pin.updateFramePlacement(model, data, fid).translation.tolist()
+            T = state.oMf[fid]
+            tx, ty, tz = T.translation.tolist()
+            ex += w * ((cx - mx) - (qx - tx))
+            ey += w * ((cy - my) - (qy - ty))
+            ez += w * ((cz - mz) - (qz - tz))
+            # the sole's CoP in its frame (Eq. 1), placed on the commanded sole
+            px = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load
+            py = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load
+            pz = (f[0] * pts[0][2] + f[1] * pts[1][2] + f[2] * pts[2][2] + f[3] * pts[3][2]) / load
+            r0, r1, _ = T.rotation.tolist()
+            zx += w * (tx + r0[0] * px + r0[1] * py + r0[2] * pz)
+            zy += w * (ty + r1[0] * px + r1[1] * py + r1[2] * pz)
+        self.error = np.array((ex, ey, ez))
+        return np.array((qx + ex, qy + ey, qz + ez)), (zx, zy)
+
+    def update(self, q_meas, state: KinematicState, feet, controller, dt: float, engaged: bool = True):
+        """The offset (3,) [m] and its rate (3,) [m/s] for this tick (`controller`: its balance reference
+        and support polygon are read)."""
+        c_m, z_m = self.measure(q_meas, state, feet)
+        cx, cy, cz = c_m.tolist()
+        if self.c_m is None:
+            vx = vy = vz = 0.0
+        else:
+            a = min(dt / self.tau, 1.0)
+            px, py, pz = self.c_m.tolist()
+            vx, vy, vz = self.v_m.tolist()
+            vx += ((cx - px) / dt - vx) * a
+            vy += ((cy - py) / dt - vy) * a
+            vz += ((cz - pz) / dt - vz) * a
+        self.v_m = np.array((vx, vy, vz))
+        self.c_m = c_m
+        if z_m is not None:
+            if self.z_m is None:
+                self.z_m = np.array(z_m)
+            else:
+                a = min(dt / self.tau_z, 1.0)
+                zx, zy = self.z_m.tolist()
+                self.z_m = np.array((zx + (z_m[0] - zx) * a, zy + (z_m[1] - zy) * a))
+        omega = math.sqrt(self.g / max(cz, 1e-3))
+        xx, xy = cx + vx / omega, cy + vy / omega
+        self.xi_m = np.array((xx, xy))
+        balance = controller.balance
+        ox, oy, oz = self.offset.tolist()
+        rx, ry = -self.leak * ox, -self.leak * oy
+        if engaged and balance.initialized and self.z_m is not None:
+            bx, by, _ = balance.p.tolist()
+            bvx, bvy, _ = balance.v.tolist()
+            k = 1.0 + self.gain / omega
+            zc = balance.z_cmd
+            z_d = np.array(
+                (float(zc[0]) + k * (xx - bx - bvx / omega), float(zc[1]) + k * (xy - by - bvy / omega))
+            )
+            polygon = getattr(controller, "_polygon", None)
+            self.z_d = polygon.clamp(z_d) if polygon is not None else z_d
+            zmx, zmy = self.z_m.tolist()
+            zdx, zdy = self.z_d.tolist()
+            rx += self.admittance * (zmx - zdx)
+            ry += self.admittance * (zmy - zdy)
+        nx, ny = ox + rx * dt, oy + ry * dt
+        n = math.hypot(nx, ny)
+        if n > self.max_offset:
+            nx, ny = nx * self.max_offset / n, ny * self.max_offset / n
+        self.rate = np.array(((nx - ox) / dt, (ny - oy) / dt, 0.0))
+        self.offset = np.array((nx, ny, oz))
+        if not engaged and n < 1e-4:  # decayed: idle until engaged again, the estimate restarted then
+            self.offset = np.zeros(3)
+            self.rate = np.zeros(3)
+            self.c_m = self.z_m = None
+            self.running = False
+        else:
+            self.running = True
+        return self.offset, self.rate
+
+
+class AnkleDamping:
+    """Foot damping (after Kajita et al. 2010, "Biped walking stabilization based on linear inverted pendulum
+    tracking"): ankle pitch/roll servo-target offsets that move a loaded sole's CoP (its 4 pressure sensors,
+    Eq. 1, in the sole frame) back from the sole's edges, so that the sole does not roll onto an edge. Per
+    sole, with e the CoP's excess beyond `deadband` (a fraction of the half length/width, from the sole's
+    centre): θ̇_pitch = −k e_x, θ̇_roll = +k e_y (on the G1 a positive ankle pitch puts the toe down, a
+    positive roll lifts the sole's left edge), minus `leak`·θ, |θ| ≤ `max_offset` [rad]. Pressing the toe
+    less moves the CoP back. The commanded model does not see these offsets (as `ServoDeflection`'s)."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        deadband: float = 0.5,
+        leak: float = 2.0,
+        max_offset: float = 0.1,
+    ):
+        self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
+        self.max_offset = max_offset
+        self.joints = [robot.indices((f"{s}_ankle_pitch_joint", f"{s}_ankle_roll_joint")) for s in SIDES]
+        # on Python floats (a handful of numbers per sole, where numpy's per-call cost dominates)
+        self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float)[:, :2].tolist() for s in SIDES]
+        rect = [robot.config.soles[s].rectangle for s in SIDES]
+        self.centre = [((r[0] + r[1]) / 2, (r[2] + r[3]) / 2) for r in rect]
+        self.band = [(deadband * (r[1] - r[0]) / 2, deadband * (r[3] - r[2]) / 2) for r in rect]
+        self.theta = [[0.0, 0.0], [0.0, 0.0]]  # per sole: (pitch, roll) [rad]
+        self.active = False  # some offset is not zero (still decaying)
+        self.out = np.zeros(robot.nj)
+
+    def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
+        """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
+        m, decay = self.max_offset, 1.0 - self.leak * dt
+        for k, foot in enumerate(feet):
+            th = self.theta[k]
+            pitch, roll = th[0] * decay, th[1] * decay
+            f = foot.forces.tolist()
+            load = f[0] + f[1] + f[2] + f[3]
+            if engaged and load > 1e-3:
+                pts, (cx, cy), (bx, by) = self.points[k], self.centre[k], self.band[k]
+                ex = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load - cx
+                ey = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load - cy
+                ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)  # the excess beyond the dead band
+                ey = max(ey - by, 0.0) + min(ey + by, 0.0)
+                pitch -= self.gain * ex * dt
+                roll += self.gain * ey * dt
+            if abs(pitch) < 1e-9 and abs(roll) < 1e-9:
+                pitch = roll = 0.0
+            th[0], th[1] = min(max(pitch, -m), m), min(max(roll, -m), m)
+            self.out[self.joints[k]] = th
+        self.active = any(v != 0.0 for th in self.theta for v in th)
+        return self.out
+
+
 class Stepper:
     """The support the robot is in, tick by tick, from the plan (`plan_support`) and the measurements.
 
@@ -206,8 +441,12 @@ class Stepper:
       inside the stance sole; the motion is held at its lift sample meanwhile (at most `lift_timeout`, then
       the step is not taken), so the swing leg follows the human's whole swing rather than joining it late.
     - The swing sole rises from where it is and comes down flat: z = z₀ (1 − s) + h sin(π s), s from 0 to 1
-      over the planned single support (the QP's swing-sole task). It touches down when it carries
-      `land_force` of the weight in the second half; the real sole lands before the commanded one does
+      over the planned single support (the QP's swing-sole task). Until its lowest sensor is
+      `swing_clear_height` above the stance sole's (at most half the single support) it keeps its lift
+      position and yaw, then x and yaw are handed over to θ_K over `swing_release_seconds`: following the
+      human's swing at once, it dragged on the floor, and the stance sole spun (131_01, measured). It touches
+      down when it carries `land_force` of the weight in the second half, tilted less than `land_max_tilt`
+      (a scuff on an edge was taken for a landing and the sole held in the air, 131_01 x3); the real sole lands before the commanded one does
       (1-1.3 cm above the floor, servo sag), and pushing the command on to the floor tipped the robot over the
       stance sole (measured). Not down at the end: the motion waits, the sole descends below the floor at
       `land_speed` (at most `land_timeout`).
@@ -240,6 +479,7 @@ class Stepper:
         self.level_goal: pin.SE3 | None = None
         self.prev_code = 0
         self.touched = False
+        self.clearing = 0.0  # 1: the swing sole has not cleared the floor yet (see `swing_clear_height`)
         self.active = False  # stepping: a weight shift onto one sole, a single support, or the recentring
 
     def _record(self, i: int, want: int, margin: float) -> dict[str, Any]:
@@ -251,9 +491,12 @@ class Stepper:
             "zmp_margin_at_lift_m": float(margin),
         }
 
-    def decide(self, i: int, feet, zmp, com, com_vel, state, n_log: int):
-        """(phase code, shift_to, swing height [m] or None, hold the motion sample) for motion sample i."""
+    def decide(self, i: int, feet, zmp, com, com_vel, state, n_log: int, measured=None):
+        """(phase code, shift_to, swing height [m] or None, hold the motion sample) for motion sample i.
+        `measured`: (CoG (3,), capture point (2,), ZMP (2,)) in the commanded model's frame, from the
+        stabilizer (`CoGStabilizer`); the lift is then decided on them and the commanded stance sole."""
         cfg = self.cfg
+        self.clearing = 0.0
         shift_to: str | None = None
         hold = False
         swing_height = None
@@ -261,8 +504,12 @@ class Stepper:
         if self.current != 0 and want != self.current:  # the planned single support is over: touch-down
             self.current = 0
         if want != 0 and self.current == 0:
-            stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
-            xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
+            if measured is not None and self.cfg.lift_measured:
+                com, xi, zmp = measured
+                stance = SupportPolygon.from_points(self.robot.sole_sensors_world(PHASES[want])[:, :2])
+            else:
+                stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
+                xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
             margin = (
                 min(stance.distance(zmp), stance.distance(xi), stance.distance(com[:2]))
                 if zmp is not None
@@ -299,7 +546,25 @@ class Stepper:
             s = min(max((i - int(self.first[i])) / span, 0.0), 1.0)
             swing_height = step["z0"] * (1.0 - s) + cfg.swing_height * float(np.sin(np.pi * s))
             swing = SIDES[2 - self.current]
-            if s >= 0.5 and feet[2 - self.current].total > self.land_force:  # touch-down on measured contact
+            if cfg.swing_clear_height > 0.0:
+                if not step.get("cleared"):
+                    sw, st = feet[2 - self.current], feet[self.current - 1]
+                    clear = float(sw.points[:, 2].min()) - float(st.points[:, 2].min())
+                    if s >= 0.5 or (sw.total <= 0.0 and clear > cfg.swing_clear_height):
+                        step["cleared"] = True
+                        step["clear_s"] = s
+                        step["release"] = 0.0
+                    else:
+                        self.clearing = 1.0
+                if step.get("cleared"):
+                    step["release"] += self.dt
+                    self.clearing = max(0.0, 1.0 - step["release"] / max(cfg.swing_release_seconds, 1e-9))
+            sw_foot = feet[2 - self.current]
+            if (  # touch-down on measured contact, the sole flat (a scuff on an edge is no landing)
+                s >= 0.5
+                and sw_foot.total > self.land_force
+                and float(sole_tilts_deg(sw_foot.points)) < cfg.land_max_tilt
+            ):
                 step["touchdown"] = "contact"
                 if self.swing_task:
                     step["z_contact"] = float(state.T_world_sole(swing).translation[2])
@@ -448,6 +713,25 @@ def run_imitation(
         if cfg.deflection_joints and controller is not None
         else None
     )
+    stepping = bool(np.any(stepper.planned))  # (the stabilizers are made only for a run with steps)
+    stabilizer = (
+        CoGStabilizer(
+            robot,
+            cfg.dcm_gain,
+            cfg.zmp_admittance,
+            cfg.dcm_max_offset,
+            cfg.dcm_leak,
+            zmp_cutoff=cfg.dcm_zmp_cutoff,
+        )
+        if cfg.zmp_admittance > 0.0 and controller is not None and (stepping or cfg.dcm_when == "always")
+        else None
+    )
+    balance = getattr(controller, "balance", None)
+    ankle = (
+        AnkleDamping(robot, cfg.ankle_damping, cfg.ankle_deadband)
+        if cfg.ankle_damping > 0.0 and controller is not None and stepping
+        else None
+    )
     q_cmd = plant.q()
     runlog = RunLog()
     runlog.steps = stepper.steps
@@ -485,8 +769,11 @@ def run_imitation(
         com_prev = com
         code, shift_to, swing_height, hold = 0, None, None, False
         if k >= n_settle:
+            measured_cog = None
+            if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
+                measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
             code, shift_to, swing_height, hold = stepper.decide(
-                i, feet, zmp, com, com_vel, state, len(runlog.t)
+                i, feet, zmp, com, com_vel, state, len(runlog.t), measured_cog
             )
         support = PHASES[code]
         t0 = time.perf_counter()
@@ -495,6 +782,11 @@ def run_imitation(
         else:
             state.update(q_cmd)
             stepper.level(feet)
+            offset = rate = None
+            if stabilizer is not None:
+                engaged = k >= n_settle and (cfg.dcm_when == "always" or stepper.active)
+                if engaged or stabilizer.running:  # (idle: no cost)
+                    offset, rate = stabilizer.update(plant.q(), state, feet, controller, dt, engaged)
             ref = Reference(
                 theta_K=th_K,
                 theta_dot_K=np.zeros(robot.nj) if hold else thd_K,
@@ -503,6 +795,9 @@ def run_imitation(
                 height=height,
                 shift_to=shift_to,
                 swing_height=swing_height,
+                swing_clear=stepper.clearing,
+                cog_offset=offset,
+                cog_offset_rate=rate,
             )
             v = controller.step(state, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)
@@ -512,6 +807,8 @@ def run_imitation(
         target = theta_cmd
         if deflection is not None and stepper.active:
             target = np.clip(target + deflection.offsets(plant.q(), feet), robot.q_lower, robot.q_upper)
+        if ankle is not None and (stepper.active or ankle.active):
+            target = np.clip(target + ankle.offsets(feet, dt, stepper.active), robot.q_lower, robot.q_upper)
         plant.set_targets(target)
         plant.step(n_sub)
         t_run = t_start + max(k - n_settle, 0) * dt
@@ -524,6 +821,10 @@ def run_imitation(
             runlog.theta_K.append(np.asarray(th_K).copy())
             runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
             runlog.cog.append(plant.p_world_com())
+            # (no copies: the balance reference and the stabilizer make new arrays when these change)
+            runlog.cog_ref.append(balance.p if balance is not None else _NAN3)
+            runlog.cog_offset.append(stabilizer.offset if stabilizer is not None else _ZERO3)
+            runlog.cog_error.append(stabilizer.error if stabilizer is not None else _ZERO3)
             runlog.lam.append(float(info.get("lambda", np.nan)))
             runlog.phase.append(code)
             runlog.margin.append(
