@@ -80,3 +80,27 @@ def test_unknown_controller_lists_the_valid_ones():
 def test_rate_must_divide_the_physics_step():
     with pytest.raises(ConfigError, match="whole number of physics steps"):
         ImitationConfig(rate=300.0)
+
+
+def test_a_fall_after_the_clip_ends_is_a_fall(g1):
+    """The ankles pitch 0.4 rad in the last 0.1 s (direct controller): the robot tips as the motion ends.
+    Without the hold after the motion the run reads as no fall; with it (the default), a fall after the end."""
+    rate = 500.0
+    t = np.arange(0.0, 1.0, 1 / rate)
+    th = np.tile(g1.q_nominal[7:], (len(t), 1))
+    for name in ("left_ankle_pitch_joint", "right_ankle_pitch_joint"):
+        th[t > 0.9, g1.joint_index[name]] += 0.4
+    motion = SimpleNamespace(
+        t=t,
+        theta=th,
+        theta_dot=np.gradient(th, t, axis=0),
+        phase=np.zeros(len(t), dtype=int),
+        t_mocap=t[::16],
+        theta_mocap=th[::16],
+    )
+    cut, _ = run_imitation(g1, motion, ImitationConfig(controller="direct", end_hold_seconds=0.0))
+    assert not cut["fell"] and cut["simulated_seconds"] == pytest.approx(1.5, abs=0.003)
+    assert ImitationConfig().end_hold_seconds == 1.0
+    held, log = run_imitation(g1, motion, ImitationConfig(controller="direct"))
+    assert held["fell"] and t[-1] < held["fall_time_s"] < t[-1] + 1.0
+    assert len(log.t) == len(t)  # the hold is not logged

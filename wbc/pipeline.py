@@ -65,6 +65,9 @@ class ImitationConfig:
     fall_height_fraction: float = 0.6  # fell when the base is below this fraction of its start height
     fall_tilt_deg: float = 45.0  # or the base tilts more than this
     stop_on_fall: bool = True
+    # after the motion, the controller holds its last frame this long [s] (not logged): a fall then (a robot
+    # tipping as the clip ends) is a fall of the run, at its time on the run clock
+    end_hold_seconds: float = 1.0
     video: bool = False
     video_fps: int = 25
     video_size: tuple[int, int] = (480, 360)
@@ -748,7 +751,14 @@ def run_imitation(
     com_prev, com_vel = None, np.zeros(3)
     wall0 = time.perf_counter()
     k, i = 0, 0  # the tick, and the motion sample it plays (held while the robot waits: see Stepper)
-    while i < n_motion:
+    n_tail, tail = int(round(cfg.end_hold_seconds * cfg.rate)), 0  # the hold after the motion
+    code = 0
+    while True:
+        if i >= n_motion:  # the motion is over: hold its last frame, watching for a fall
+            if n_motion == 0 or tail >= n_tail or fall_time is not None:
+                break
+            tail += 1
+            i = n_motion - 1
         if k < n_settle:  # blend nominal → first frame, holding still in double support
             s = 0.5 - 0.5 * np.cos(np.pi * k / max(n_settle, 1))
             th_K = (1 - s) * theta0 + s * motion.theta[0]
@@ -767,8 +777,10 @@ def run_imitation(
             dt / 0.01, 1.0
         )
         com_prev = com
-        code, shift_to, swing_height, hold = 0, None, None, False
-        if k >= n_settle:
+        shift_to, swing_height, hold = None, None, bool(tail)
+        if not tail:
+            code = 0
+        if k >= n_settle and not tail:
             measured_cog = None
             if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
                 measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
@@ -812,7 +824,9 @@ def run_imitation(
         plant.set_targets(target)
         plant.step(n_sub)
         t_run = t_start + max(k - n_settle, 0) * dt
-        if k >= n_settle:
+        if tail:
+            i = n_motion
+        elif k >= n_settle:
             info = getattr(controller, "info", {}) if controller is not None else {}
             runlog.t.append(t_run)
             runlog.t_motion.append(t_motion)
@@ -863,7 +877,7 @@ def run_imitation(
         runlog.foot_tilt = sole_tilts_deg(np.asarray(runlog.foot_tilt)).tolist()
     step_report(runlog, cfg.rate)
     metrics = compute_metrics(
-        robot, motion, runlog, fall_time, wall, (n_settle + len(runlog.t)) * dt, controller
+        robot, motion, runlog, fall_time, wall, k * dt, controller
     )
     metrics["controller"] = cfg.controller
     metrics["robot"] = robot.config.name
