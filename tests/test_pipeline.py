@@ -23,6 +23,11 @@ def _wave(robot, seconds=2.0, rate=500.0):
         th[:, j[f"{s}_hip_pitch_joint"]] -= squat
         th[:, j[f"{s}_knee_joint"]] += 2 * squat
         th[:, j[f"{s}_ankle_pitch_joint"]] -= squat
+    return _motion(t, th)
+
+
+def _motion(t, th):
+    """A reference in double support from joint angles th (N, nj) at times t (N,)."""
     return SimpleNamespace(
         t=t,
         theta=th,
@@ -90,14 +95,7 @@ def test_a_fall_after_the_clip_ends_is_a_fall(g1):
     th = np.tile(g1.q_nominal[7:], (len(t), 1))
     for name in ("left_ankle_pitch_joint", "right_ankle_pitch_joint"):
         th[t > 0.9, g1.joint_index[name]] += 0.4
-    motion = SimpleNamespace(
-        t=t,
-        theta=th,
-        theta_dot=np.gradient(th, t, axis=0),
-        phase=np.zeros(len(t), dtype=int),
-        t_mocap=t[::16],
-        theta_mocap=th[::16],
-    )
+    motion = _motion(t, th)
     cut, _ = run_imitation(g1, motion, ImitationConfig(controller="direct", end_hold_seconds=0.0))
     assert not cut["fell"] and cut["simulated_seconds"] == pytest.approx(1.5, abs=0.003)
     assert ImitationConfig().end_hold_seconds == 1.0
