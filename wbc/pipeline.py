@@ -876,9 +876,7 @@ def run_imitation(
     if runlog.foot_tilt:
         runlog.foot_tilt = sole_tilts_deg(np.asarray(runlog.foot_tilt)).tolist()
     step_report(runlog, cfg.rate)
-    metrics = compute_metrics(
-        robot, motion, runlog, fall_time, wall, k * dt, controller
-    )
+    metrics = compute_metrics(robot, motion, runlog, fall_time, wall, k * dt, controller)
     metrics["controller"] = cfg.controller
     metrics["robot"] = robot.config.name
     return metrics, runlog
