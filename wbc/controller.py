@@ -99,6 +99,8 @@ class QPController(ControllerBase):
     it is logged once per episode and counted in `truncated_count`.
     """
 
+    uses_posture = False  # its posture rows are the upper- and lower-body tasks of the stack
+
     def __init__(self, robot: RobotModel, config: QPConfig | None = None):
         super().__init__(robot, config or QPConfig())
         cfg = self.config
@@ -241,8 +243,13 @@ class QPController(ControllerBase):
             if cfg.mode == "weighted":  # the same rows as the upper-body imitation: one task, costs added
                 self.e_upper_posture.weight = math.hypot(self.e_upper_posture.weight, cfg.w_posture)
                 self.e_upper_imitation.weight = 0.0
-            for task in (self.upper_posture, self.upper_imitation, self.lower_posture):
-                task.set_target(ref.theta_K, ref.theta_dot_K)
+            for task, entry in (
+                (self.upper_posture, self.e_upper_posture),
+                (self.upper_imitation, self.e_upper_imitation),
+                (self.lower_posture, self.e_lower),
+            ):
+                if entry.weight > 0.0:  # (a task out of the stack this tick needs no target)
+                    task.set_target(ref.theta_K, ref.theta_dot_K)
             if cfg.cog_in_polygon:
                 if self._polygon_constraint is None:
                     self._polygon_constraint = CoGInPolygon(polygon, cfg.dt, cfg.cog_margin)

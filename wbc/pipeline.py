@@ -846,8 +846,7 @@ def run_imitation(
             )
             runlog.centre.append(polygon.centre if polygon is not None else np.full(2, np.nan))
             runlog.polygon.append(polygon.vertices if polygon is not None else None)
-            runlog.foot_height.append([min(f.points[:, 2].tolist()) for f in feet])
-            runlog.foot_tilt.append((feet[0].points, feet[1].points))  # tilts computed after the run
+            runlog.foot_tilt.append((feet[0].points, feet[1].points))  # heights, tilts computed after the run
             runlog.tick_us.append(tick)
             if frame_callback is not None and (k - n_settle) % video_every == 0:
                 frame_callback(plant, t_run)
@@ -873,8 +872,10 @@ def run_imitation(
         bar.close()
     if runlog.q:
         runlog.q = list(plant.map.q_from_qpos(np.asarray(runlog.q)))
-    if runlog.foot_tilt:
-        runlog.foot_tilt = sole_tilts_deg(np.asarray(runlog.foot_tilt)).tolist()
+    if runlog.foot_tilt:  # the soles' sensor points (N, 2, 4, 3): their heights and tilts, in one go
+        points = np.asarray(runlog.foot_tilt)
+        runlog.foot_height = points[..., 2].min(axis=2).tolist()  # each sole's lowest point [m]
+        runlog.foot_tilt = sole_tilts_deg(points).tolist()
     step_report(runlog, cfg.rate)
     metrics = compute_metrics(robot, motion, runlog, fall_time, wall, k * dt, controller)
     metrics["controller"] = cfg.controller

@@ -177,6 +177,9 @@ class ControllerBase:
     """What the analytic and the QP controllers share: the tasks (CoG, contacts, posture), the balance
     reference, support switching and λ. `config` needs the gains, `n`, `d_min`, `dt` and `balance`."""
 
+    #: whether `step` reads the all-joint `posture` task (θ̇_K of Eq. 13); `prepare` sets its target only then
+    uses_posture = True
+
     def __init__(self, robot: RobotModel, config):
         self.robot = robot
         self.config = config
@@ -261,7 +264,8 @@ class ControllerBase:
             if ref.cog_offset_rate is not None:
                 v_des = v_des + ref.cog_offset_rate
         self.cog.set_target(p_des, v_des)
-        self.posture.set_target(ref.theta_K, ref.theta_dot_K)
+        if self.uses_posture:
+            self.posture.set_target(ref.theta_K, ref.theta_dot_K)
         if ref.lam is None:
             lam = blend_lambda(polygon.distance(zmp), polygon.centre_depth, self.config.d_min)
         else:
