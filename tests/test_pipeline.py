@@ -58,6 +58,10 @@ def test_outputs_metrics_and_plots(g1, tmp_path):
     for key in ("time", "q", "theta_K", "zmp", "cog", "lam", "phase"):
         assert key in data
     assert data["q"].shape == (len(data["time"]), g1.nq)
+    n = len(data["time"])
+    assert data["t_motion"].shape == (n,) and np.all(np.diff(data["t_motion"]) >= 0.0)
+    assert data["sole_tilt_deg"].shape == (n, 2) and data["base_tilt_deg"].shape == (n,)
+    assert data["base_tilt_deg"].max() < 10.0  # standing upright while it waves
 
 
 def test_video_is_rendered(g1, tmp_path):

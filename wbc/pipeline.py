@@ -1044,6 +1044,15 @@ def save_run(
     out.mkdir(parents=True, exist_ok=True)
     cfg_dict = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
     (out / "metrics.json").write_text(json.dumps({**metrics, "config": cfg_dict}, indent=2, default=str))
+    n = len(runlog.t)
+    extra = {}  # per tick, where the run logged them: the motion clock, the soles' and the base's tilt [deg]
+    if len(runlog.t_motion) == n:
+        extra["t_motion"] = np.asarray(runlog.t_motion)
+    if n and len(runlog.foot_tilt) == n:
+        extra["sole_tilt_deg"] = np.asarray(runlog.foot_tilt, dtype=float)
+    q = np.asarray(runlog.q)
+    if n and q.ndim == 2 and len(q) == n:
+        extra["base_tilt_deg"] = base_tilt_deg(q)
     np.savez(
         out / "trajectories.npz",
         time=np.asarray(runlog.t),
@@ -1058,6 +1067,7 @@ def save_run(
         centre=np.asarray(runlog.centre),
         foot_height=np.asarray(runlog.foot_height),
         joint_names=np.array(robot.joint_names),
+        **extra,
     )
     if motion is not None:
         save_reference(out / "reference.npz", motion, robot)
