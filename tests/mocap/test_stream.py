@@ -301,3 +301,14 @@ def test_fuzz_ten_thousand_packets_all_accounted(sender) -> None:
     for reason in ("good",) + DROP_REASONS:
         assert st[reason] == expected[reason], (reason, st[reason], expected[reason])
     assert expected["good"] > 1000
+
+
+def test_fileno_for_select(source, sender) -> None:
+    import select
+
+    assert select.select([source], [], [], 0.0)[0] == []
+    _send(sender, source, encode_frame(0, 0.0, POS, JOINTS))
+    assert select.select([source], [], [], 1.0)[0] == [source]  # readable: a datagram is waiting
+    assert source.poll() is not None
+    source.close()
+    assert source.fileno() == -1

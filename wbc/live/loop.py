@@ -348,7 +348,7 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
     gc.collect()
     gc.freeze()
     _send_json(conn, "ready", port=source.port, host=source.host)
-    sock_fd = source._sock.fileno()  # noqa: SLF001 - select() on the source's socket
+    sock_fd = source.fileno()  # select() on the source's socket
     conn_fd = conn.fileno()
     nj = robot.nj
     cutoff = float(opts["velocity_cutoff"])

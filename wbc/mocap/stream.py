@@ -183,6 +183,10 @@ class UdpSkeletonSource:
             return math.inf
         return (self.clock() if now is None else now) - self.latest.recv_time
 
+    def fileno(self) -> int:
+        """The socket's file descriptor, for `select` / `selectors` (-1 once closed)."""
+        return self._sock.fileno()
+
     def close(self) -> None:
         """Close the socket (idempotent)."""
         self._sock.close()
