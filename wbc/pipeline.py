@@ -1045,7 +1045,9 @@ def save_run(
     cfg_dict = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
     (out / "metrics.json").write_text(json.dumps({**metrics, "config": cfg_dict}, indent=2, default=str))
     n = len(runlog.t)
-    extra: dict[str, Any] = {}  # per tick, where the run logged them: the motion clock, the soles' and the base's tilt [deg]
+    extra: dict[
+        str, Any
+    ] = {}  # per tick, where the run logged them: the motion clock, the soles' and the base's tilt [deg]
     if len(runlog.t_motion) == n:
         extra["t_motion"] = np.asarray(runlog.t_motion)
     if n and len(runlog.foot_tilt) == n:
