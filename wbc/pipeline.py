@@ -237,6 +237,16 @@ class ServoDeflection:
         return np.clip(tau[6:] * self.gain, -self.max_offset, self.max_offset)
 
 
+def _sole_cop(f: list[float], points: list[list[float]], load: float) -> tuple[float, float, float]:
+    """A sole's CoP (Eq. 1) in its frame [m] from its 4 sensors' normal forces f [N] (sum `load`) at `points`
+    (sensor positions in the sole frame). On Python floats: a tick's few numbers, where numpy's per-call cost
+    dominates."""
+    x = (f[0] * points[0][0] + f[1] * points[1][0] + f[2] * points[2][0] + f[3] * points[3][0]) / load
+    y = (f[0] * points[0][1] + f[1] * points[1][1] + f[2] * points[2][1] + f[3] * points[3][1]) / load
+    z = (f[0] * points[0][2] + f[1] * points[1][2] + f[2] * points[2][2] + f[3] * points[3][2]) / load
+    return x, y, z
+
+
 class CoGStabilizer:
     """DCM tracking with CoM admittance, from what a robot measures: a correction o of the CoG task's target.
 
@@ -314,10 +324,7 @@ class CoGStabilizer:
             ex += w * ((cx - mx) - (qx - tx))
             ey += w * ((cy - my) - (qy - ty))
             ez += w * ((cz - mz) - (qz - tz))
-            # the sole's CoP in its frame (Eq. 1), placed on the commanded sole
-            px = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load
-            py = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load
-            pz = (f[0] * pts[0][2] + f[1] * pts[1][2] + f[2] * pts[2][2] + f[3] * pts[3][2]) / load
+            px, py, pz = _sole_cop(f, pts, load)  # placed on the commanded sole
             r0, r1, _ = T.rotation.tolist()
             zx += w * (tx + r0[0] * px + r0[1] * py + r0[2] * pz)
             zy += w * (ty + r1[0] * px + r1[1] * py + r1[2] * pz)
@@ -404,7 +411,7 @@ class AnkleDamping:
         self.max_offset = max_offset
         self.joints = [robot.indices((f"{s}_ankle_pitch_joint", f"{s}_ankle_roll_joint")) for s in SIDES]
         # on Python floats (a handful of numbers per sole, where numpy's per-call cost dominates)
-        self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float)[:, :2].tolist() for s in SIDES]
+        self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
         rect = [robot.config.soles[s].rectangle for s in SIDES]
         self.centre = [((r[0] + r[1]) / 2, (r[2] + r[3]) / 2) for r in rect]
         self.band = [(deadband * (r[1] - r[0]) / 2, deadband * (r[3] - r[2]) / 2) for r in rect]
@@ -422,8 +429,8 @@ class AnkleDamping:
             load = f[0] + f[1] + f[2] + f[3]
             if engaged and load > 1e-3:
                 pts, (cx, cy), (bx, by) = self.points[k], self.centre[k], self.band[k]
-                ex = (f[0] * pts[0][0] + f[1] * pts[1][0] + f[2] * pts[2][0] + f[3] * pts[3][0]) / load - cx
-                ey = (f[0] * pts[0][1] + f[1] * pts[1][1] + f[2] * pts[2][1] + f[3] * pts[3][1]) / load - cy
+                px, py, _ = _sole_cop(f, pts, load)
+                ex, ey = px - cx, py - cy
                 ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)  # the excess beyond the dead band
                 ey = max(ey - by, 0.0) + min(ey + by, 0.0)
                 pitch -= self.gain * ex * dt

@@ -116,6 +116,38 @@ def _derivative_arg(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray
     return arr
 
 
+def _trajectory_args(t: Any, y: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t (T,), y (T, D)) of a demonstration to fit `what` to: finite, matching, >= 3 samples, t increasing."""
+    t_arr = _finite_array("t", t)
+    if t_arr.ndim != 1:
+        raise LearningError(f"t must be a 1-D array of sample times (T,), got shape {t_arr.shape}")
+    y_arr = _finite_array("y (trajectory)", y)
+    if y_arr.ndim == 1:
+        y_arr = y_arr[:, None]
+    if y_arr.ndim != 2:
+        raise LearningError(f"y must have shape (T, D) (or (T,) for one DoF), got shape {y_arr.shape}")
+    n_t = y_arr.shape[0]
+    if t_arr.shape[0] != n_t:
+        raise LearningError(
+            f"shape mismatch: t has {t_arr.shape[0]} samples but y has {n_t} rows; expected y of shape "
+            f"({t_arr.shape[0]}, D)"
+        )
+    if n_t < 3:
+        raise LearningError(f"need at least 3 trajectory samples to fit {what}, got {n_t}")
+    if np.any(np.diff(t_arr) <= 0.0):
+        raise LearningError("t must be strictly increasing (duplicate or decreasing sample times found)")
+    return t_arr, y_arr
+
+
+def _uniform_period(t: np.ndarray, message: str) -> float:
+    """The sample period [s] of increasing times t (T,); LearningError(message) if they are not uniform."""
+    gaps = np.diff(t)
+    dt = float(gaps.mean())
+    if np.max(np.abs(gaps - dt)) > 1e-6 * dt:
+        raise LearningError(message)
+    return dt
+
+
 def basis_centers(n_basis: int, alpha_x: float = DEFAULT_ALPHA_X) -> np.ndarray:
     """Centres ``c_i = exp(-alpha_x * i / (M - 1))``, ``i = 0..M-1`` (Eq. 22), shape (M,).
 
@@ -254,24 +286,8 @@ class DMP:
         """
         if regression not in REGRESSION_CHOICES:
             raise LearningError(f"unknown regression {regression!r}; valid choices: {REGRESSION_CHOICES}")
-        t_arr = _finite_array("t", t)
-        if t_arr.ndim != 1:
-            raise LearningError(f"t must be a 1-D array of sample times (T,), got shape {t_arr.shape}")
-        y_arr = _finite_array("y (trajectory)", y)
-        if y_arr.ndim == 1:
-            y_arr = y_arr[:, None]
-        if y_arr.ndim != 2:
-            raise LearningError(f"y must have shape (T, D) (or (T,) for one DoF), got shape {y_arr.shape}")
+        t_arr, y_arr = _trajectory_args(t, y, "a DMP")
         n_t, n_d = y_arr.shape
-        if t_arr.shape[0] != n_t:
-            raise LearningError(
-                f"shape mismatch: t has {t_arr.shape[0]} samples but y has {n_t} rows; expected y of shape "
-                f"({t_arr.shape[0]}, D)"
-            )
-        if n_t < 3:
-            raise LearningError(f"need at least 3 trajectory samples to fit a DMP, got {n_t}")
-        if np.any(np.diff(t_arr) <= 0.0):
-            raise LearningError("t must be strictly increasing (duplicate or decreasing sample times found)")
         if centers is None:
             centers = basis_centers(n_basis, alpha_x)
         else:
@@ -441,18 +457,7 @@ class DMP:
         ``y_free`` the rollout with zero weights. The same for every DoF (one shared phase); exact for the
         RK4 integration because it is linear in the forcing term."""
         m = self.n_basis
-        unit = DMP(
-            alpha_x=self.alpha_x,
-            alpha_z=self.alpha_z,
-            beta_z=self.beta_z,
-            centers=self.centers,
-            widths=self.widths,
-            weights=np.eye(m),
-            goal=np.zeros(m),
-            y0=np.zeros(m),
-            tau=self.tau,
-            z0=np.zeros(m),
-        )
+        unit = self.replace(weights=np.eye(m), goal=np.zeros(m), y0=np.zeros(m), z0=np.zeros(m))
         return unit.rollout(dt, tau=tau, t_end=t_end)[1]
 
     # ------------------------------------------------------------------ parameters for learning
@@ -466,16 +471,14 @@ class DMP:
 
     def replace(self, **changes: Any) -> DMP:
         """Copy with some fields replaced (validated again)."""
-        d = self.to_dict()
-        d.pop("format", None)
-        d.pop("version", None)
         unknown = set(changes) - set(_ARRAY_FIELDS) - set(_SCALAR_FIELDS)
         if unknown:
             raise LearningError(
                 f"unknown DMP field(s) {sorted(unknown)}; valid fields: {sorted(_ARRAY_FIELDS + _SCALAR_FIELDS)}"
             )
-        d.update(changes)
-        return DMP(**{k: d[k] for k in _ARRAY_FIELDS + _SCALAR_FIELDS})
+        fields = {k: getattr(self, k) for k in _ARRAY_FIELDS + _SCALAR_FIELDS}
+        fields.update(changes)
+        return DMP(**fields)
 
     def _weights_arg(self, weights: Any) -> np.ndarray:
         if weights is None:
@@ -569,13 +572,11 @@ class DMP:
 def _fit_trajectory(free: DMP, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Weights (D, M) minimising ``||y_free + Y w - y||`` at the samples ``t`` (T,), ``y`` (T, D) [rad] for
     the DMP ``free`` (zero weights; its ``tau``, ``g``, ``y0``, ``z0`` kept): ``regression="trajectory"``."""
-    gaps = np.diff(t)
-    dt = float(gaps.mean())
-    if np.max(np.abs(gaps - dt)) > 1e-6 * dt:
-        raise LearningError(
-            "regression='trajectory' needs uniformly sampled t (the DMP is integrated at that period); "
-            "resample the trajectory, or use regression='lwr' or 'ls'"
-        )
+    dt = _uniform_period(
+        t,
+        "regression='trajectory' needs uniformly sampled t (the DMP is integrated at that period); "
+        "resample the trajectory, or use regression='lwr' or 'ls'",
+    )
     duration = float(t[-1] - t[0])
     y_free = free.rollout(dt, t_end=duration)[1]
     resp = free.weight_response(dt, t_end=duration)

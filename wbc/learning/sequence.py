@@ -51,6 +51,8 @@ from wbc.learning.dmp import (
     REGRESSION_CHOICES,
     _finite_array,
     _positive_float,
+    _trajectory_args,
+    _uniform_period,
 )
 
 __all__ = ["DMPSequence", "dmp_from_dict", "load_dmp"]
@@ -58,21 +60,6 @@ __all__ = ["DMPSequence", "dmp_from_dict", "load_dmp"]
 _SEQ_FORMAT = "wbc.learning.DMPSequence"
 _SEQ_VERSION = 1
 _SUFFIXES = (".json", ".npz")
-
-
-def _with_weights(p: DMP, w: np.ndarray) -> DMP:
-    return DMP(
-        alpha_x=p.alpha_x,
-        alpha_z=p.alpha_z,
-        beta_z=p.beta_z,
-        centers=p.centers,
-        widths=p.widths,
-        weights=w,
-        goal=p.goal,
-        y0=p.y0,
-        tau=p.tau,
-        z0=p.z0,
-    )
 
 
 class DMPSequence:
@@ -208,31 +195,13 @@ class DMPSequence:
         if isinstance(n_basis, bool) or not isinstance(n_basis, int | np.integer) or n_basis < 2:
             raise LearningError(f"n_basis (M) must be an integer >= 2, got {n_basis!r}")
         m = int(n_basis)
-        t_arr = _finite_array("t", t)
-        if t_arr.ndim != 1:
-            raise LearningError(f"t must be a 1-D array of sample times (T,), got shape {t_arr.shape}")
-        y_arr = _finite_array("y (trajectory)", y)
-        if y_arr.ndim == 1:
-            y_arr = y_arr[:, None]
-        if y_arr.ndim != 2:
-            raise LearningError(f"y must have shape (T, D) (or (T,) for one DoF), got shape {y_arr.shape}")
+        t_arr, y_arr = _trajectory_args(t, y, "a DMP sequence")
         n_t, n_d = y_arr.shape
-        if t_arr.shape[0] != n_t:
-            raise LearningError(
-                f"shape mismatch: t has {t_arr.shape[0]} samples but y has {n_t} rows; expected y of shape "
-                f"({t_arr.shape[0]}, D)"
-            )
-        if n_t < 3:
-            raise LearningError(f"need at least 3 trajectory samples to fit a DMP sequence, got {n_t}")
-        gaps = np.diff(t_arr)
-        if np.any(gaps <= 0.0):
-            raise LearningError("t must be strictly increasing (duplicate or decreasing sample times found)")
-        dt = float(gaps.mean())
-        if np.max(np.abs(gaps - dt)) > 1e-6 * dt:
-            raise LearningError(
-                "DMPSequence.fit needs uniformly sampled t (each primitive starts from the previous one's "
-                "rollout at the sample period); resample the trajectory"
-            )
+        dt = _uniform_period(
+            t_arr,
+            "DMPSequence.fit needs uniformly sampled t (each primitive starts from the previous one's "
+            "rollout at the sample period); resample the trajectory",
+        )
         g_last = y_arr[-1].copy() if goal is None else _finite_array("goal", goal).reshape(-1)
         if g_last.shape != (n_d,):
             raise LearningError(f"goal has {g_last.size} entries, expected one per DoF: shape ({n_d},)")
@@ -390,20 +359,7 @@ class DMPSequence:
         for k, p in enumerate(self.primitives):
             w = np.zeros((kw, m))
             w[k * m : (k + 1) * m] = np.eye(m)
-            units.append(
-                DMP(
-                    alpha_x=p.alpha_x,
-                    alpha_z=p.alpha_z,
-                    beta_z=p.beta_z,
-                    centers=p.centers,
-                    widths=p.widths,
-                    weights=w,
-                    goal=np.zeros(kw),
-                    y0=np.zeros(kw),
-                    tau=p.tau,
-                    z0=np.zeros(kw),
-                )
-            )
+            units.append(p.replace(weights=w, goal=np.zeros(kw), y0=np.zeros(kw), z0=np.zeros(kw)))
         return self._chain(units, dt, scale, t_end_v, None, None, [None] * len(units), None)[1]
 
     def chained(self, dt: float) -> DMPSequence:
@@ -429,7 +385,7 @@ class DMPSequence:
         w = self._weights_arg(theta)
         m = self.n_basis
         return DMPSequence(
-            [_with_weights(p, w[:, k * m : (k + 1) * m]) for k, p in enumerate(self.primitives)]
+            [p.replace(weights=w[:, k * m : (k + 1) * m]) for k, p in enumerate(self.primitives)]
         )
 
     def _weights_arg(self, weights: Any) -> np.ndarray:
