@@ -163,10 +163,14 @@ def test_stale_robot_state_holds_then_the_lost_limit_stops_commanding(g1) -> Non
     assert "no robot state for" in res.message and "the robot link is down; stopped commanding" in res.message
     assert 250.0 < m["fault"]["state_age_ms"] < 256.0  # the first tick past state_lost_seconds
     assert m["ticks"] == len(link.commands)  # nothing sent after the fault
-    # stale from 3 periods on: the last command again, zero velocity, until the lost limit
+    # stale once the state is more than 3 periods old (the robot's share of its age: a late tick of this
+    # process does not count, so a loaded machine can take a tick or two more): the last command again, zero
+    # velocity, until the lost limit
     stale = res.timing["stale"] > 0
     first = int(np.argmax(stale))
-    assert first - link.frozen_at in (3, 4) and np.all(stale[first:])
+    age, limit = res.timing["robot_age"], cfg.state_timeout_periods * cfg.dt
+    assert first - link.frozen_at >= 3 and np.all(stale[first:])
+    assert age[first] > limit and np.all(age[link.frozen_at : first] <= limit)
     assert m["robot_stale_events"] == 1 and m["robot_stale_ticks"] == stale.sum() > 115
     th = np.array([c[0] for c in link.commands[first:]])
     thd = np.array([c[1] for c in link.commands[first:]])
