@@ -35,7 +35,12 @@ class CoGTask(Task):
         self.columns = None if joints is None else 6 + np.asarray(joints, dtype=int)
         self.acts_on_base = joints is None
         self._all_axes = tuple(axes) == (0, 1, 2)
-        self._flat: tuple[np.ndarray, int, np.ndarray] | None = None
+        # the kept rows of J_com, as a slice (a view) when contiguous
+        self._rows: slice | np.ndarray = self.axes
+        a = self.axes
+        if len(a) and np.array_equal(a, np.arange(a[0], a[0] + len(a))):
+            self._rows = slice(int(a[0]), int(a[0]) + len(a))
+        self._mask: np.ndarray | None = None  # (1, nv): 1 on the kept columns, built on first use
 
     def set_target(self, p_des: np.ndarray, v_des: np.ndarray | None = None) -> None:
         self.p_des = np.asarray(p_des, dtype=float)
@@ -43,23 +48,20 @@ class CoGTask(Task):
 
     def error(self, state: KinematicState) -> np.ndarray:
         e = state.p_world_com - self.p_des
-        return e if self._all_axes else e[self.axes]
+        return e if self._all_axes else e[self._rows]
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
+        J = state.J_com if self._all_axes else state.J_com[self._rows]
         if self.columns is None:
-            return state.J_com if self._all_axes else state.J_com[self.axes]
-        nv = state.J_com.shape[1]
-        if self._flat is None or self._flat[1] != nv:  # flat indices of the kept entries, built once
-            rows = np.repeat(np.arange(len(self.axes)), len(self.columns))
-            cols = np.tile(self.columns, len(self.axes))
-            src = np.repeat(self.axes, len(self.columns)) * nv + cols
-            self._flat = (rows * nv + cols, nv, src)
-        J = np.zeros((len(self.axes), nv))
-        J.flat[self._flat[0]] = state.J_com.take(self._flat[2])
-        return J
+            return J
+        nv = J.shape[1]
+        if self._mask is None or self._mask.shape[1] != nv:
+            self._mask = np.zeros((1, nv))
+            self._mask[0, self.columns] = 1.0
+        return J * self._mask  # (a new array; the other columns exactly 0)
 
     def feedforward(self, state: KinematicState) -> np.ndarray:
-        return self.v_des if self._all_axes else self.v_des[self.axes]
+        return self.v_des if self._all_axes else self.v_des[self._rows]
 
     def follow(self, other: CoGTask) -> None:
         """Share another CoG task's target (the upper-body CoG task follows the balance task)."""

@@ -85,6 +85,29 @@ def test_task_jacobians_by_finite_differences(robot):
             assert _rel(J, _fd_manifold(robot, q, err)) < 1e-6, task.name
 
 
+@pytest.mark.parametrize("axes", [(0, 1), (0, 2), (2,), (0, 1, 2)])
+def test_cog_task_rows_and_columns(robot, axes):
+    """A CoG task on some axes and joints (Eq. 14's upper-body CoG): its rows are J_com's rows on those axes,
+    its columns J_com's on those joints and exactly 0 elsewhere; e and ė on the same axes."""
+    state = KinematicState(robot)
+    state.update(_configs(robot, 1, seed=5)[0])
+    joints = np.arange(robot.nj)[robot.nj // 2 :]
+    full, part = CoGTask(axes=axes), CoGTask(axes=axes, joints=joints)
+    for task in (full, part):
+        task.set_target(np.array([0.1, -0.2, 0.5]), np.array([0.01, 0.02, 0.03]))
+    ax = list(axes)
+    np.testing.assert_array_equal(full.jacobian(state), state.J_com[ax])
+    J = part.jacobian(state)
+    np.testing.assert_array_equal(J[:, 6 + joints], state.J_com[ax][:, 6 + joints])
+    others = np.setdiff1d(np.arange(robot.nv), 6 + joints)
+    assert not J[:, others].any() and J[:, 6 + joints].any()
+    for task in (full, part):
+        A, b = task.residual(state)
+        assert A.shape == (len(ax), robot.nv)
+        e = (state.p_world_com - [0.1, -0.2, 0.5])[ax]
+        np.testing.assert_allclose(b, np.array([0.01, 0.02, 0.03])[ax] - task.gain * e, rtol=0, atol=1e-15)
+
+
 def test_cog_jacobian_base_coordinates_eq8(robot):
     """⁰J_CoG: the CoG in base coordinates differentiated over the joint angles (base fixed)."""
     state = KinematicState(robot)

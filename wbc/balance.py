@@ -39,18 +39,7 @@ class SupportPolygon:
     Edge normals and offsets are computed once, so d(x) of one point is a handful of operations.
     """
 
-    __slots__ = (
-        "vertices",
-        "normals",
-        "offsets",
-        "_edges",
-        "_lengths",
-        "_centre",
-        "_rows",
-        "_segments",
-        "_depth",
-        "_last",
-    )
+    __slots__ = ("vertices", "_arrays", "_centre", "_rows", "_segments", "_lengths", "_depth", "_last")
 
     def __init__(self, vertices: np.ndarray):
         v = np.asarray(vertices, dtype=float)
@@ -71,13 +60,11 @@ class SupportPolygon:
             cross += c
             cx += (x0 + x1) * c
             cy += (y0 + y1) * c
-        self._edges = np.array(edges)
-        self._lengths = np.array(lengths)
-        self.normals = np.array([r[:2] for r in rows])
-        self.offsets = np.array([r[2] for r in rows])
+        self._arrays: tuple[np.ndarray, ...] | None = None  # (normals, offsets, edges, lengths), on demand
         self._centre = np.array((cx / (3.0 * cross), cy / (3.0 * cross)))
         # (n_x, n_y, offset) per edge: d(x) and the clamp of one point loop over a few edges
         self._rows = rows
+        self._lengths = lengths
         # (vertex x, y, edge x, y, |edge|²) per edge: d(x) of one point outside
         self._segments = [
             (p[0], p[1], e[0], e[1], e[0] * e[0] + e[1] * e[1]) for p, e in zip(pts, edges, strict=True)
@@ -91,6 +78,25 @@ class SupportPolygon:
         if len(hull) < 3:
             raise WbcError(f"a support polygon needs 3 non-collinear points, got {len(hull)} distinct")
         return cls(hull)
+
+    def _edge_arrays(self) -> tuple[np.ndarray, ...]:
+        """(normals (K, 2), offsets (K,), edges (K, 2), lengths (K,)) as arrays, built on first use: the
+        per-tick calls (d(x), the clamp) work on floats, and a measured polygon is rebuilt many times."""
+        if self._arrays is None:
+            rows = np.array(self._rows)
+            seg = np.array(self._segments)
+            self._arrays = (rows[:, :2], rows[:, 2], seg[:, 2:4], np.array(self._lengths))
+        return self._arrays
+
+    @property
+    def normals(self) -> np.ndarray:
+        """Inward unit edge normals (K, 2)."""
+        return self._edge_arrays()[0]
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Edge offsets (K,) [m]: n_k · x = offset_k on edge k."""
+        return self._edge_arrays()[1]
 
     @property
     def centre(self) -> np.ndarray:
@@ -124,11 +130,12 @@ class SupportPolygon:
 
     def distances(self, xs: np.ndarray) -> np.ndarray:
         """d(x) for many points (N, 2) -> (N,)."""
-        v, e = self.vertices, self._edges
-        side = xs @ self.normals.T - self.offsets  # (N, K)
+        normals, offsets, e, lengths = self._edge_arrays()
+        v = self.vertices
+        side = xs @ normals.T - offsets  # (N, K)
         inside = np.all(side >= 0.0, axis=1)
         rel = xs[:, None, :] - v[None, :, :]
-        t = np.clip(np.einsum("nkd,kd->nk", rel, e) / self._lengths**2, 0.0, 1.0)
+        t = np.clip(np.einsum("nkd,kd->nk", rel, e) / lengths**2, 0.0, 1.0)
         nearest = v[None] + t[..., None] * e[None]
         seg = np.linalg.norm(xs[:, None, :] - nearest, axis=2).min(axis=1)
         return np.where(inside, side.min(axis=1), -seg)
@@ -136,19 +143,26 @@ class SupportPolygon:
     def clamp(self, x: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """The point of the segment x_P → x closest to x inside the polygon shrunk by `margin`."""
         x0, x1 = float(x[0]), float(x[1])
-        if min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows) - margin >= 0.0:
+        y0, y1 = self.clamp_xy(x0, x1, margin)
+        if y0 == x0 and y1 == x1:
             return x
+        return np.array((y0, y1))
+
+    def clamp_xy(self, x0: float, x1: float, margin: float = 0.0) -> tuple[float, float]:
+        """`clamp` of the point (x0, x1) on floats (the balance reference's per-tick use)."""
+        if min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows) - margin >= 0.0:
+            return x0, x1
         c0, c1 = self._centre.tolist()
         d0, d1 = x0 - c0, x1 - c1
         reach = 1.0  # the fraction of the segment x_P → x inside
         for nx, ny, o in self._rows:
             slack = nx * c0 + ny * c1 - o - margin
             if slack <= 0.0:  # the shrunk polygon is empty at x_P
-                return self._centre.copy()
+                return c0, c1
             rate = nx * d0 + ny * d1  # change of the edge's slack along the segment
             if rate < 0.0:
                 reach = min(reach, slack / -rate)
-        return np.array((c0 + reach * d0, c1 + reach * d1))
+        return c0 + reach * d0, c1 + reach * d1
 
 
 class MeasuredPolygon:
@@ -170,8 +184,7 @@ class MeasuredPolygon:
         pts = points[:, :2]
         stale = key != self.key or self.points is None or self.points.shape != pts.shape
         if not stale:
-            moved = pts - self.points  # type: ignore[operator]
-            stale = max(-float(moved.min()), float(moved.max())) > self.tol
+            stale = float(np.abs(pts - self.points).max()) > self.tol  # type: ignore[operator]
         if not stale and zmp is not None and self.value is not None and self.value.distance(zmp) < self.edge:
             stale = True
         if stale:
@@ -272,10 +285,10 @@ class BalanceReference:
             # Eqs. 6-7: the target moves at γ (x_P − x_ZMP), clamped into the polygon
             gx, gy = polygon.centre.tolist()
             zx, zy = float(zmp_measured[0]), float(zmp_measured[1])
-            moved = polygon.clamp(
-                np.array((tx + cfg.gamma * (gx - zx) * dt, ty + cfg.gamma * (gy - zy) * dt)), cfg.zmp_margin
+            mx, my = polygon.clamp_xy(
+                tx + cfg.gamma * (gx - zx) * dt, ty + cfg.gamma * (gy - zy) * dt, cfg.zmp_margin
             )
-            sx, sy = float(moved[0]) - tx, float(moved[1]) - ty
+            sx, sy = mx - tx, my - ty
             speed = cfg.max_target_speed
         else:
             # a weight shift: the target goes to the stance foot's centre x_P (a 5 cm wide G1 sole leaves no
@@ -297,11 +310,11 @@ class BalanceReference:
         a_z = cfg.k_height * (self.height_target - pz) - cfg.d_height * vz
         omega = math.sqrt(max(a_z + cfg.g, 1e-9) / max(pz, 1e-3))  # Eq. 5 (ground at z = 0)
         k = 1.0 + cfg.k_dcm / omega
-        self.z_cmd = polygon.clamp(
-            np.array((tx + k * (px + vx / omega - tx), ty + k * (py + vy / omega - ty))), cfg.zmp_margin
+        zcx, zcy = polygon.clamp_xy(
+            tx + k * (px + vx / omega - tx), ty + k * (py + vy / omega - ty), cfg.zmp_margin
         )
+        self.z_cmd = np.array((zcx, zcy))
         w2 = omega * omega
-        zcx, zcy = float(self.z_cmd[0]), float(self.z_cmd[1])
         vx, vy, vz = vx + w2 * (px - zcx) * dt, vy + w2 * (py - zcy) * dt, vz + a_z * dt  # Eqs. 3-4
         self.v = np.array((vx, vy, vz))
         self.p = np.array((px + vx * dt, py + vy * dt, pz + vz * dt))

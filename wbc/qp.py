@@ -150,6 +150,7 @@ class QPSolver:
         self._no_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._fixed_template: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._sel_struct: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # selection tasks' stacked indices
+        self._row_plans: dict[tuple, tuple] = {}  # per set of entries (ids): see _task_rows_unheld
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -370,6 +371,8 @@ class QPSolver:
         squared weights and lengths), and, with `held`, the level's parts to hold below it: (unweighted
         rows A, their joint columns or None for all, None) per dense task and (None, None, joint indices)
         per selection task."""
+        if not held:
+            return self._task_rows_unheld(state, entries, damping), []
         nv = state.robot.nv
         As, bs, ws, ns = [], [], [], []
         sel_tasks, sbs, w2s = [], [], []
@@ -407,6 +410,33 @@ class QPSolver:
         mu = self.damping if damping else 0.0
         rows = (A_all, b_all, np.array(ws, dtype=float), np.array(ns, dtype=np.int64), mu, sel[0], sel_b)
         return (*rows, np.array(w2s, dtype=float), sel[1]), parts
+
+    def _task_rows_unheld(self, state, entries, damping: bool) -> tuple:
+        """`_task_rows` without parts to hold (the weighted QP, a strict hierarchy's last level): the entries'
+        split into dense and selection tasks and the selection indices are kept per set of entries."""
+        plan = self._row_plans.get(tuple(map(id, entries)))
+        if plan is None:
+            dense = [en for en in entries if en.task.selection is None]
+            sel = [en for en in entries if en.task.selection is not None]
+            idx = [self._selection_slot(en.task)[0].astype(np.int64) for en in sel]
+            plan = self._row_plans[tuple(map(id, entries))] = (
+                dense,
+                sel,
+                np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64),
+                np.array([len(i) for i in idx], dtype=np.int64),
+            )
+        dense, sel, sel_idx, sel_len = plan
+        rows = [en.task.residual(state) for en in dense]
+        if rows:  # a fresh C-ordered array even for one task (one compiled signature)
+            A_all = np.concatenate([r[0] for r in rows])
+            b_all = np.concatenate([r[1] for r in rows])
+        else:
+            A_all, b_all = self._empty_rows(state.robot.nv)
+        ws = np.array([en.weight for en in dense], dtype=float)
+        ns = np.array([r[0].shape[0] for r in rows], dtype=np.int64)
+        sel_b = np.concatenate([en.task.residual(state)[1] for en in sel]) if sel else np.zeros(0)
+        w2s = np.array([en.weight * en.weight for en in sel], dtype=float)
+        return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
 
     # -- Python path ---------------------------------------------------------------------------
 
