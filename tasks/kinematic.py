@@ -63,6 +63,12 @@ class CoGTask(Task):
     def feedforward(self, state: KinematicState) -> np.ndarray:
         return self.v_des if self._all_axes else self.v_des[self._rows]
 
+    def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        b = self.p_des - state.p_world_com  # v_des − gain·e in 3 operations (the same numbers)
+        b *= self.gain
+        b += self.v_des
+        return self.jacobian(state), (b if self._all_axes else b[self._rows])
+
     def follow(self, other: CoGTask) -> None:
         """Share another CoG task's target (the upper-body CoG task follows the balance task)."""
         self.p_des, self.v_des = other.p_des, other.v_des

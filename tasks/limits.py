@@ -36,9 +36,10 @@ class JointVelocityLimits(Bounds):
 
     def __init__(self, robot: RobotModel, scale: float = 1.0):
         self.v_max = scale * robot.v_max
+        self._v_min = -self.v_max
 
     def joint_rate_bounds(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
-        return -self.v_max, self.v_max
+        return self._v_min, self.v_max
 
 
 class CoGInPolygon(Inequality):

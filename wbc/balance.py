@@ -109,7 +109,13 @@ class SupportPolygon:
         last = self._last
         if x0 == last[0] and x1 == last[1]:
             return last[2]
-        d = min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows)
+        rows = self._rows
+        nx, ny, o = rows[0]
+        d = nx * x0 + ny * x1 - o
+        for nx, ny, o in rows[1:]:  # min() as a loop (a generator expression costs twice as much)
+            s = nx * x0 + ny * x1 - o
+            if s < d:
+                d = s
         if d < 0.0:  # outside: minus the distance to the nearest edge segment
             best = math.inf
             for vx, vy, ex, ey, ee in self._segments:
@@ -150,7 +156,10 @@ class SupportPolygon:
 
     def clamp_xy(self, x0: float, x1: float, margin: float = 0.0) -> tuple[float, float]:
         """`clamp` of the point (x0, x1) on floats (the balance reference's per-tick use)."""
-        if min(nx * x0 + ny * x1 - o for nx, ny, o in self._rows) - margin >= 0.0:
+        for nx, ny, o in self._rows:
+            if not nx * x0 + ny * x1 - o - margin >= 0.0:  # (NaN: not inside)
+                break
+        else:  # inside the shrunk polygon
             return x0, x1
         c0, c1 = self._centre.tolist()
         d0, d1 = x0 - c0, x1 - c1

@@ -29,6 +29,7 @@ from robots import SIDES
 from wbc.balance import MeasuredPolygon, SupportPolygon
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
+from wbc.live.interface import QuietGc
 from wbc.model import RobotModel
 from wbc.reference import AnalyticConfig, AnalyticController, Reference
 from wbc.sim import Plant
@@ -756,124 +757,131 @@ def run_imitation(
         bar = tqdm(total=n_settle + n_motion, desc=f"imitate ({cfg.controller})", unit="tick", leave=False)
     t_start = float(motion.t[0]) if n_motion else 0.0
     com_prev, com_vel = None, np.zeros(3)
-    wall0 = time.perf_counter()
-    k, i = 0, 0  # the tick, and the motion sample it plays (held while the robot waits: see Stepper)
-    n_tail, tail = int(round(cfg.end_hold_seconds * cfg.rate)), 0  # the hold after the motion
-    code = 0
-    while True:
-        if i >= n_motion:  # the motion is over: hold its last frame, watching for a fall
-            if n_motion == 0 or tail >= n_tail or fall_time is not None:
-                break
-            tail += 1
-            i = n_motion - 1
-        if k < n_settle:  # blend nominal → first frame, holding still in double support
-            s = 0.5 - 0.5 * np.cos(np.pi * k / max(n_settle, 1))
-            th_K = (1 - s) * theta0 + s * motion.theta[0]
-            thd_K = np.zeros(robot.nj)
-            t_motion = t_start
-        else:
-            th_K, thd_K = motion.theta[i], motion.theta_dot[i]
-            t_motion = float(motion.t[i])
-        height = heights[0] if k < n_settle else heights[i]
-        # measured ZMP from the sole sensors (Eq. 1), the measured support polygon, CoG and its velocity
-        feet, zmp, loaded = plant.read_soles()
-        pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
-        polygon = measured.update(tuple(loaded), np.concatenate(pts) if pts else np.zeros((0, 3)), zmp)
-        com = plant.p_world_com()
-        com_vel += (np.zeros(3) if com_prev is None else (com - com_prev) / dt - com_vel) * min(
-            dt / 0.01, 1.0
-        )
-        com_prev = com
-        shift_to, swing_height, hold = None, None, bool(tail)
-        if not tail:
-            code = 0
-        if k >= n_settle and not tail:
-            measured_cog = None
-            if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
-                measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
-            code, shift_to, swing_height, hold = stepper.decide(
-                i, feet, zmp, com, com_vel, state, len(runlog.t), measured_cog
-            )
-        support = PHASES[code]
-        t0 = time.perf_counter()
-        if controller is None:
-            q_cmd[7:] = th_K
-        else:
-            state.update(q_cmd)
-            stepper.level(feet)
-            offset = rate = None
-            if stabilizer is not None:
-                engaged = k >= n_settle and (cfg.dcm_when == "always" or stepper.active)
-                if engaged or stabilizer.running:  # (idle: no cost)
-                    offset, rate = stabilizer.update(plant.q(), state, feet, controller, dt, engaged)
-            ref = Reference(
-                theta_K=th_K,
-                theta_dot_K=np.zeros(robot.nj) if hold else thd_K,
-                support=support,
-                zmp=zmp,
-                height=height,
-                shift_to=shift_to,
-                swing_height=swing_height,
-                swing_clear=stepper.clearing,
-                cog_offset=offset,
-                cog_offset_rate=rate,
-            )
-            v = controller.step(state, ref)
-            q_cmd = robot.integrate(q_cmd, v, dt)
-        tick = (time.perf_counter() - t0) * 1e6
-        theta_cmd = q_cmd[7:]  # servo targets within the joint range (in place; np.clip costs more)
-        np.minimum(np.maximum(theta_cmd, robot.q_lower, out=theta_cmd), robot.q_upper, out=theta_cmd)
-        target = theta_cmd
-        if deflection is not None and stepper.active:
-            target = np.clip(target + deflection.offsets(plant.q(), feet), robot.q_lower, robot.q_upper)
-        if ankle is not None and (stepper.active or ankle.active):
-            target = np.clip(target + ankle.offsets(feet, dt, stepper.active), robot.q_lower, robot.q_upper)
-        plant.set_targets(target)
-        plant.step(n_sub)
-        t_run = t_start + max(k - n_settle, 0) * dt
-        if tail:
-            i = n_motion
-        elif k >= n_settle:
-            info = getattr(controller, "info", {}) if controller is not None else {}
-            runlog.t.append(t_run)
-            runlog.t_motion.append(t_motion)
-            runlog.q.append(plant.data.qpos.copy())  # MuJoCo's; converted to q in one go after the run
-            runlog.q_cmd.append(q_cmd.copy())
-            runlog.theta_K.append(np.asarray(th_K).copy())
-            runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
-            runlog.cog.append(plant.p_world_com())
-            # (no copies: the balance reference and the stabilizer make new arrays when these change)
-            runlog.cog_ref.append(balance.p if balance is not None else _NAN3)
-            runlog.cog_offset.append(stabilizer.offset if stabilizer is not None else _ZERO3)
-            runlog.cog_error.append(stabilizer.error if stabilizer is not None else _ZERO3)
-            runlog.lam.append(float(info.get("lambda", np.nan)))
-            runlog.phase.append(code)
-            runlog.margin.append(
-                polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf
-            )
-            runlog.centre.append(polygon.centre if polygon is not None else np.full(2, np.nan))
-            runlog.polygon.append(polygon.vertices if polygon is not None else None)
-            runlog.foot_tilt.append((feet[0].points, feet[1].points))  # heights, tilts computed after the run
-            runlog.tick_us.append(tick)
-            if frame_callback is not None and (k - n_settle) % video_every == 0:
-                frame_callback(plant, t_run)
-            if hold:
-                stepper.wait += dt
+    # no cyclic collection inside the loop (the ticks make no cyclic garbage; a full collection over the growing
+    # log took 27-40 ms, measured on cmu-13_26 10 s)
+    with QuietGc():
+        wall0 = time.perf_counter()
+        k, i = 0, 0  # the tick, and the motion sample it plays (held while the robot waits: see Stepper)
+        n_tail, tail = int(round(cfg.end_hold_seconds * cfg.rate)), 0  # the hold after the motion
+        code = 0
+        while True:
+            if i >= n_motion:  # the motion is over: hold its last frame, watching for a fall
+                if n_motion == 0 or tail >= n_tail or fall_time is not None:
+                    break
+                tail += 1
+                i = n_motion - 1
+            if k < n_settle:  # blend nominal → first frame, holding still in double support
+                s = 0.5 - 0.5 * np.cos(np.pi * k / max(n_settle, 1))
+                th_K = (1 - s) * theta0 + s * motion.theta[0]
+                thd_K = np.zeros(robot.nj)
+                t_motion = t_start
             else:
-                stepper.wait = 0.0
-                i += 1
-                if bar is not None:
-                    bar.update(1)
-        elif bar is not None:
-            bar.update(1)
-        k += 1
-        if fall_time is None and (
-            plant.base_height() < cfg.fall_height_fraction * z0 or _tilt_deg(plant) > cfg.fall_tilt_deg
-        ):
-            fall_time = t_run
-            log.info("fell at t = %.2f s", t_run)
-            if cfg.stop_on_fall:
-                break
+                th_K, thd_K = motion.theta[i], motion.theta_dot[i]
+                t_motion = float(motion.t[i])
+            height = heights[0] if k < n_settle else heights[i]
+            # measured ZMP from the sole sensors (Eq. 1), the measured support polygon, CoG and its velocity
+            feet, zmp, loaded = plant.read_soles()
+            pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
+            polygon = measured.update(tuple(loaded), np.concatenate(pts) if pts else np.zeros((0, 3)), zmp)
+            com = plant.p_world_com()
+            com_vel += (np.zeros(3) if com_prev is None else (com - com_prev) / dt - com_vel) * min(
+                dt / 0.01, 1.0
+            )
+            com_prev = com
+            shift_to, swing_height, hold = None, None, bool(tail)
+            if not tail:
+                code = 0
+            if k >= n_settle and not tail:
+                measured_cog = None
+                if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
+                    measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
+                code, shift_to, swing_height, hold = stepper.decide(
+                    i, feet, zmp, com, com_vel, state, len(runlog.t), measured_cog
+                )
+            support = PHASES[code]
+            t0 = time.perf_counter()
+            if controller is None:
+                q_cmd[7:] = th_K
+            else:
+                state.update(q_cmd)
+                stepper.level(feet)
+                offset = rate = None
+                if stabilizer is not None:
+                    engaged = k >= n_settle and (cfg.dcm_when == "always" or stepper.active)
+                    if engaged or stabilizer.running:  # (idle: no cost)
+                        offset, rate = stabilizer.update(plant.q(), state, feet, controller, dt, engaged)
+                ref = Reference(
+                    theta_K=th_K,
+                    theta_dot_K=np.zeros(robot.nj) if hold else thd_K,
+                    support=support,
+                    zmp=zmp,
+                    height=height,
+                    shift_to=shift_to,
+                    swing_height=swing_height,
+                    swing_clear=stepper.clearing,
+                    cog_offset=offset,
+                    cog_offset_rate=rate,
+                )
+                v = controller.step(state, ref)
+                q_cmd = robot.integrate(q_cmd, v, dt)
+            tick = (time.perf_counter() - t0) * 1e6
+            theta_cmd = q_cmd[7:]  # servo targets within the joint range (in place; np.clip costs more)
+            np.minimum(np.maximum(theta_cmd, robot.q_lower, out=theta_cmd), robot.q_upper, out=theta_cmd)
+            target = theta_cmd
+            if deflection is not None and stepper.active:
+                target = np.clip(target + deflection.offsets(plant.q(), feet), robot.q_lower, robot.q_upper)
+            if ankle is not None and (stepper.active or ankle.active):
+                target = np.clip(
+                    target + ankle.offsets(feet, dt, stepper.active), robot.q_lower, robot.q_upper
+                )
+            plant.set_targets(target)
+            plant.step(n_sub)
+            t_run = t_start + max(k - n_settle, 0) * dt
+            if tail:
+                i = n_motion
+            elif k >= n_settle:
+                info = getattr(controller, "info", {}) if controller is not None else {}
+                runlog.t.append(t_run)
+                runlog.t_motion.append(t_motion)
+                runlog.q.append(plant.data.qpos.copy())  # MuJoCo's; converted to q in one go after the run
+                runlog.q_cmd.append(q_cmd.copy())
+                runlog.theta_K.append(np.asarray(th_K).copy())
+                runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
+                runlog.cog.append(plant.p_world_com())
+                # (no copies: the balance reference and the stabilizer make new arrays when these change)
+                runlog.cog_ref.append(balance.p if balance is not None else _NAN3)
+                runlog.cog_offset.append(stabilizer.offset if stabilizer is not None else _ZERO3)
+                runlog.cog_error.append(stabilizer.error if stabilizer is not None else _ZERO3)
+                runlog.lam.append(float(info.get("lambda", np.nan)))
+                runlog.phase.append(code)
+                runlog.margin.append(
+                    polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf
+                )
+                runlog.centre.append(polygon.centre if polygon is not None else np.full(2, np.nan))
+                runlog.polygon.append(polygon.vertices if polygon is not None else None)
+                runlog.foot_tilt.append(
+                    (feet[0].points, feet[1].points)
+                )  # heights, tilts computed after the run
+                runlog.tick_us.append(tick)
+                if frame_callback is not None and (k - n_settle) % video_every == 0:
+                    frame_callback(plant, t_run)
+                if hold:
+                    stepper.wait += dt
+                else:
+                    stepper.wait = 0.0
+                    i += 1
+                    if bar is not None:
+                        bar.update(1)
+            elif bar is not None:
+                bar.update(1)
+            k += 1
+            if fall_time is None and (
+                plant.base_height() < cfg.fall_height_fraction * z0 or _tilt_deg(plant) > cfg.fall_tilt_deg
+            ):
+                fall_time = t_run
+                log.info("fell at t = %.2f s", t_run)
+                if cfg.stop_on_fall:
+                    break
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
