@@ -784,10 +784,11 @@ def run_imitation(
             pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
             polygon = measured.update(tuple(loaded), np.concatenate(pts) if pts else np.zeros((0, 3)), zmp)
             com = plant.p_world_com()
-            com_vel += (np.zeros(3) if com_prev is None else (com - com_prev) / dt - com_vel) * min(
-                dt / 0.01, 1.0
-            )
-            com_prev = com
+            if stepping:  # (the CoG velocity is used only to decide a lift)
+                com_vel += (np.zeros(3) if com_prev is None else (com - com_prev) / dt - com_vel) * min(
+                    dt / 0.01, 1.0
+                )
+                com_prev = com
             shift_to, swing_height, hold = None, None, bool(tail)
             if not tail:
                 code = 0

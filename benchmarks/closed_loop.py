@@ -1,0 +1,140 @@
+"""The closed loop's real-time factor (issue #6): `wbc imitate`'s loop on the G1, one core, repeated.
+
+    PYTHONPATH=. python benchmarks/closed_loop.py [--motion cmu-13_26.bvh] [--seconds 10] [--controller qp]
+        [--repeat 5] [--breakdown] [--json OUT.json]
+
+Each repeat is one `run_imitation` (the loop `wbc imitate` runs: sole sensors, measured polygon, controller,
+servo targets, MuJoCo, fall check, log) in this process, after one warm-up run. Printed per repeat and
+summarised (median, min, max): `real_time_factor` (simulated seconds over the loop's wall time) and
+the controller tick's median [µs]. The VM this runs on drifts by ±10 % between runs: compare two trees by
+interleaving them, not by one run each.
+
+`--breakdown` times the loop's stages in one extra run by wrapping them (each wrapper adds ~0.3 µs per call,
+so the stages sum to more than an unwrapped tick): µs per tick for the controller and its parts, MuJoCo's
+step, the sole sensors and the measured polygon.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, set before numpy is imported
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import wbc  # noqa: E402,F401  (before mujoco)
+from wbc import balance, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc.model import RobotModel  # noqa: E402
+from wbc.pipeline import ImitationConfig, load_reference, run_imitation  # noqa: E402
+
+DEFAULT_DIR = Path(os.environ.get("WBC_MOCAP_DIR", REPO.parent / "shared" / "mocap"))
+
+STAGES = (  # (owner, attribute, label)
+    (controller.QPController, "step", "controller.step (all of the QP controller)"),
+    (controller.QPController, "prepare", "  prepare: balance reference, λ (Eqs. 3-7, 16)"),
+    (qp.QPSolver, "_task_rows", "  task rows"),
+    (qp.QPSolver, "_contact_rows", "  contact rows"),
+    (qp.QPSolver, "_joint_bounds", "  joint-rate bounds"),
+    (fastqp, "solve_tasks", "  compiled QP (wbc.fastqp)"),
+    (state.KinematicState, "update", "kinematics (pinocchio)"),
+    (sim.Plant, "step", "MuJoCo step"),
+    (sim.Plant, "read_soles", "sole sensors (Eq. 1)"),
+    (balance.MeasuredPolygon, "update", "measured support polygon"),
+)
+
+
+def _breakdown(robot, ref, cfg) -> dict[str, float]:
+    """µs per tick of each stage in one run with wrapped stages (see the module doc)."""
+    spent: dict[str, list[float]] = defaultdict(list)
+    saved = []
+    for owner, name, label in STAGES:
+        fn = getattr(owner, name)
+        saved.append((owner, name, fn))
+
+        def wrapped(*a, _fn=fn, _label=label, **k):
+            t0 = time.perf_counter()
+            out = _fn(*a, **k)
+            spent[_label].append(time.perf_counter() - t0)
+            return out
+
+        setattr(owner, name, wrapped)
+    try:
+        _, log = run_imitation(robot, ref, cfg)
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    ticks = len(log.t) + round((cfg.settle_seconds + cfg.end_hold_seconds) * cfg.rate)
+    out = {}
+    for _, _, label in STAGES:
+        times = sorted(spent.get(label, []))
+        times = times[: max(len(times) - 3, 0)]  # the first calls (a cache load) are no tick cost
+        out[label] = 1e6 * sum(times) / max(ticks, 1)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot", default="g1")
+    ap.add_argument("--motion", default="cmu-13_26.bvh", help="a file in the shared mocap folder, or a path")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--controller", default="qp")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--breakdown", action="store_true")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    path = Path(args.motion)
+    if not path.exists():
+        path = DEFAULT_DIR / args.motion
+    robot = RobotModel(args.robot)
+    cfg = ImitationConfig(controller=args.controller, seconds=args.seconds)
+    ref = load_reference(robot, str(path), cfg.rate)
+    run_imitation(robot, ref, cfg)  # warm-up (caches, compiled code)
+    runs = []
+    for k in range(args.repeat):
+        metrics, _ = run_imitation(robot, ref, cfg)
+        runs.append(
+            {key: metrics[key] for key in ("real_time_factor", "tick_us_median", "tick_us_p99", "fell")}
+        )
+        print(
+            f"run {k + 1}/{args.repeat}: real-time factor {metrics['real_time_factor']:.2f}, "
+            f"controller tick median {metrics['tick_us_median']:.1f} µs, p99 {metrics['tick_us_p99']:.1f} µs"
+        )
+    rtf = [r["real_time_factor"] for r in runs]
+    summary = {
+        "robot": args.robot,
+        "motion": path.name,
+        "seconds": args.seconds,
+        "controller": args.controller,
+        "real_time_factor_median": statistics.median(rtf),
+        "real_time_factor_min": min(rtf),
+        "real_time_factor_max": max(rtf),
+        "tick_us_median": statistics.median(r["tick_us_median"] for r in runs),
+        "runs": runs,
+    }
+    print(
+        f"{path.name}, {args.seconds:g} s, {args.controller}: real-time factor median "
+        f"{summary['real_time_factor_median']:.2f} (min {min(rtf):.2f}, max {max(rtf):.2f}) over {len(rtf)} runs"
+    )
+    if args.breakdown:
+        summary["breakdown_us_per_tick"] = parts = _breakdown(robot, ref, cfg)
+        print("stage µs per tick (wrapped run):")
+        for label, us in parts.items():
+            print(f"  {us:7.1f}  {label}")
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
