@@ -792,7 +792,7 @@ def run_imitation(
             shift_to, swing_height, hold = None, None, bool(tail)
             if not tail:
                 code = 0
-            if k >= n_settle and not tail:
+            if k >= n_settle and not tail and stepping:  # (no planned step: double support, no weight shift)
                 measured_cog = None
                 if stabilizer is not None and stabilizer.running and stabilizer.z_m is not None:
                     measured_cog = (stabilizer.c_m, stabilizer.xi_m, stabilizer.z_m)
