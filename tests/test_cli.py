@@ -60,3 +60,24 @@ def test_imitate_refuses_a_bad_part(tmp_path, capsys, start, stop):
     assert (
         "expected 0 <= start < stop (seconds of the recording from its first frame" in capsys.readouterr().err
     )
+
+
+def test_imitate_qp_stack(tmp_path, capsys):
+    """--qp-stack reaches the controller's config (metrics.json) and only takes the two stacks."""
+    from conftest import mocap_file
+
+    args = [
+        "imitate",
+        "--robot",
+        "g1",
+        "--motion",
+        str(mocap_file("cmu-13_26.bvh")),
+        "--controller",
+        "qp-strict",
+    ]
+    out = tmp_path / "eq13"
+    assert main([*args, "--seconds", "0.2", "--qp-stack", "eq13", "--no-video", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["config"]["qp_stack"] == "eq13"
+    with pytest.raises(SystemExit):
+        main([*args, "--qp-stack", "eq15", "--no-video", "--out", str(tmp_path / "x")])
+    assert "invalid choice: 'eq15' (choose from 'eq19', 'eq13')" in capsys.readouterr().err

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import mocap_file
 
-from wbc.pipeline import METRIC_KEYS, ImitationConfig, load_reference, run_imitation
+from wbc.errors import ConfigError
+from wbc.pipeline import METRIC_KEYS, ImitationConfig, load_reference, make_controller, run_imitation
 
 CLIPS = {
     "cmu-13_26.bvh": 10.0,  # directing traffic, waving
@@ -51,3 +52,22 @@ def test_direct_falls_on_boxing_while_qp_does_not(g1):
     qp, _ = run_imitation(g1, ref, ImitationConfig(controller="qp"))
     assert not qp["fell"]
     assert qp["motion_seconds"] > 30.0
+
+
+def test_strict_section_ii_stack_stands_on_the_waving_clip(g1, references):
+    """qp-strict with the paper's Section II stack (`qp_stack="eq13"`: imitation in the null space of
+    balance, no λ level) on the first 10 s of cmu-13_26: no fall, the ZMP inside. (With the default λ level,
+    "eq19", the strict hierarchy fell there at 9.38 s, measured; see `ImitationConfig.qp_stack`.)"""
+    cfg = ImitationConfig(controller="qp-strict", seconds=10.0, qp_stack="eq13")
+    controller = make_controller(g1, cfg)
+    assert controller.config.stack == "eq13" and controller.config.mode == "strict"
+    metrics, log = run_imitation(g1, references["cmu-13_26.bvh"], cfg)
+    assert not metrics["fell"], metrics
+    assert metrics["zmp_inside_fraction"] >= 0.99, metrics
+    assert metrics["fallback_count"] == 0 and metrics["truncated_count"] == 0
+    assert log.t[-1] - log.t[0] > 9.9
+
+
+def test_qp_stack_is_checked():
+    with pytest.raises(ConfigError, match=r"^unknown qp_stack 'eq15'; valid: eq19, eq13$"):
+        ImitationConfig(qp_stack="eq15")

@@ -50,7 +50,11 @@ def _imitation_config(args: argparse.Namespace, controller: str):
     from wbc.pipeline import ImitationConfig
 
     return ImitationConfig(
-        controller=controller, rate=args.rate, seconds=args.seconds, video=not getattr(args, "no_video", True)
+        controller=controller,
+        rate=args.rate,
+        seconds=args.seconds,
+        video=not getattr(args, "no_video", True),
+        qp_stack=args.qp_stack,
     )
 
 
@@ -102,6 +106,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         seconds=args.seconds,
         video=not args.no_video,
         source=str(args.motion or "embedded default"),
+        qp_stack=args.qp_stack,
     )
     print(table)
     return 0
@@ -146,6 +151,13 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
+    p.add_argument(
+        "--qp-stack",
+        choices=("eq19", "eq13"),
+        default="eq19",
+        help="the QP controllers' task stack: eq19 (the λ level of Eqs. 14 and 19 between balance and "
+        "imitation; default) or eq13 (Section II alone: imitation in the null space of balance, no λ)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -85,6 +85,13 @@ class ImitationConfig:
     # upright-pelvis rows its legs' J̃ is square and turns singular as a knee straightens (measured: exact
     # pseudoinverses blow up within 2 s on Boxing_Toes). AnalyticController itself stays exact by default.
     analytic_damping: float = 0.02
+    # The QP controllers' stack (`QPConfig.stack`, used when `qp` is not given): "eq19", the λ level of Eqs. 14
+    # and 19 between balance and imitation, or "eq13", the paper's Section II alone (imitation in the null space
+    # of balance, no λ). Measured on full clips (G1): qp-strict with eq19 fell on cmu-13_26 at 9.4 s and on
+    # Boxing_Toes at 22.9 s (its λ level hands the CoG velocity between torso and legs as the measured ZMP
+    # moves λ between 1 and ~0.25 within 80 ms: 5 rad/s jumps at the knees), with eq13 it stood on both (Δ_KIN
+    # 0.556 and 1.119 rad²); neither walks (both fall at the first step of walk1_subject1 x2 and 131_01 x2).
+    qp_stack: str = "eq19"
     min_cog_height: float = 0.7  # the CoG height target's floor, as a fraction of the nominal pose's
     # -- stepping (see `Stepper`; measured on walk1_subject1 and 131_01 played 2-6 times slower)
     min_single_support: float = 0.5  # [s] shorter human single-support phases stay double support
@@ -142,6 +149,8 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.qp_stack not in ("eq19", "eq13"):
+            raise ConfigError(f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13")
         if self.dcm_when not in ("stepping", "always"):
             raise ConfigError(f"dcm_when must be 'stepping' or 'always', got {self.dcm_when!r}")
         steps = round(1.0 / (self.rate * self.physics_dt))
@@ -160,6 +169,8 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig):
         qp.pelvis_upright = cfg.pelvis_upright
         qp.upper_cog_rows = cfg.upper_cog_rows
         qp.w_swing = cfg.swing_leg_weight
+        if cfg.qp is None:
+            qp.stack = cfg.qp_stack
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = cfg.analytic or AnalyticConfig()
@@ -1227,8 +1238,10 @@ def compare(
     seconds: float | None = None,
     video: bool = False,
     source: str = "",
+    qp_stack: str = "eq19",
 ) -> str:
-    """Run each controller on the same motion; writes compare.md and compare.json; returns the table."""
+    """Run each controller on the same motion; writes compare.md and compare.json; returns the table.
+    `qp_stack`: the QP controllers' stack (`ImitationConfig.qp_stack`)."""
     import json
 
     out = Path(out)
@@ -1237,7 +1250,7 @@ def compare(
         raise ConfigError(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     rows = {}
     for c in controllers:
-        cfg = ImitationConfig(controller=c, rate=rate, seconds=seconds, video=video)
+        cfg = ImitationConfig(controller=c, rate=rate, seconds=seconds, video=video, qp_stack=qp_stack)
         rows[c] = imitate(robot, motion, cfg, out / c, progress=True)
     cols = [
         "fell",
