@@ -3,7 +3,9 @@
 The stack, from most to least important (levels of the strict hierarchy):
 
 0. hard: the support feet (contacts, Eq. 10); the main foot F is eliminated exactly (Eq. 9).
-1. the swing leg follows θ̇_K (single support; the note after Eq. 13).
+1. the swing leg follows θ̇_K (single support; the note after Eq. 13). While the swing sole has a height
+   target (stepping, `Reference.swing_height`), level 1 is the swing-sole task alone and the swing leg's θ̇_K
+   joins the legs' imitation level (see `QPController.step`).
 2. balance: the CoG task over all joints (Eqs. 8-9, 11-12), tracking the balance reference (Eqs. 3-7).
 3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG (3 rows, or 2 horizontal) with weight λⁿ, and the upper-body imitation
    θ̇_U = θ̇_K,U with weight 1 − λⁿ (λ from Eq. 16).
@@ -203,6 +205,16 @@ class QPController(ControllerBase):
             swing = None if ref.support == "double" else ("left" if ref.support == "right" else "right")
             for side, entry in self.e_swing.items():
                 entry.weight = cfg.w_swing if side == swing else 0.0
+                # With a swing-sole task the swing leg's θ̇_K goes to the legs' imitation level (strict mode; the
+                # weighted QP has no levels, and its w_swing = 1 already ranks it with the imitation). Both in
+                # level 1, they ask 11-12 rows of the swing leg's 6 joints; the strict hierarchy met both exactly
+                # by moving the pelvis with the stance leg, and held that below: level 1 fixed the swing leg's
+                # rates and the sole's rows, i.e. 5-6 of the pelvis's 6 DOF, so balance had only the waist and
+                # arms. Measured (test_steps_on_the_spot's motion, eq13, first 0.25 s after the lift): level 1's
+                # residual 0 with the swing posture asking 2.2 rad/s, the upper body at its 37 rad/s bound, the
+                # stance leg at 20 rad/s, level 2 truncated on 202 ticks, stance sole tilted 44°, fall at 4.7 s;
+                # with the posture below, all rates < 1.2 rad/s, both steps landed, tilt < 1°, no truncation.
+                entry.level = self.e_lower.level if side == swing and ref.swing_height is not None else 1
                 if entry.weight:
                     self.swing_posture[side].set_target(ref.theta_K, ref.theta_dot_K)
                 foot = self.e_swing_foot[side]
