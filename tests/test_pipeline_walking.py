@@ -39,19 +39,23 @@ def test_load_reference_cuts_a_part_of_the_recording(g1):
     np.testing.assert_array_equal(part.theta[:10], full.theta[i : i + 10])
 
 
-def test_steps_on_the_spot(g1):
-    """The nominal pose, 2 s on the left foot, then 2 s on the right (QP): each sole is lifted > 2 cm once and
-    lands on measured contact, the stance sole stays flat, no fall."""
+def _on_the_spot(g1) -> SimpleNamespace:
+    """The nominal pose, 2 s on the left foot, then 2 s on the right (10 s at 500 Hz)."""
     rate = 500.0
     t = np.arange(0.0, 10.0, 1.0 / rate)
     th = np.tile(g1.q_nominal[7:], (len(t), 1))
     phase = np.zeros(len(t), dtype=int)
     phase[(t >= 2.0) & (t < 4.0)] = 1
     phase[(t >= 6.0) & (t < 8.0)] = 2
-    motion = SimpleNamespace(
+    return SimpleNamespace(
         t=t, theta=th, theta_dot=np.zeros_like(th), phase=phase, t_mocap=t[::16], theta_mocap=th[::16]
     )
-    metrics, log = run_imitation(g1, motion, ImitationConfig(controller="qp"))
+
+
+def test_steps_on_the_spot(g1):
+    """The nominal pose, 2 s on the left foot, then 2 s on the right (QP): each sole is lifted > 2 cm once and
+    lands on measured contact, the stance sole stays flat, no fall."""
+    metrics, log = run_imitation(g1, _on_the_spot(g1), ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics
     assert metrics["foot_lifts"] == [1, 1]
     assert metrics["steps_planned"] == metrics["steps_lifted"] == 2
@@ -94,6 +98,39 @@ def test_walk1_all_three_steps(g1):
     assert [len(x) for x in lifts] == [1, 2]
     assert min(metrics["max_foot_clearance_m"]) > 0.02
     assert metrics["zmp_inside_fraction"] >= 0.99
+
+
+def test_strict_qp_steps_on_the_spot(g1):
+    """The strictly prioritized QP (Section II stack) on the same motion: both soles lifted once and landed on
+    contact, the stance sole flat, no fall, every tick solved to the last level. With the swing leg's θ_K in
+    level 1 beside the swing-sole task, the hierarchy moved the pelvis with the stance leg to meet both, the
+    arms hit their rate bounds and the robot fell at 4.7 s, stance sole tilted 44° (measured)."""
+    metrics, log = run_imitation(
+        g1, _on_the_spot(g1), ImitationConfig(controller="qp-strict", qp_stack="eq13")
+    )
+    assert not metrics["fell"], metrics
+    assert metrics["foot_lifts"] == [1, 1]
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 2
+    assert metrics["zmp_inside_fraction"] >= 0.99
+    assert metrics["truncated_count"] == metrics["fallback_count"] == 0
+    for step in log.steps:
+        assert step["touchdown"] == "contact"
+        assert step["max_swing_clearance_m"] > 0.03
+        assert step["max_stance_tilt_deg"] < 3.0
+
+
+def test_strict_qp_walk1_all_three_steps(g1):
+    """walk1_subject1 x2 with the strictly prioritized QP (Section II stack): all three single supports stepped
+    and landed on contact, the right foot lifted twice and the left once, no fall (before the swing leg's θ_K
+    left level 1: 1 of 3 steps, fall at 4.6 s)."""
+    ref = load_reference(g1, mocap_file("walk1_subject1.bvh"), 500.0, time_scale=2.0)
+    metrics, log = run_imitation(g1, ref, ImitationConfig(controller="qp-strict", qp_stack="eq13"))
+    assert not metrics["fell"], metrics
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 3
+    assert [s["stance"] for s in log.steps] == ["left", "right", "left"]
+    assert all(s["touchdown"] == "contact" for s in log.steps)
+    assert metrics["foot_lifts"] == [1, 2]
+    assert min(metrics["max_foot_clearance_m"]) > 0.02
 
 
 @pytest.mark.parametrize("scale", [2.0, 3.0, 4.0])
