@@ -90,7 +90,11 @@ class ImitationConfig:
     # of balance, no λ). Measured on full clips (G1): qp-strict with eq19 fell on cmu-13_26 at 9.4 s and on
     # Boxing_Toes at 22.9 s (its λ level hands the CoG velocity between torso and legs as the measured ZMP
     # moves λ between 1 and ~0.25 within 80 ms: 5 rad/s jumps at the knees), with eq13 it stood on both (Δ_KIN
-    # 0.556 and 1.119 rad²); neither walks (both fall at the first step of walk1_subject1 x2 and 131_01 x2).
+    # 0.556 and 1.119 rad²). Stepping (benchmarks/walking.py, since the swing leg's θ_K left the strict level 1:
+    # see QPController.step): eq13 takes every step of walk1_subject1 and 131_01 at x2-x6 without a fall; eq19
+    # still falls (walk1 1/3 steps, 131_01 1-2/4): its λ level fixes the upper body's rates before the legs,
+    # which then move the CoG over the stance sole alone and straighten the unloaded knee (q ≈ 0 rad) in the
+    # weight shift: 20 rad/s at the knee before the lift on test_steps_on_the_spot's motion.
     qp_stack: str = "eq19"
     min_cog_height: float = 0.7  # the CoG height target's floor, as a fraction of the nominal pose's
     # -- stepping (see `Stepper`; measured on walk1_subject1 and 131_01 played 2-6 times slower)
