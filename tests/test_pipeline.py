@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from wbc.errors import ConfigError
-from wbc.pipeline import METRIC_KEYS, ImitationConfig, imitate, run_imitation
+from wbc.pipeline import METRIC_KEYS, ImitationConfig, compare, imitate, run_imitation
 
 
 def _wave(robot, seconds=2.0, rate=500.0):
@@ -106,3 +107,32 @@ def test_a_fall_after_the_clip_ends_is_a_fall(g1):
     held, log = run_imitation(g1, motion, ImitationConfig(controller="direct"))
     assert held["fell"] and t[-1] < held["fall_time_s"] < t[-1] + 1.0
     assert len(log.t) == len(t)  # the hold is not logged
+
+
+def _lean(robot, seconds=2.0, rate=500.0):
+    """Bending forward at the waist and hips with both arms raised forward, within 0.5 s; double support."""
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    th = np.tile(robot.q_nominal[7:], (len(t), 1))
+    j, s = robot.joint_index, np.minimum(t / 0.5, 1.0)
+    th[:, j["waist_pitch_joint"]] = 0.5 * s
+    for side in ("left", "right"):
+        th[:, j[f"{side}_shoulder_pitch_joint"]] = -1.5 * s
+        th[:, j[f"{side}_hip_pitch_joint"]] -= 0.6 * s
+    return _motion(t, th)
+
+
+def test_compare_table_json_and_plot(g1, tmp_path):
+    """`compare`: one row per controller in compare.md and compare.json (every metric), each run's outputs in
+    its folder, and compare.png; on the lean, θ_K copied to the servos falls and the QP does not."""
+    table = compare(g1, _lean(g1), ["direct", "qp"], tmp_path, source="lean")
+    rows = [line for line in table.splitlines() if line.startswith("| direct |") or line.startswith("| qp |")]
+    assert len(rows) == 2 and "![" in table
+    assert (tmp_path / "compare.md").read_text() == table
+    data = json.loads((tmp_path / "compare.json").read_text())
+    assert sorted(data) == ["direct", "qp"] and all(set(METRIC_KEYS) <= set(m) for m in data.values())
+    assert data["direct"]["fell"] and not data["qp"]["fell"]
+    assert (tmp_path / "compare.png").stat().st_size > 20_000
+    for c in ("direct", "qp"):
+        assert (tmp_path / c / "metrics.json").exists() and (tmp_path / c / "trajectories.npz").exists()
+    with pytest.raises(ConfigError, match=r"unknown controllers \['pid'\]; valid: qp, qp-strict, analytic"):
+        compare(g1, _lean(g1), ["qp", "pid"], tmp_path / "bad")

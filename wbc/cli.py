@@ -212,8 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "compare",
         help="run several controllers on the same motion and tabulate their metrics",
-        description="Run the controllers on the same motion; writes OUT/compare.md, OUT/compare.json and one "
-        "run folder per controller.",
+        description="Run the controllers on the same motion; writes OUT/compare.md, OUT/compare.json, "
+        "OUT/compare.png (ZMP margin, base tilt and tracking error over time per controller) and one run folder "
+        "per controller.",
     )
     _add_motion_args(p, required=False)
     p.add_argument(

@@ -1287,8 +1287,12 @@ def compare(
     ]
     for c, m in rows.items():
         lines.append(f"| {c} | " + " | ".join(fmt(m.get(k)) for k in cols) + " |")
-    table = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
+    from wbc.plots import plot_compare
+
+    plot_compare(out, {c: out / c for c in rows}, {c: m.get("fall_time_s") for c, m in rows.items()})
+    lines += ["", "![ZMP margin, base tilt and tracking error per controller](compare.png)"]
+    table = "\n".join(lines) + "\n"
     (out / "compare.md").write_text(table)
     (out / "compare.json").write_text(
         json.dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)

@@ -108,3 +108,43 @@ def plot_run(out: Path, robot, runlog, joints: list[int] | None = None) -> dict[
     fig.savefig(paths["lambda"], dpi=110)
     plt.close(fig)
     return paths
+
+
+def plot_compare(out: Path, runs: dict[str, Path], fall_times: dict[str, float | None]) -> Path:
+    """`out`/compare.png: per controller over time, the ZMP's margin inside the measured support polygon [cm]
+    (clipped at −2 cm; outside or no contact at the bottom), the base tilt [deg] and the joints' RMS tracking
+    error |θ − θ_K| [rad]; a fall is marked with a cross. `runs` maps a controller to its run folder
+    (trajectories.npz)."""
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    floor = -2.0
+    for k, (name, folder) in enumerate(runs.items()):
+        data = np.load(Path(folder) / "trajectories.npz")
+        t = data["time"]
+        if t.size == 0:
+            continue
+        colour = f"C{k}"
+        margin = np.clip(np.nan_to_num(100.0 * data["margin"], neginf=floor, posinf=floor), floor, None)
+        axes[0].plot(t, margin, color=colour, lw=0.8, label=name)
+        if "base_tilt_deg" in data:
+            axes[1].plot(t, data["base_tilt_deg"], color=colour, lw=0.8)
+        err = data["q"][:, 7:] - data["theta_K"]
+        axes[2].plot(t, np.sqrt(np.mean(err * err, axis=1)), color=colour, lw=0.8)
+        fall = fall_times.get(name)
+        if fall is not None:
+            for ax in axes:
+                ax.axvline(fall, color=colour, ls=":", lw=1.0)
+            axes[0].plot([fall], [floor], "x", color=colour, ms=9, mew=2)
+    axes[0].axhline(0.0, color="k", lw=0.6)
+    axes[0].set_ylabel("ZMP margin [cm]")
+    axes[0].legend(loc="upper right", fontsize=8, ncol=max(1, len(runs)))
+    axes[0].set_title("controllers on the same motion (dotted line, cross: fall)")
+    axes[1].set_ylabel("base tilt [deg]")
+    axes[2].set_ylabel("RMS |θ − θ_K| [rad]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(out) / "compare.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
