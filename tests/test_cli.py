@@ -81,3 +81,29 @@ def test_imitate_qp_stack(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*args, "--qp-stack", "eq15", "--no-video", "--out", str(tmp_path / "x")])
     assert "invalid choice: 'eq15' (choose from 'eq19', 'eq13')" in capsys.readouterr().err
+
+
+def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys):
+    """--min-single-support 0.25: the walk of 131_01 (4.13-6.9 s) at x1, every step lifted and landed, each foot
+    lifted twice, no fall (with the default 0.5 s only its longest single support is stepped)."""
+    from conftest import mocap_file
+
+    args = [
+        "imitate",
+        "--robot",
+        "g1",
+        "--motion",
+        str(mocap_file("131_01.bvh")),
+        "--start",
+        "4.13",
+        "--stop",
+    ]
+    out = tmp_path / "walk"
+    rc = main([*args, "6.9", "--min-single-support", "0.25", "--no-video", "--out", str(out)])
+    assert rc == 0, capsys.readouterr()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert not metrics["fell"]
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 4
+    assert metrics["foot_lifts"] == [2, 2]
+    assert main([*args, "6.9", "--min-single-support", "0", "--no-video", "--out", str(tmp_path / "x")]) == 2
+    assert "min_single_support must be > 0 [s], got 0.0" in capsys.readouterr().err

@@ -55,6 +55,7 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         seconds=args.seconds,
         video=not getattr(args, "no_video", True),
         qp_stack=args.qp_stack,
+        min_single_support=args.min_single_support,
     )
 
 
@@ -107,6 +108,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         video=not args.no_video,
         source=str(args.motion or "embedded default"),
         qp_stack=args.qp_stack,
+        min_single_support=args.min_single_support,
     )
     print(table)
     return 0
@@ -151,6 +153,14 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
+    p.add_argument(
+        "--min-single-support",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="the shortest human single support [s, played] the robot steps (default 0.5; shorter ones stay "
+        "double support). 0.25 takes every step of the walking clips at their recorded speed",
+    )
     p.add_argument(
         "--qp-stack",
         choices=("eq19", "eq13"),

@@ -98,7 +98,11 @@ class ImitationConfig:
     qp_stack: str = "eq19"
     min_cog_height: float = 0.7  # the CoG height target's floor, as a fraction of the nominal pose's
     # -- stepping (see `Stepper`; measured on walk1_subject1 and 131_01 played 2-6 times slower)
-    min_single_support: float = 0.5  # [s] shorter human single-support phases stay double support
+    # [s] shorter human single-support phases stay double support. At 0.25 the walking clips are stepped at
+    # their recorded speed (walk1_subject1 3/3 steps, the 131_01 walk 4/4, no fall, the motion waiting 6.5 and
+    # 10.7 s for the weight shifts), but the boxer's footwork falls (Boxing_Toes at 12.1 s, 2 of 10 steps) and
+    # so does the whole 131_01 (6.2 s), measured
+    min_single_support: float = 0.5
     weight_shift_seconds: float = 0.6  # [s] of double support to move the CoG over the stance foot
     # the ZMP, the CoG and the capture point must be this far inside the stance sole before a lift [m]
     lift_margin: float = 0.01
@@ -153,6 +157,8 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if not self.min_single_support > 0.0:
+            raise ConfigError(f"min_single_support must be > 0 [s], got {self.min_single_support}")
         if self.qp_stack not in ("eq19", "eq13"):
             raise ConfigError(f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13")
         if self.dcm_when not in ("stepping", "always"):
@@ -1243,9 +1249,10 @@ def compare(
     video: bool = False,
     source: str = "",
     qp_stack: str = "eq19",
+    min_single_support: float = 0.5,
 ) -> str:
     """Run each controller on the same motion; writes compare.md and compare.json; returns the table.
-    `qp_stack`: the QP controllers' stack (`ImitationConfig.qp_stack`)."""
+    `qp_stack`, `min_single_support`: as in `ImitationConfig`."""
     import json
 
     out = Path(out)
@@ -1254,7 +1261,14 @@ def compare(
         raise ConfigError(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     rows = {}
     for c in controllers:
-        cfg = ImitationConfig(controller=c, rate=rate, seconds=seconds, video=video, qp_stack=qp_stack)
+        cfg = ImitationConfig(
+            controller=c,
+            rate=rate,
+            seconds=seconds,
+            video=video,
+            qp_stack=qp_stack,
+            min_single_support=min_single_support,
+        )
         rows[c] = imitate(robot, motion, cfg, out / c, progress=True)
     cols = [
         "fell",
