@@ -103,12 +103,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         motion,
         controllers,
         Path(args.out),
-        rate=args.rate,
-        seconds=args.seconds,
-        video=not args.no_video,
+        _imitation_config(args, "qp"),
         source=str(args.motion or "embedded default"),
-        qp_stack=args.qp_stack,
-        min_single_support=args.min_single_support,
     )
     print(table)
     return 0

@@ -1244,32 +1244,21 @@ def compare(
     motion,
     controllers: list[str],
     out: Path,
-    rate: float = 500.0,
-    seconds: float | None = None,
-    video: bool = False,
+    config: ImitationConfig | None = None,
     source: str = "",
-    qp_stack: str = "eq19",
-    min_single_support: float = 0.5,
 ) -> str:
-    """Run each controller on the same motion; writes compare.md and compare.json; returns the table.
-    `qp_stack`, `min_single_support`: as in `ImitationConfig`."""
+    """Run each controller on the same motion; writes compare.md, compare.json and compare.png; returns the
+    table. `config` (default `ImitationConfig()`) sets every run's options; its `controller` is replaced."""
     import json
 
     out = Path(out)
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:
         raise ConfigError(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
+    base = config or ImitationConfig()
     rows = {}
     for c in controllers:
-        cfg = ImitationConfig(
-            controller=c,
-            rate=rate,
-            seconds=seconds,
-            video=video,
-            qp_stack=qp_stack,
-            min_single_support=min_single_support,
-        )
-        rows[c] = imitate(robot, motion, cfg, out / c, progress=True)
+        rows[c] = imitate(robot, motion, dataclasses.replace(base, controller=c), out / c, progress=True)
     cols = [
         "fell",
         "fall_time_s",
