@@ -119,8 +119,9 @@ class FrameTask(Task):
         return J if self._all else J[self.mask]
 
     def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
-        delta = self._delta(state)  # once for both e and J
-        J = pin.getFrameJacobian(state.model, state.data, self.frame_id, LOCAL)
+        fid = self.frame_id
+        delta = self.T_des.actInv(state.oMf[fid])  # (`_delta`, inlined) once for both e and J
+        J = pin.getFrameJacobian(state.model, state.data, fid, LOCAL)
         if self.log_jacobian:
             J = pin.Jlog6(delta) @ J
         b = pin.log6(delta).vector

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tasks.base import Bounds, Inequality
+from wbc import fastqp
 from wbc.balance import SupportPolygon
 from wbc.model import RobotModel
 from wbc.state import KinematicState
@@ -27,6 +28,24 @@ class JointPositionLimits(Bounds):
         np.minimum(lb, 0.0, out=lb)
         np.maximum(ub, 0.0, out=ub)
         return lb, ub
+
+
+def combined_rate_bounds(bounds: list[Bounds], state: KinematicState) -> tuple[np.ndarray, np.ndarray] | None:
+    """The joint-rate bounds of `bounds` intersected, in one compiled pass when they are the controllers' pair
+    [JointPositionLimits, JointVelocityLimits] (the same numbers as each `joint_rate_bounds` then
+    np.maximum/np.minimum); None for any other list (the caller intersects them)."""
+    if (
+        len(bounds) != 2
+        or type(bounds[0]) is not JointPositionLimits
+        or type(bounds[1]) is not JointVelocityLimits
+        or not fastqp.AVAILABLE
+    ):
+        return None
+    pos, vel = bounds[0], bounds[1]
+    n = len(pos.q_lower)
+    lb, ub = np.empty(n), np.empty(n)
+    fastqp.rate_bounds(state.q, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, lb, ub)
+    return lb, ub
 
 
 class JointVelocityLimits(Bounds):

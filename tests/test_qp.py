@@ -440,3 +440,30 @@ def test_strict_keeps_the_levels_above_when_a_lower_level_fails(g1, caplog):
                 assert np.all(theta <= np.maximum(g1.q_upper, q[7:]) + 1e-9)
     assert ctrl.truncated_count >= 1 and ctrl.fallback_count == 0
     assert sum("truncated" in r.message for r in caplog.records) == 1  # logged once per episode
+
+
+def test_compiled_rate_bounds_equal_the_bounds_intersected(robot):
+    """The position and velocity limits' compiled pass (`tasks.limits.combined_rate_bounds`) gives the same
+    numbers as each bound's `joint_rate_bounds` intersected with np.maximum/np.minimum: inside the range, at
+    and beyond the limits (a joint outside may return, not go further), and NaN kept."""
+    from tasks.limits import JointPositionLimits, JointVelocityLimits, combined_rate_bounds
+
+    pos, vel = JointPositionLimits(robot, 0.002), JointVelocityLimits(robot, 0.5)
+    state = KinematicState(robot)
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        q = robot.random_configuration(rng)
+        span = robot.q_upper - robot.q_lower
+        q[7:] = robot.q_lower + span * rng.uniform(-0.1, 1.1, robot.nj)  # some outside the range
+        q[7:][rng.random(robot.nj) < 0.1] = robot.q_upper[0] if k % 2 else robot.q_lower[0]
+        if k == 7:
+            q[7 + 3] = np.nan
+        state.q = q
+        lb0, ub0 = pos.joint_rate_bounds(state)
+        lo, hi = vel.joint_rate_bounds(state)
+        expect = np.maximum(lb0, lo), np.minimum(ub0, hi)
+        got = combined_rate_bounds([pos, vel], state)
+        assert got is not None
+        np.testing.assert_array_equal(got[0], expect[0])
+        np.testing.assert_array_equal(got[1], expect[1])
+    assert combined_rate_bounds([vel, pos], state) is None and combined_rate_bounds([pos], state) is None

@@ -570,6 +570,28 @@ def _finish(x, Sb, sb, nb, elim, J0, e0, E, e, lb, ub, fixed, theta_fixed, statu
     return status, iters, eq_res, viol
 
 
+@_njit
+def rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub):
+    """`tasks.limits`' position limits as rates, (q_lower − θ)/dt ≤ θ̇ ≤ (q_upper − θ)/dt relaxed to 0 for a
+    joint outside its range, intersected with |θ̇| ≤ v_max, in one pass over the joints; lb, ub (nj) written.
+    The same operations as the numpy path (the same numbers, NaN kept)."""
+    for j in range(lb.shape[0]):
+        rate = q[7 + j] / dt
+        lo = lower_rate[j] - rate
+        hi = upper_rate[j] - rate
+        if lo > 0.0:
+            lo = 0.0
+        if hi < 0.0:
+            hi = 0.0
+        vm = v_max[j]
+        if -vm > lo:
+            lo = -vm
+        if vm < hi:
+            hi = vm
+        lb[j] = lo
+        ub[j] = hi
+
+
 _warm = False
 
 
@@ -608,4 +630,6 @@ def warm_up() -> None:
             30,
             np.empty(nv),
         )
+    ones = np.ones(nj)
+    rate_bounds(np.zeros(nv + 1), -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj))
     _warm = True

@@ -30,6 +30,7 @@ from scipy.linalg.lapack import dgesv, dposv
 
 from tasks.base import Bounds, Inequality, Task
 from tasks.kinematic import FrameTask
+from tasks.limits import combined_rate_bounds
 from wbc import fastqp
 from wbc.errors import ConfigError, SolverError
 from wbc.reference import SupportBasis
@@ -151,6 +152,7 @@ class QPSolver:
         self._fixed_template: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._sel_struct: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # selection tasks' stacked indices
         self._row_plans: dict[tuple, tuple] = {}  # per set of entries (ids): see _task_rows_unheld
+        self._row_counts: dict[tuple, np.ndarray] = {}  # the dense tasks' row counts as an array (read only)
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -359,6 +361,9 @@ class QPSolver:
         if not bounds:
             nj = state.robot.nj
             return np.full(nj, -_INF), np.full(nj, _INF)
+        both = combined_rate_bounds(bounds, state)
+        if both is not None:
+            return both
         lb, ub = bounds[0].joint_rate_bounds(state)
         for bnd in bounds[1:]:
             lo, hi = bnd.joint_rate_bounds(state)
@@ -433,8 +438,14 @@ class QPSolver:
         else:
             A_all, b_all = self._empty_rows(state.robot.nv)
         ws = np.array([en.weight for en in dense], dtype=float)
-        ns = np.array([r[0].shape[0] for r in rows], dtype=np.int64)
-        sel_b = np.concatenate([en.task.residual(state)[1] for en in sel]) if sel else np.zeros(0)
+        counts = tuple([r[0].shape[0] for r in rows])
+        ns = self._row_counts.get(counts)
+        if ns is None:
+            ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
+        if len(sel) == 1:  # (read only by the compiled QP: no copy needed)
+            sel_b = np.ascontiguousarray(sel[0].task.residual(state)[1], dtype=float)
+        else:
+            sel_b = np.concatenate([en.task.residual(state)[1] for en in sel]) if sel else np.zeros(0)
         w2s = np.array([en.weight * en.weight for en in sel], dtype=float)
         return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
 
