@@ -538,35 +538,52 @@ class DMP:
             np.savez(p, format=np.str_(_FORMAT), version=np.int64(_FORMAT_VERSION), **arrays)
         else:
             raise LearningError(
-                f"unsupported DMP file suffix {p.suffix!r} for {p}; valid choices: .json, .npz"
+                f"unsupported DMP file suffix {p.suffix!r} for {p}; valid choices: {', '.join(_SUFFIXES)}"
             )
         return p
 
     @classmethod
     def load(cls, path: str | Path) -> DMP:
         """Read a file written by :meth:`save` (``.json`` or ``.npz``)."""
-        p = Path(path)
-        suffix = p.suffix.lower()
-        if suffix not in (".json", ".npz"):
-            raise LearningError(
-                f"unsupported DMP file suffix {p.suffix!r} for {p}; valid choices: .json, .npz"
-            )
-        if not p.is_file():
-            raise LearningError(f"DMP file {p} does not exist")
-        try:
-            if suffix == ".json":
-                data = json.loads(p.read_text())
-            else:
-                with np.load(p, allow_pickle=False) as z:
-                    data = {k: z[k] for k in z.files}
-                data["format"] = str(data.get("format", _FORMAT))
-                data["version"] = int(data.get("version", _FORMAT_VERSION))
-                for k in _SCALAR_FIELDS:
-                    if k in data:
-                        data[k] = float(data[k])
-        except (OSError, ValueError, KeyError) as exc:
-            raise LearningError(f"could not read DMP file {p}: {exc}") from exc
-        return cls.from_dict(data)
+        p, data = read_dmp_file(path)
+        return cls.from_dict(data) if p.suffix.lower() == ".json" else dmp_from_arrays(p, data)
+
+
+_SUFFIXES = (".json", ".npz")
+
+
+def read_dmp_file(path: str | Path) -> tuple[Path, Any]:
+    """(path, contents) of a DMP or DMP-sequence file: the parsed JSON, or the ``.npz``'s arrays by name
+    (``allow_pickle=False``); a bad suffix, a missing or unreadable file is a :class:`LearningError`."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in _SUFFIXES:
+        raise LearningError(
+            f"unsupported DMP file suffix {p.suffix!r} for {p}; valid choices: {', '.join(_SUFFIXES)}"
+        )
+    if not p.is_file():
+        raise LearningError(f"DMP file {p} does not exist")
+    try:
+        if suffix == ".json":
+            return p, json.loads(p.read_text())
+        with np.load(p, allow_pickle=False) as z:
+            return p, {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError) as exc:
+        raise LearningError(f"could not read DMP file {p}: {exc}") from exc
+
+
+def dmp_from_arrays(p: Path, arrays: dict[str, Any]) -> DMP:
+    """A :class:`DMP` from the arrays of its ``.npz`` file ``p`` (see :meth:`DMP.save`)."""
+    data = dict(arrays)
+    try:
+        data["format"] = str(data.get("format", _FORMAT))
+        data["version"] = int(data.get("version", _FORMAT_VERSION))
+        for k in _SCALAR_FIELDS:
+            if k in data:
+                data[k] = float(data[k])
+    except (ValueError, KeyError) as exc:
+        raise LearningError(f"could not read DMP file {p}: {exc}") from exc
+    return DMP.from_dict(data)
 
 
 def _fit_trajectory(free: DMP, t: np.ndarray, y: np.ndarray) -> np.ndarray:

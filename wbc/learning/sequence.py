@@ -47,19 +47,21 @@ from wbc.learning.dmp import (
     _FORMAT,
     _FORMAT_VERSION,
     _SCALAR_FIELDS,
+    _SUFFIXES,
     DMP,
     REGRESSION_CHOICES,
     _finite_array,
     _positive_float,
     _trajectory_args,
     _uniform_period,
+    dmp_from_arrays,
+    read_dmp_file,
 )
 
 __all__ = ["DMPSequence", "dmp_from_dict", "load_dmp"]
 
 _SEQ_FORMAT = "wbc.learning.DMPSequence"
 _SEQ_VERSION = 1
-_SUFFIXES = (".json", ".npz")
 
 
 class DMPSequence:
@@ -482,27 +484,14 @@ def dmp_from_dict(data: dict[str, Any]) -> DMP | DMPSequence:
 
 def load_dmp(path: str | Path) -> DMP | DMPSequence:
     """Read a :class:`DMP` or a :class:`DMPSequence` file (``.json`` or ``.npz``), chosen by its format tag."""
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix not in _SUFFIXES:
-        raise LearningError(
-            f"unsupported DMP file suffix {p.suffix!r} for {p}; valid choices: {', '.join(_SUFFIXES)}"
-        )
-    if not p.is_file():
-        raise LearningError(f"DMP file {p} does not exist")
-    try:
-        if suffix == ".json":
-            data = json.loads(p.read_text())
-            if not isinstance(data, dict):
-                raise LearningError(f"{p} does not hold a DMP (a JSON object), got {type(data).__name__}")
-            return dmp_from_dict(data)
-        with np.load(p, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, KeyError) as exc:
-        raise LearningError(f"could not read DMP file {p}: {exc}") from exc
+    p, arrays = read_dmp_file(path)
+    if p.suffix.lower() == ".json":
+        if not isinstance(arrays, dict):
+            raise LearningError(f"{p} does not hold a DMP (a JSON object), got {type(arrays).__name__}")
+        return dmp_from_dict(arrays)
     fmt = str(arrays.get("format", _FORMAT))
     if fmt == _FORMAT:
-        return DMP.load(p)
+        return dmp_from_arrays(p, arrays)
     if fmt != _SEQ_FORMAT:
         raise LearningError(
             f"{p}: unknown DMP format tag {fmt!r}; valid choices: {_FORMAT!r}, {_SEQ_FORMAT!r}"
