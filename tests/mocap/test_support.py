@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from mocap_helpers import load_shared
 
 from wbc.errors import MocapFormatError
-from wbc.mocap import DOUBLE, JOINTS, LEFT, RIGHT, Skeleton, infer_support, neutral_pose
+from wbc.mocap import DOUBLE, JOINTS, LEFT, RIGHT, MocapWarning, Skeleton, infer_support, neutral_pose
 
 
 def _singles(phases, a: int = 0, b: int | None = None) -> list[tuple[int, int, int]]:
@@ -169,3 +171,59 @@ def test_cmu_13_26_single_supports_are_real_turning_steps() -> None:
 def test_bad_thresholds() -> None:
     with pytest.raises(MocapFormatError, match="height_off >= height_on"):
         infer_support(neutral_pose(), height_on=0.1, height_off=0.05)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(MocapFormatError, match=r"need max_flight > 0 \[s\], got"):
+            infer_support(neutral_pose(), max_flight=bad)
+
+
+def _feet_up(start: float, seconds: float, rate: float = 100.0) -> Skeleton:
+    """Standing 4 s, both feet held still off the floor (left 20 cm, right 25 cm) from `start` for `seconds`."""
+    t = np.arange(0.0, 4.0, 1.0 / rate)
+    pos = np.repeat(neutral_pose().joint_positions, t.size, axis=0)
+    up = (t >= start - 1e-9) & (t < start + seconds - 1e-9)
+    for side, h in (("left", 0.20), ("right", 0.25)):
+        for kind in ("ankle", "toe"):
+            pos[up, JOINTS.index(f"{side}_{kind}"), 2] += h
+    return Skeleton(JOINTS, pos, t, source="feet_up")
+
+
+def test_a_long_flight_is_lost_feet_taken_as_double_support() -> None:
+    with pytest.warns(MocapWarning) as record:
+        ph = infer_support(_feet_up(1.0, 1.0))
+    flight = ~ph.contact[:, 0] & ~ph.contact[:, 1]
+    n, first = int(flight.sum()), int(np.argmax(flight))
+    # (the 50-ms smoothing of the speeds loses contact up to 3 frames before the 20-cm jump)
+    assert 100 <= n <= 106 and 97 <= first <= 100 and flight[first : first + n].all()
+    assert [str(w.message) for w in record] == [
+        f"feet_up: both feet off the floor for longer than 0.5 s in {n} of 400 frames (from t = "
+        f"{first / 100:.2f} s): feet the tracker lost, taken as double support"
+    ]
+    assert np.all(ph.phase == DOUBLE)
+
+
+def test_a_short_flight_stays_on_the_lower_foot() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no MocapWarning for a jump's flight
+        ph = infer_support(_feet_up(1.0, 0.3))
+    assert np.all(ph.phase[100:130] == LEFT)  # the left foot is the lower one
+    assert np.all(ph.phase[:95] == DOUBLE) and np.all(ph.phase[135:] == DOUBLE)  # (smoothing: ±3 frames)
+
+
+def test_utkinect_lost_feet_are_not_a_long_single_support() -> None:
+    """The UTKinect take loses the feet once the subject is near the sensor (both 10-30 cm up and frozen for
+    seconds): those frames are double support, not 22 s of single support on the lower foot."""
+    with pytest.warns(
+        MocapWarning, match=r"both feet off the floor for longer than 0.5 s in \d+ of 545 frames"
+    ):
+        ph = infer_support(load_shared("joints_s01_e01.txt"))
+    flight = ~ph.contact[:, 0] & ~ph.contact[:, 1]
+    assert flight.sum() > 150  # 217 frames, in runs of up to 9.5 s
+    t, dt = ph.times, float(np.median(np.diff(ph.times)))
+    for code, a, b in ph.segments():  # a single support holds no flight longer than 0.5 s
+        if code != DOUBLE:
+            runs = np.flatnonzero(np.diff(np.r_[0, flight[a:b].astype(int), 0]))
+            longest = max(
+                (t[a + j - 1] - t[a + i] + dt for i, j in zip(runs[::2], runs[1::2], strict=True)),
+                default=0.0,
+            )
+            assert longest <= 0.5, (code, t[a], t[b - 1], longest)

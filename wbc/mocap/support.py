@@ -19,19 +19,26 @@ Method (all heights in metres, speeds in m/s, durations in s):
 3. Contact or swing intervals shorter than `min_duration` are flipped (shortest first).
 4. Phase: both in contact -> DOUBLE (0); only left -> LEFT (1); only right -> RIGHT (2).  With no
    foot in contact (a jump, a run's flight) the lower foot is taken as the single support, so the
-   controller always has a support foot; `contact` tells the two cases apart.  Phase runs
-   shorter than `min_phase` are merged into the previous phase.
+   controller always has a support foot; `contact` tells the two cases apart.  A flight longer than
+   `max_flight` is no flight a human makes but feet the tracker lost (out of view, occluded, a floor
+   that drifts with depth): those frames are DOUBLE, with a `MocapWarning` giving their count and
+   time.  Measured: the UTKinect take `joints_s01_e01.txt` has both feet > 8 cm up for 217 of its
+   545 frames, in runs of up to 9.5 s (the feet frozen 10-30 cm above the floor once the subject is
+   near the sensor), which planned the robot onto one foot for 22 s; no BVH or other Kinect clip
+   here has a flight frame.  Phase runs shorter than `min_phase` are merged into the previous phase.
 5. Main support foot (LEFT=1 / RIGHT=2): the support foot in single support; in double support the
    foot of the preceding single-support phase (or the following one at the start, LEFT if none).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from wbc.errors import MocapFormatError
+from wbc.mocap._text import MocapWarning
 from wbc.mocap.skeleton import Skeleton
 
 DOUBLE, LEFT, RIGHT = 0, 1, 2
@@ -86,6 +93,18 @@ def _remove_short_runs(state: np.ndarray, times: np.ndarray, min_duration: float
         s[a:b] = not s[a]
 
 
+def _long_runs(x: np.ndarray, times: np.ndarray, min_duration: float) -> np.ndarray:
+    """The True runs of the boolean array x that last longer than min_duration [s] (frames x period)."""
+    out = np.zeros_like(x)
+    if x.size == 0:
+        return out
+    dt = float(np.median(np.diff(times))) if x.size > 1 else 0.0
+    for a, b in _runs(x):
+        if x[a] and times[b - 1] - times[a] + dt > min_duration:
+            out[a:b] = True
+    return out
+
+
 def _smooth(x: np.ndarray, times: np.ndarray, window: float) -> np.ndarray:
     """Centred moving average along axis 0 over about `window` s (edge samples replicate)."""
     if window <= 0 or x.shape[0] < 3:
@@ -111,6 +130,7 @@ def infer_support(
     min_phase: float = 0.03,
     smooth: float = 0.05,
     baseline_percentile: float = 5.0,
+    max_flight: float = 0.5,
 ) -> SupportPhases:
     """Per-frame support phase and main support foot from foot heights and speeds (see module doc)."""
     if not (height_off >= height_on > 0 and speed_off >= speed_on > 0):
@@ -118,6 +138,8 @@ def infer_support(
             "infer_support: need height_off >= height_on > 0 and speed_off >= speed_on > 0, got "
             f"{height_on}, {height_off}, {speed_on}, {speed_off}"
         )
+    if not max_flight > 0:  # (also refuses NaN)
+        raise MocapFormatError(f"infer_support: need max_flight > 0 [s], got {max_flight}")
     times = skeleton.times
     t = times.size
     kinds = ["ankle"] + (
@@ -157,6 +179,16 @@ def infer_support(
     )
     flight = ~contact[:, 0] & ~contact[:, 1]
     phase[flight] = np.where(heights[flight, 0] <= heights[flight, 1], LEFT, RIGHT)
+    lost = _long_runs(flight, times, max_flight)
+    if lost.any():
+        phase[lost] = DOUBLE
+        warnings.warn(
+            f"{skeleton.source or '<skeleton>'}: both feet off the floor for longer than {max_flight} s in {int(lost.sum())} of {t} frames "
+            f"(from t = {float(times[np.argmax(lost)] - times[0]):.2f} s): feet the tracker lost, taken as "
+            "double support",
+            MocapWarning,
+            stacklevel=2,
+        )
     phase = _merge_short_phases(phase, times, min_phase)
 
     support = np.zeros(t, dtype=np.int8)
