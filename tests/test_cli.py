@@ -105,5 +105,123 @@ def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys):
     assert not metrics["fell"]
     assert metrics["steps_planned"] == metrics["steps_lifted"] == 4
     assert metrics["foot_lifts"] == [2, 2]
-    assert main([*args, "6.9", "--min-single-support", "0", "--no-video", "--out", str(tmp_path / "x")]) == 2
-    assert "min_single_support must be > 0 [s], got 0.0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "6.9", "--min-single-support", "0", "--no-video", "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2
+    assert "argument --min-single-support: expected a finite number > 0, got '0'" in capsys.readouterr().err
+
+
+def _strict_json(text: str):
+    """json.loads that refuses NaN and ±Infinity (RFC 8259; JSON.parse and jq do)."""
+
+    def refuse(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_numeric_scale_reaches_the_reader(tmp_path, capsys):
+    """--scale as metres per file unit: walk1_subject1 is in cm, so 0.01 gives the detected reference."""
+    from conftest import mocap_file
+
+    base = ["imitate", "--robot", "g1", "--motion", str(mocap_file("walk1_subject1.bvh")), "--seconds", "0.1"]
+    assert main([*base, "--no-video", "--out", str(tmp_path / "auto")]) == 0, capsys.readouterr()
+    assert main([*base, "--scale", "0.01", "--no-video", "--out", str(tmp_path / "cm")]) == 0, (
+        capsys.readouterr()
+    )
+    auto, cm = (np.load(tmp_path / d / "reference.npz") for d in ("auto", "cm"))
+    np.testing.assert_allclose(cm["theta_K"], auto["theta_K"], atol=1e-9)
+    _strict_json((tmp_path / "cm" / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["imitate", "--robot", "g1", "--seconds", "-1"],
+            "argument --seconds: expected a finite number > 0, got '-1'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--seconds", "nan"],
+            "argument --seconds: expected a finite number > 0, got 'nan'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--seconds", "0"],
+            "argument --seconds: expected a finite number > 0, got '0'",
+        ),
+        (
+            ["compare", "--robot", "g1", "--time-scale", "inf"],
+            "argument --time-scale: expected a finite number > 0, got 'inf'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--rate", "x"],
+            "argument --rate: expected a finite number > 0, got 'x'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--scale", "0"],
+            "argument --scale: expected a finite number > 0 (metres per file unit) or a unit, got '0'",
+        ),
+        (
+            ["stand", "--robot", "g1", "--seconds", "0"],
+            "argument --seconds: expected a finite number > 0, got '0'",
+        ),
+        (
+            ["stand", "--robot", "g1", "--timestep", "nan"],
+            "argument --timestep: expected a finite number > 0, got 'nan'",
+        ),
+        (
+            ["sim-robot", "--robot", "g1", "--port", "0", "--timestep", "0"],
+            "argument --timestep: expected a finite number > 0, got '0'",
+        ),
+        (
+            ["sim-robot", "--robot", "g1", "--port", "0", "--seconds", "nan"],
+            "argument --seconds: expected a finite number > 0, got 'nan'",
+        ),
+        (
+            ["stream-replay", "x.bvh", "--port", "70000"],
+            "argument --port: expected a UDP port 1-65535, got '70000'",
+        ),
+        (
+            ["stream-replay", "x.bvh", "--port", "-1"],
+            "argument --port: expected a UDP port 1-65535, got '-1'",
+        ),
+        (
+            ["stream-replay", "x.bvh", "--port", "9870", "--rate-scale", "0"],
+            "argument --rate-scale: expected a finite number > 0, got '0'",
+        ),
+    ],
+)
+def test_bad_numbers_are_refused_by_the_parser(tmp_path, capsys, args, message):
+    needs_out = args[0] in ("imitate", "compare")
+    with pytest.raises(SystemExit) as exc:
+        main([*args, *(["--out", str(tmp_path / "x")] if needs_out else [])])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_an_output_path_that_cannot_be_a_folder_fails_before_the_run(tmp_path, capsys):
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    assert (
+        main(["imitate", "--robot", "g1", "--seconds", "0.1", "--no-video", "--out", str(blocker / "run")])
+        == 2
+    )
+    captured = capsys.readouterr()
+    assert captured.err.startswith("wbc: error: [Errno 20] Not a directory:") and str(blocker) in captured.err
+    assert "imitate (qp)" not in captured.err  # refused before the simulation (no progress bar)
+
+
+def test_compare_needs_a_controller(tmp_path, capsys):
+    assert main(["compare", "--robot", "g1", "--controllers", " , ", "--out", str(tmp_path / "c")]) == 2
+    assert capsys.readouterr().err == (
+        "wbc: error: no controller to compare; give one or more of: qp, qp-strict, analytic, analytic-eq19, direct\n"
+    )
+
+
+def test_retarget_out_must_be_a_file(tmp_path, capsys):
+    assert main(["retarget", "--robot", "g1", "--motion", "default", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (
+        f"wbc: error: --out {tmp_path} is a folder; expected the output file, e.g. {tmp_path / 'reference.npz'}\n"
+    )

@@ -71,3 +71,36 @@ def test_strict_section_ii_stack_stands_on_the_waving_clip(g1, references):
 def test_qp_stack_is_checked():
     with pytest.raises(ConfigError, match=r"^unknown qp_stack 'eq15'; valid: eq19, eq13$"):
         ImitationConfig(qp_stack="eq15")
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0, float("nan"), float("inf")])
+def test_seconds_and_min_single_support_are_checked(seconds):
+    with pytest.raises(
+        ConfigError, match=r"^seconds must be a finite number > 0 \(or None for the whole motion\), got "
+    ):
+        ImitationConfig(seconds=seconds)
+    with pytest.raises(ConfigError, match=r"^min_single_support must be > 0 \[s\], got "):
+        ImitationConfig(min_single_support=min(seconds, 0.0))
+
+
+def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(g1, references, tmp_path):
+    """qp-strict (eq19) on the first 3 s of cmu-13_26 has one tick with no sole loaded (t = 2.59 s): it counts
+    as outside the polygon and in zmp_missing_ticks; the least margin is over the ticks with a ZMP, and
+    metrics.json is strict JSON (it held -Infinity)."""
+    import json
+
+    from wbc.pipeline import imitate
+
+    metrics = imitate(
+        g1, references["cmu-13_26.bvh"], ImitationConfig(controller="qp-strict", seconds=3.0), tmp_path, False
+    )
+    assert metrics["zmp_missing_ticks"] >= 1  # (the case under test; a controller change may remove it)
+    n = round(metrics["motion_seconds"] * 500) + 1
+    assert metrics["zmp_inside_fraction"] <= 1.0 - metrics["zmp_missing_ticks"] / n + 1e-12
+    assert np.isfinite(metrics["min_zmp_margin_m"]) and -0.05 < metrics["min_zmp_margin_m"] < 0.0
+
+    def refuse(name):
+        raise ValueError(name)
+
+    saved = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=refuse)
+    assert saved["zmp_missing_ticks"] == metrics["zmp_missing_ticks"]

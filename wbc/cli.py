@@ -7,7 +7,9 @@ import json
 import logging
 import sys
 
+from wbc import argtypes
 from wbc.errors import WbcError
+from wbc.jsonio import dumps
 
 
 def _cmd_robots(args: argparse.Namespace) -> int:
@@ -39,7 +41,7 @@ def _cmd_stand(args: argparse.Namespace) -> int:
 
     result = stand(args.robot, seconds=args.seconds, timestep=args.timestep)
     if args.json:
-        print(json.dumps(result))
+        print(dumps(result))
     else:
         for k, v in result.items():
             print(f"{k:>22}: {v}")
@@ -85,7 +87,7 @@ def _cmd_imitate(args: argparse.Namespace) -> int:
     robot = RobotModel(args.robot)
     motion = _reference(robot, args)
     metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
-    print(json.dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2, default=str))
+    print(dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2))
     return 1 if metrics["fell"] else 0
 
 
@@ -125,13 +127,16 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         help="file format when the extension does not tell (bvh, ntu, utkinect, msr, npz)",
     )
     p.add_argument(
-        "--scale", default=None, help="metres per file unit, or m/cm/mm/inch/cmu for BVH (default: detected)"
+        "--scale",
+        type=argtypes.scale,
+        default=None,
+        help="metres per file unit, or m/cm/mm/inch/cmu for BVH (default: detected for BVH, 1 otherwise)",
     )
     p.add_argument("--mirror", action="store_true", help="mirror the human (left ↔ right)")
-    p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
+    p.add_argument("--rate", type=argtypes.positive, default=500.0, help="control rate [Hz] (default 500)")
     p.add_argument(
         "--time-scale",
-        type=float,
+        type=argtypes.positive,
         default=1.0,
         help="play the motion this many times slower (default 1; the paper's walking demonstrator "
         "moved slowly)",
@@ -144,14 +149,22 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         "in 131_01.bvh)",
     )
     p.add_argument(
-        "--stop", type=float, default=None, help="play the recording up to this time [s] (default: its end)"
+        "--stop",
+        type=argtypes.positive,
+        default=None,
+        help="play the recording up to this time [s] (default: its end)",
     )
-    p.add_argument("--seconds", type=float, default=None, help="only the first S seconds of the motion")
+    p.add_argument(
+        "--seconds",
+        type=argtypes.positive,
+        default=None,
+        help="only the first S seconds of the motion [s, played: after --time-scale]",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
     p.add_argument(
         "--min-single-support",
-        type=float,
+        type=argtypes.positive,
         default=0.5,
         metavar="S",
         help="the shortest human single support [s, played] the robot steps (default 0.5; shorter ones stay "
@@ -191,8 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
         "force balance over the last second, and the real-time factor.",
     )
     p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
-    p.add_argument("--seconds", type=float, default=5.0, help="simulated time [s] (default 5)")
-    p.add_argument("--timestep", type=float, default=0.002, help="physics step [s] (default 0.002)")
+    p.add_argument("--seconds", type=argtypes.positive, default=5.0, help="simulated time [s] (default 5)")
+    p.add_argument(
+        "--timestep", type=argtypes.positive, default=0.002, help="physics step [s] (default 0.002)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stand)
 
@@ -252,6 +267,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except WbcError as exc:
+        print(f"wbc: error: {exc}", file=sys.stderr)
+        return 2
+    except (
+        OSError
+    ) as exc:  # an output folder that cannot be made or written (a file in the way, no permission)
+        logging.getLogger("wbc").debug("OSError", exc_info=True)
         print(f"wbc: error: {exc}", file=sys.stderr)
         return 2
 

@@ -29,6 +29,7 @@ from robots import SIDES
 from wbc.balance import MeasuredPolygon, SupportPolygon
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
+from wbc.jsonio import dumps
 from wbc.live.interface import QuietGc
 from wbc.model import RobotModel
 from wbc.reference import AnalyticConfig, AnalyticController, Reference
@@ -157,6 +158,10 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0.0):
+            raise ConfigError(
+                f"seconds must be a finite number > 0 (or None for the whole motion), got {self.seconds}"
+            )
         if not self.min_single_support > 0.0:
             raise ConfigError(f"min_single_support must be > 0 [s], got {self.min_single_support}")
         if self.qp_stack not in ("eq19", "eq13"):
@@ -1016,7 +1021,10 @@ def compute_metrics(
         "delta_zmp": delta_zmp,
         "delta_kin": delta_kin,
         "zmp_inside_fraction": float(np.mean(margin >= 0.0)) if len(margin) else None,
-        "min_zmp_margin_m": float(np.min(margin)) if len(margin) else None,
+        # over the ticks with a measured ZMP (no sole loaded: no ZMP, counted in zmp_missing_ticks and as
+        # outside in zmp_inside_fraction); null if there is none
+        "min_zmp_margin_m": float(np.min(margin[np.isfinite(margin)])) if np.isfinite(margin).any() else None,
+        "zmp_missing_ticks": int(np.count_nonzero(~np.isfinite(margin))),
         "lambda_one_fraction": float(np.mean(lam >= 1.0 - 1e-12)) if np.isfinite(lam).any() else None,
         "tick_us_median": float(np.median(ticks)) if len(ticks) else None,
         "tick_us_p99": float(np.percentile(ticks, 99)) if len(ticks) else None,
@@ -1076,11 +1084,10 @@ def save_run(
     motion: MotionLike | None = None,
 ) -> None:
     """metrics.json, trajectories.npz, reference.npz (the motion reference) and the plots."""
-    import json
 
     out.mkdir(parents=True, exist_ok=True)
     cfg_dict = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
-    (out / "metrics.json").write_text(json.dumps({**metrics, "config": cfg_dict}, indent=2, default=str))
+    (out / "metrics.json").write_text(dumps({**metrics, "config": cfg_dict}, indent=2))
     n = len(runlog.t)
     extra: dict[
         str, Any
@@ -1161,8 +1168,10 @@ def load_reference(
         )
     skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
     result = Retargeter(robot, mirror=mirror).retarget(skeleton)
-    if time_scale <= 0:
-        raise ConfigError(f"time_scale must be > 0 (1 plays the motion as recorded), got {time_scale}")
+    if not (math.isfinite(time_scale) and time_scale > 0):
+        raise ConfigError(
+            f"time_scale must be a finite number > 0 (1 plays the motion as recorded), got {time_scale}"
+        )
     # support phases on the recording's own clock: infer_support's thresholds are a human's foot speeds
     # [m/s], and a slowed-down swing falls under them (walk1_subject1 at time_scale 3: 1 single support
     # of 3); the phases are then stretched with the motion
@@ -1207,6 +1216,7 @@ def imitate(robot: RobotModel, motion, cfg: ImitationConfig, out: Path, progress
     from wbc.video import VideoRecorder, VideoUnavailable
 
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)  # (before the run: a path that cannot be a folder fails at once)
     recorder: dict[str, VideoRecorder] = {}
     video_error = None
 
@@ -1249,12 +1259,14 @@ def compare(
 ) -> str:
     """Run each controller on the same motion; writes compare.md, compare.json and compare.png; returns the
     table. `config` (default `ImitationConfig()`) sets every run's options; its `controller` is replaced."""
-    import json
 
     out = Path(out)
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:
         raise ConfigError(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
+    if not controllers:
+        raise ConfigError(f"no controller to compare; give one or more of: {', '.join(CONTROLLERS)}")
+    out.mkdir(parents=True, exist_ok=True)
     base = config or ImitationConfig()
     rows = {}
     for c in controllers:
@@ -1298,6 +1310,6 @@ def compare(
     table = "\n".join(lines) + "\n"
     (out / "compare.md").write_text(table)
     (out / "compare.json").write_text(
-        json.dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
+        dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
     )
     return table

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from robots import SIDES
+from wbc.errors import ConfigError
 from wbc.model import RobotModel
 from wbc.sim import GRAVITY, Plant
 
@@ -28,6 +30,11 @@ def stand(
     `max_cop_vs_wrench_m` (only with `check_wrench`: per foot, sensor CoP vs the CoP of MuJoCo's full
     contact wrench), `fell`.
     """
+    for name, value in (("seconds", seconds), ("timestep", timestep)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ConfigError(f"stand: {name} must be a finite number > 0 [s], got {value}")
+    if timestep > seconds:
+        raise ConfigError(f"stand: timestep {timestep} s is longer than the {seconds} s simulated")
     model = robot if isinstance(robot, RobotModel) else RobotModel(robot)
     plant = Plant(model, timestep=timestep)
     weight = model.mass * GRAVITY

@@ -75,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from wbc.errors import LearningError
+from wbc.jsonio import jsonable
 from wbc.learning.dmp import DMP, REGRESSION_CHOICES
 from wbc.learning.power import PoWER, auto_scales, reward
 from wbc.learning.rollout import Rollout, RolloutResult, RolloutSpec, RunData, load_run
@@ -350,20 +351,6 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _reward(res: RolloutResult, gamma: float, scale: dict[str, Any]) -> float:
     if not (math.isfinite(res.delta_zmp) and math.isfinite(res.delta_kin)):
         return math.nan
@@ -383,7 +370,7 @@ def _check_int(name: str, value: Any, lo: int) -> int:
 
 def _entry(k: int, res: RolloutResult, discarded: int, cand: Sequence[RolloutResult]) -> dict[str, Any]:
     valid = [c.reward for c in cand if c.valid]
-    return _jsonable(
+    return jsonable(
         {
             "iteration": k,
             "reward": res.reward,
@@ -536,7 +523,7 @@ def learn(
                 f"cannot resume {ckpt_path}: it was started with different settings "
                 + ", ".join(f"{k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in diff.items())
             )
-        if state.get("dmp0") != _jsonable(dmp0.to_dict()):
+        if state.get("dmp0") != jsonable(dmp0.to_dict()):
             raise LearningError(
                 f"cannot resume {ckpt_path}: the run {run.path} changed since the checkpoint was written "
                 "(its fitted DMP differs); use a new output folder"
@@ -736,7 +723,7 @@ def _finish(
         "dmp": "dmp.json",
         "figures": figs,
     }
-    doc = _jsonable(doc)
+    doc = jsonable(doc)
     _write_atomic(out / "learning.json", json.dumps(doc, indent=2))
     wall = time.perf_counter() - wall0
     n_roll = sum(it["rollouts"] for s in timings for it in s["iterations"])
@@ -774,13 +761,13 @@ def _write_checkpoint(
         "config": identity,
         "dmp0": dmp0.to_dict(),
         "scales": scale,
-        "power": _jsonable(power.state_dict()),
+        "power": jsonable(power.state_dict()),
         "iterations": entries,
         "best": best,
         "initial": initial,
         "timings": timings,
     }
-    _write_atomic(path, json.dumps(_jsonable(doc)))
+    _write_atomic(path, json.dumps(jsonable(doc)))
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
@@ -885,7 +872,7 @@ def play(
     )
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
-    _write_atomic(outp / "metrics.json", json.dumps(_jsonable(metrics), indent=2))
+    _write_atomic(outp / "metrics.json", json.dumps(jsonable(metrics), indent=2))
     np.savez(
         outp / "trajectories.npz",
         time=np.asarray(rec.t),

@@ -13,7 +13,6 @@ The logs are written in every case once the loop has started.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -23,7 +22,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from wbc import argtypes
 from wbc.errors import WbcError
+from wbc.jsonio import dumps
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +83,7 @@ def normal_priority() -> None:
 
 
 def _print_json(obj: dict) -> None:
-    print(json.dumps(obj, indent=2, default=str), flush=True)
+    print(dumps(obj, indent=2), flush=True)
 
 
 # ------------------------------------------------------------------------------------------ wbc live
@@ -232,7 +233,7 @@ def _cmd_sim_robot(args: argparse.Namespace) -> int:
         server.close()
     if args.summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary).write_text(json.dumps(summary, indent=2, default=str))
+        Path(args.summary).write_text(dumps(summary, indent=2))
     _print_json(summary)
     return 0
 
@@ -336,14 +337,22 @@ def add_parsers(subparsers: Any) -> None:
         "own rate (x --rate-scale), optionally looping and pausing once (a dropout).",
     )
     p.add_argument("file", help="mocap file")
-    p.add_argument("--port", type=int, required=True, help="destination UDP port")
+    p.add_argument("--port", type=argtypes.port, required=True, help="destination UDP port (1-65535)")
     p.add_argument("--host", default="127.0.0.1", help="destination host (default 127.0.0.1)")
     p.add_argument("--loop", action="store_true", help="repeat the clip")
-    p.add_argument("--rate-scale", type=float, default=1.0, help="playback speed factor (default 1)")
-    p.add_argument("--pause-at", type=float, default=None, help="pause after T seconds of sending")
-    p.add_argument("--pause-for", type=float, default=None, help="pause for D seconds (with --pause-at)")
+    p.add_argument(
+        "--rate-scale", type=argtypes.positive, default=1.0, help="playback speed factor (default 1)"
+    )
+    p.add_argument(
+        "--pause-at", type=argtypes.non_negative, default=None, help="pause after T seconds of sending"
+    )
+    p.add_argument(
+        "--pause-for", type=argtypes.non_negative, default=None, help="pause for D seconds (with --pause-at)"
+    )
     p.add_argument("--format", default=None, help="file format when the extension does not tell")
-    p.add_argument("--scale", default=None, help="metres per file unit, or m/cm/mm/inch/cmu for BVH")
+    p.add_argument(
+        "--scale", type=argtypes.scale, default=None, help="metres per file unit, or m/cm/mm/inch/cmu for BVH"
+    )
     p.set_defaults(func=_cmd_stream_replay)
 
     p = subparsers.add_parser(
@@ -355,11 +364,18 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
     p.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any; printed)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--rate", type=float, default=500.0, help="state/command rate [Hz] (default 500)")
     p.add_argument(
-        "--timestep", type=float, default=None, help="physics step [s] (default min(0.002, 1/rate))"
+        "--rate", type=argtypes.positive, default=500.0, help="state/command rate [Hz] (default 500)"
     )
-    p.add_argument("--seconds", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument(
+        "--timestep",
+        type=argtypes.positive,
+        default=None,
+        help="physics step [s] (default min(0.002, 1/rate))",
+    )
+    p.add_argument(
+        "--seconds", type=argtypes.positive, default=None, help="stop after S seconds (default: until Ctrl-C)"
+    )
     p.add_argument("--summary", default=None, help="write the summary JSON (truth: fell, heights) here")
     p.add_argument(
         "--realtime",

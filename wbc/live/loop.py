@@ -96,6 +96,7 @@ import numpy as np
 from robots import SIDES
 from wbc.balance import MeasuredPolygon
 from wbc.errors import ConfigError, StreamError, WbcError
+from wbc.jsonio import dumps
 from wbc.live.interface import QuietGc, RobotInterface, RobotState, Ticker
 from wbc.model import RobotModel
 from wbc.pipeline import (
@@ -1148,9 +1149,7 @@ def save_live(out: Path, robot: RobotModel, result: LiveResult, cfg: LiveConfig)
     else:  # nothing to plot: the metrics (why it stopped) only
         out.mkdir(parents=True, exist_ok=True)
         cfg_dict = {k: v for k, v in asdict(icfg).items() if k not in ("qp", "analytic")}
-        (out / "metrics.json").write_text(
-            json.dumps({**result.metrics, "config": cfg_dict}, indent=2, default=str)
-        )
+        (out / "metrics.json").write_text(dumps({**result.metrics, "config": cfg_dict}, indent=2))
     arrays: dict[str, Any] = {**result.timing, "rate": np.array(cfg.rate)}
     np.savez(out / "timing.npz", **arrays)
 

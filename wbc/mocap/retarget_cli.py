@@ -16,17 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from wbc import argtypes
 from wbc.errors import ConfigError
 from wbc.mocap.retarget import FILTERS, MotionReference, RetargetResult
 
 PHASE_COLOURS = {0: ("double", "0.85"), 1: ("left", "tab:blue"), 2: ("right", "tab:red")}
-
-
-def _scale(text: str) -> float | str:
-    try:
-        return float(text)
-    except ValueError:
-        return text
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -51,12 +45,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--scale",
-        type=_scale,
+        type=argtypes.scale,
         default=None,
         help="metres per file unit (BVH also: m, cm, mm, inch, cmu); default detected for BVH, 1 otherwise",
     )
     p.add_argument("--out", required=True, type=Path, help="output NPZ path")
-    p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
+    p.add_argument("--rate", type=argtypes.positive, default=500.0, help="control rate [Hz] (default 500)")
     p.add_argument("--mirror", action="store_true", help="swap left and right (mirrored display)")
     p.add_argument(
         "--filter",
@@ -81,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     if not (np.isfinite(args.rate) and args.rate > 0):
         raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a folder; expected the output file, e.g. {out / 'reference.npz'}")
     if out.suffix != ".npz":
         out = out.with_suffix(out.suffix + ".npz") if out.suffix else out.with_suffix(".npz")
     robot = RobotModel(args.robot)
