@@ -21,26 +21,25 @@ def scale(text: str) -> float | str:
     return value
 
 
-def positive(text: str) -> float:
-    """A finite number > 0."""
+def _number(text: str, zero_ok: bool) -> float:
+    expected = f"expected a finite number {'>=' if zero_ok else '>'} 0, got {text!r}"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(expected) from None
+    if not (math.isfinite(value) and (value >= 0.0 if zero_ok else value > 0.0)):
+        raise argparse.ArgumentTypeError(expected)
     return value
+
+
+def positive(text: str) -> float:
+    """A finite number > 0."""
+    return _number(text, zero_ok=False)
 
 
 def non_negative(text: str) -> float:
     """A finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
+    return _number(text, zero_ok=True)
 
 
 def port(text: str) -> int:
