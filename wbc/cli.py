@@ -269,9 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     except WbcError as exc:
         print(f"wbc: error: {exc}", file=sys.stderr)
         return 2
-    except (
-        OSError
-    ) as exc:  # an output folder that cannot be made or written (a file in the way, no permission)
+    except OSError as exc:
+        # an output folder that cannot be made or written (a file in the way, no permission)
         logging.getLogger("wbc").debug("OSError", exc_info=True)
         print(f"wbc: error: {exc}", file=sys.stderr)
         return 2

@@ -991,6 +991,7 @@ def compute_metrics(
     zmp = np.asarray(runlog.zmp)
     centre = np.asarray(runlog.centre)
     margin = np.asarray(runlog.margin)
+    has_zmp = np.isfinite(margin)  # (-inf: no sole loaded, no measured ZMP)
     q = np.asarray(runlog.q)
     lam = np.asarray(runlog.lam)
     ok = np.isfinite(zmp).all(axis=1) & np.isfinite(centre).all(axis=1)
@@ -1023,8 +1024,8 @@ def compute_metrics(
         "zmp_inside_fraction": float(np.mean(margin >= 0.0)) if len(margin) else None,
         # over the ticks with a measured ZMP (no sole loaded: no ZMP, counted in zmp_missing_ticks and as
         # outside in zmp_inside_fraction); null if there is none
-        "min_zmp_margin_m": float(np.min(margin[np.isfinite(margin)])) if np.isfinite(margin).any() else None,
-        "zmp_missing_ticks": int(np.count_nonzero(~np.isfinite(margin))),
+        "min_zmp_margin_m": float(np.min(margin[has_zmp])) if has_zmp.any() else None,
+        "zmp_missing_ticks": int(np.count_nonzero(~has_zmp)),
         "lambda_one_fraction": float(np.mean(lam >= 1.0 - 1e-12)) if np.isfinite(lam).any() else None,
         "tick_us_median": float(np.median(ticks)) if len(ticks) else None,
         "tick_us_p99": float(np.percentile(ticks, 99)) if len(ticks) else None,
@@ -1084,7 +1085,6 @@ def save_run(
     motion: MotionLike | None = None,
 ) -> None:
     """metrics.json, trajectories.npz, reference.npz (the motion reference) and the plots."""
-
     out.mkdir(parents=True, exist_ok=True)
     cfg_dict = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
     (out / "metrics.json").write_text(dumps({**metrics, "config": cfg_dict}, indent=2))
@@ -1259,7 +1259,6 @@ def compare(
 ) -> str:
     """Run each controller on the same motion; writes compare.md, compare.json and compare.png; returns the
     table. `config` (default `ImitationConfig()`) sets every run's options; its `controller` is replaced."""
-
     out = Path(out)
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:

@@ -72,8 +72,6 @@ def run(args: argparse.Namespace) -> int:
     from wbc.mocap.retarget import Retargeter, make_reference
     from wbc.model import RobotModel
 
-    if not (np.isfinite(args.rate) and args.rate > 0):
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     out = Path(args.out)
     if out.is_dir():
         raise ConfigError(f"--out {out} is a folder; expected the output file, e.g. {out / 'reference.npz'}")

@@ -183,7 +183,8 @@ def infer_support(
     if lost.any():
         phase[lost] = DOUBLE
         warnings.warn(
-            f"{skeleton.source or '<skeleton>'}: both feet off the floor for longer than {max_flight} s in {int(lost.sum())} of {t} frames "
+            f"{skeleton.source or '<skeleton>'}: both feet off the floor for longer than {max_flight} s in "
+            f"{int(lost.sum())} of {t} frames "
             f"(from t = {float(times[np.argmax(lost)] - times[0]):.2f} s): feet the tracker lost, taken as "
             "double support",
             MocapWarning,
