@@ -34,8 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import wbc.mocap.skeleton as skeleton_mod  # noqa: E402
-from wbc.live.loop import MocapSample, StandingHeight  # noqa: E402
+from wbc.live.loop import MocapSample  # noqa: E402
 from wbc.mocap import load_motion  # noqa: E402
+from wbc.mocap.prepare import StandingHeight  # noqa: E402
 from wbc.mocap.retarget import Retargeter  # noqa: E402
 from wbc.mocap.stream import UdpSkeletonSource, encode_frame  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402

@@ -7,7 +7,7 @@ For every recording (``../shared/mocap`` or ``$WBC_MOCAP_DIR``, or the files giv
 single support `infer_support` finds, with its start [s], duration [s] (frames x period) and the swing
 foot's clearance [cm]: the highest point over the single support of the foot's lowest joint (ankle or
 toe) above the recording's floor (the 5th percentile of those joints' heights, as `infer_support` takes
-it). Then the robot's support plan (`wbc.pipeline.plan_support` at 500 Hz, single supports shorter than
+it). Then the robot's support plan (`wbc.balance.plan_support` at 500 Hz, single supports shorter than
 ``--min-single-support`` stay double support): the single supports it keeps.
 
 Printed per file; a summary line compares the clearance and duration ranges of the walks' swings with
@@ -55,7 +55,8 @@ def foot_clearance(skeleton: Skeleton) -> dict[str, np.ndarray]:
 
 def report(path: Path, min_single: float, robot) -> dict:
     """One recording's single supports (human) and the robot plan's (see the module doc)."""
-    from wbc.pipeline import load_reference, plan_support
+    from wbc.balance import plan_support
+    from wbc.mocap.prepare import load_reference
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # (header quirks are reported by `wbc retarget`)

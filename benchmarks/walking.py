@@ -1,7 +1,7 @@
 """Stepping on the shared walking clips (issue #6): how far the G1 gets, per clip, time scale and controller.
 
     PYTHONPATH=. python benchmarks/walking.py [--json OUT.json] [--scales 1,2,3,4,6] [--controllers qp,analytic]
-        [--set FIELD=VALUE ...]   (ImitationConfig fields, VALUE as JSON: --set zmp_admittance=0)
+        [--set FIELD=VALUE ...]   (ImitationConfig fields, nested ones dotted; VALUE as JSON: --set stabilizer.zmp_admittance=0)
 
 Clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): ``walk1_subject1.bvh`` (all 3.03 s) and the walking part of
 ``131_01.bvh``: 4.13-6.9 s of the recording, from the double support before the first full walking step
@@ -34,8 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
+from wbc.closed_loop import ImitationConfig, with_options  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
-from wbc.pipeline import ImitationConfig, load_reference, run_imitation  # noqa: E402
+from wbc.pipeline import load_reference, run_imitation  # noqa: E402
 
 DEFAULT_DIR = Path(os.environ.get("WBC_MOCAP_DIR", REPO.parent / "shared" / "mocap"))
 CLIPS = {  # name: (file, start [s], stop [s] of the recording)
@@ -69,7 +70,9 @@ def run(
 ) -> dict:
     ref = load_reference(robot, path, 500.0, time_scale=scale, start=start, stop=stop)
     t0 = time.perf_counter()
-    metrics, log = run_imitation(robot, ref, ImitationConfig(controller=controller, **(overrides or {})))
+    metrics, log = run_imitation(
+        robot, ref, with_options(ImitationConfig(controller=controller), overrides or {})
+    )
     wall = time.perf_counter() - t0
     played = (log.t_motion[-1] - log.t_motion[0]) if log.t_motion else 0.0
     total = float(ref.t[-1] - ref.t[0])
@@ -99,7 +102,13 @@ def main() -> int:
     ap.add_argument("--scales", default="1,2,3,4,6", help="time scales, comma-separated")
     ap.add_argument("--controllers", default="qp,analytic")
     ap.add_argument("--mocap", type=Path, default=DEFAULT_DIR)
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="ImitationConfig field")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="ImitationConfig field (nested: stepping.X, stabilizer.X)",
+    )
     args = ap.parse_args()
     overrides = {}
     for item in args.set:

@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from tasks.base import Bounds, Inequality
-from wbc import fastqp
-from wbc.balance import SupportPolygon
+from wbc.jit import AVAILABLE, njit
 from wbc.model import RobotModel
 from wbc.state import KinematicState
+
+
+class PolygonEdges(Protocol):
+    """A convex polygon as its inward edge normals (K, 2) and offsets (K,) [m] (`wbc.balance.SupportPolygon`)."""
+
+    @property
+    def normals(self) -> np.ndarray: ...
+
+    @property
+    def offsets(self) -> np.ndarray: ...
 
 
 class JointPositionLimits(Bounds):
@@ -38,13 +49,13 @@ def combined_rate_bounds(bounds: list[Bounds], state: KinematicState) -> tuple[n
         len(bounds) != 2
         or type(bounds[0]) is not JointPositionLimits
         or type(bounds[1]) is not JointVelocityLimits
-        or not fastqp.AVAILABLE
+        or not AVAILABLE
     ):
         return None
     pos, vel = bounds[0], bounds[1]
     n = len(pos.q_lower)
     lb, ub = np.empty(n), np.empty(n)
-    fastqp.rate_bounds(state.q, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, lb, ub)
+    _rate_bounds(state.q, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, lb, ub)
     return lb, ub
 
 
@@ -67,11 +78,11 @@ class CoGInPolygon(Inequality):
 
     name = "cog_in_polygon"
 
-    def __init__(self, polygon: SupportPolygon, dt: float, margin: float = 0.01):
+    def __init__(self, polygon: PolygonEdges, dt: float, margin: float = 0.01):
         self.dt, self.margin = dt, margin
         self.set_polygon(polygon)
 
-    def set_polygon(self, polygon: SupportPolygon) -> None:
+    def set_polygon(self, polygon: PolygonEdges) -> None:
         self.normals, self.offsets = polygon.normals, polygon.offsets
 
     def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
@@ -79,3 +90,25 @@ class CoGInPolygon(Inequality):
         G = -self.dt * self.normals @ state.J_com[:2]
         h = self.normals @ c - self.offsets - self.margin
         return G, h
+
+
+@njit
+def _rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub):
+    """The position limits as rates, (q_lower − θ)/dt ≤ θ̇ ≤ (q_upper − θ)/dt relaxed to 0 for a
+    joint outside its range, intersected with |θ̇| ≤ v_max, in one pass over the joints; lb, ub (nj) written.
+    The same operations as the numpy path (the same numbers, NaN kept)."""
+    for j in range(lb.shape[0]):
+        rate = q[7 + j] / dt
+        lo = lower_rate[j] - rate
+        hi = upper_rate[j] - rate
+        if lo > 0.0:
+            lo = 0.0
+        if hi < 0.0:
+            hi = 0.0
+        vm = v_max[j]
+        if -vm > lo:
+            lo = -vm
+        if vm < hi:
+            hi = vm
+        lb[j] = lo
+        ub[j] = hi

@@ -8,8 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from wbc.closed_loop import ImitationConfig
 from wbc.errors import ConfigError
-from wbc.pipeline import METRIC_KEYS, ImitationConfig, compare, imitate, run_imitation
+from wbc.metrics import METRIC_KEYS
+from wbc.pipeline import compare, imitate, run_imitation
 
 
 def _wave(robot, seconds=2.0, rate=500.0):

@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 from conftest import mocap_file
 
+from wbc.balance import SteppingConfig
+from wbc.closed_loop import ImitationConfig, make_controller
 from wbc.errors import ConfigError
-from wbc.pipeline import METRIC_KEYS, ImitationConfig, load_reference, make_controller, run_imitation
+from wbc.metrics import METRIC_KEYS
+from wbc.mocap.prepare import load_reference
+from wbc.pipeline import run_imitation
 
 CLIPS = {
     "cmu-13_26.bvh": 10.0,  # directing traffic, waving
@@ -80,7 +84,7 @@ def test_seconds_and_min_single_support_are_checked(seconds):
     ):
         ImitationConfig(seconds=seconds)
     with pytest.raises(ConfigError, match=r"^min_single_support must be > 0 \[s\], got "):
-        ImitationConfig(min_single_support=min(seconds, 0.0))
+        SteppingConfig(min_single_support=min(seconds, 0.0))
 
 
 def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(g1, references, tmp_path):

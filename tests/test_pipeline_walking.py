@@ -9,7 +9,11 @@ import pinocchio as pin
 import pytest
 from conftest import mocap_file
 
-from wbc.pipeline import CoGStabilizer, ImitationConfig, foot_lifts, load_reference, run_imitation
+from wbc.balance import CoGStabilizer
+from wbc.closed_loop import ImitationConfig
+from wbc.metrics import foot_lifts
+from wbc.mocap.prepare import load_reference
+from wbc.pipeline import run_imitation
 
 
 def _runs(phase: np.ndarray) -> list[tuple[int, int]]:

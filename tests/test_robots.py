@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from robots import CONFIG_DIR, available_robots, load_config
+from wbc.config import CONFIG_DIR, available_robots, load_config
 from wbc.errors import ConfigError, ModelError, UnknownRobotError
 from wbc.model import RobotModel
 

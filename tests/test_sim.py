@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robots import SIDES
+from wbc.config import SIDES
 from wbc.sim import GRAVITY, Plant
 from wbc.standing import stand
 

@@ -13,7 +13,7 @@ from wbc.jsonio import dumps
 
 
 def _cmd_robots(args: argparse.Namespace) -> int:
-    from robots import available_robots
+    from wbc.config import available_robots
     from wbc.model import RobotModel
 
     rows = []
@@ -49,7 +49,8 @@ def _cmd_stand(args: argparse.Namespace) -> int:
 
 
 def _imitation_config(args: argparse.Namespace, controller: str):
-    from wbc.pipeline import ImitationConfig
+    from wbc.balance import SteppingConfig
+    from wbc.closed_loop import ImitationConfig
 
     return ImitationConfig(
         controller=controller,
@@ -57,13 +58,13 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         seconds=args.seconds,
         video=not getattr(args, "no_video", True),
         qp_stack=args.qp_stack,
-        min_single_support=args.min_single_support,
+        stepping=SteppingConfig(min_single_support=args.min_single_support),
     )
 
 
 def _reference(robot, args: argparse.Namespace):
     """The motion reference from the options of `_add_motion_args`."""
-    from wbc.pipeline import load_reference
+    from wbc.mocap.prepare import load_reference
 
     return load_reference(
         robot,
@@ -211,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stand)
 
-    from wbc.pipeline import CONTROLLERS
+    from wbc.closed_loop import CONTROLLERS
 
     p = sub.add_parser(
         "imitate",

@@ -30,26 +30,13 @@ process loads the compiled code from numba's cache beside this file (compiling i
 from __future__ import annotations
 
 import logging
-import os
 
 import numpy as np
 
+from wbc.jit import AVAILABLE
+from wbc.jit import njit as _njit
+
 log = logging.getLogger(__name__)
-
-try:  # numba is a dependency; without it (e.g. an unsupported platform) the numpy path of wbc.qp is used
-    if os.environ.get("WBC_NO_NUMBA"):
-        raise ImportError("WBC_NO_NUMBA is set")
-    import numba
-
-    AVAILABLE = True
-    _njit = numba.njit(cache=True, nogil=True)
-except ImportError as exc:  # pragma: no cover - exercised only where numba is missing
-    AVAILABLE = False
-    log.info("numba unavailable (%s): the QP uses its numpy path", exc)
-
-    def _njit(fn):
-        return fn
-
 
 _BIG = 1e20  # |bound| at or above this is no bound
 
@@ -570,28 +557,6 @@ def _finish(x, Sb, sb, nb, elim, J0, e0, E, e, lb, ub, fixed, theta_fixed, statu
     return status, iters, eq_res, viol
 
 
-@_njit
-def rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub):
-    """`tasks.limits`' position limits as rates, (q_lower − θ)/dt ≤ θ̇ ≤ (q_upper − θ)/dt relaxed to 0 for a
-    joint outside its range, intersected with |θ̇| ≤ v_max, in one pass over the joints; lb, ub (nj) written.
-    The same operations as the numpy path (the same numbers, NaN kept)."""
-    for j in range(lb.shape[0]):
-        rate = q[7 + j] / dt
-        lo = lower_rate[j] - rate
-        hi = upper_rate[j] - rate
-        if lo > 0.0:
-            lo = 0.0
-        if hi < 0.0:
-            hi = 0.0
-        vm = v_max[j]
-        if -vm > lo:
-            lo = -vm
-        if vm < hi:
-            hi = vm
-        lb[j] = lo
-        ub[j] = hi
-
-
 _warm = False
 
 
@@ -630,6 +595,8 @@ def warm_up() -> None:
             30,
             np.empty(nv),
         )
+    from tasks.limits import _rate_bounds  # (the joint-rate bounds' kernel, compiled here too)
+
     ones = np.ones(nj)
-    rate_bounds(np.zeros(nv + 1), -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj))
+    _rate_bounds(np.zeros(nv + 1), -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj))
     _warm = True

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from robots import SIDES, RobotConfig, load_config
+from wbc.config import SIDES, RobotConfig, load_config
 from wbc.errors import ConfigError, ModelError
 
 log = logging.getLogger(__name__)

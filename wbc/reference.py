@@ -146,6 +146,8 @@ class Reference:
     # the balance reference for the measured robot, `wbc.pipeline.CoGStabilizer`); None: none
     cog_offset: np.ndarray | None = None
     cog_offset_rate: np.ndarray | None = None
+    # (side, pose): a new target for that sole's contact task (the stepper levelling a landed sole); None: none
+    contact_target: tuple[str, pin.SE3] | None = None
 
 
 @dataclass
@@ -219,9 +221,19 @@ class ControllerBase:
         for c in self.contacts.values():
             c.hold(state)
 
+    def contact_targets(self) -> dict[str, pin.SE3]:
+        """The contact tasks' current targets (where each sole is held), by side."""
+        return {s: c.T_des for s, c in self.contacts.items()}
+
+    @property
+    def support_polygon(self) -> SupportPolygon | None:
+        """The support polygon of the held soles (the commanded ZMP is clamped into it); None before the first
+        tick."""
+        return self._polygon
+
     def polygon(self, state: KinematicState, support: str) -> SupportPolygon:
         sides = ("left", "right") if support == "double" else (support,)
-        pts = np.vstack([self.robot.sole_sensors_world(s)[:, :2] for s in sides])
+        pts = np.vstack([state.sole_sensors_world(s)[:, :2] for s in sides])
         return SupportPolygon.from_points(pts)
 
     def prepare(self, state: KinematicState, ref: Reference) -> tuple[SupportPolygon, np.ndarray, float]:  # noqa: C901
@@ -229,6 +241,9 @@ class ControllerBase:
         if ref.support not in SUPPORTS:
             raise ConfigError(f"unknown support {ref.support!r}; valid: {', '.join(SUPPORTS)}")
         shift = ref.shift_to if (ref.support == "double" and ref.shift_to) else None
+        if ref.contact_target is not None:
+            side, T = ref.contact_target
+            self.contacts[side].set_target(T)
         if ref.support != self._support:
             if self._support is None:
                 self.hold_feet(state)

@@ -16,15 +16,15 @@ import logging
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
-from robots import SIDES
 from wbc.balance import SupportPolygon
+from wbc.config import SIDES
 from wbc.errors import ModelError
 from wbc.model import RobotModel
+from wbc.state import FootReading
 
 log = logging.getLogger(__name__)
 
@@ -208,25 +208,6 @@ class StateMap:
         v[3:6] = qvel[3:6]
         v[6:] = qvel[self.qvel_index]
         return v
-
-
-class FootReading(NamedTuple):
-    """Pressure-sensor read-out of one sole: normal forces [N] at the 4 sensors and their world points [m].
-    (A named tuple: made twice a control tick, and a frozen dataclass costs ~1 µs to construct.)"""
-
-    forces: np.ndarray  # (4,)
-    points: np.ndarray  # (4, 3)
-
-    @property
-    def total(self) -> float:
-        return float(self.forces.sum())
-
-    def cop(self) -> np.ndarray | None:
-        """CoP (Eq. 1) on the ground plane (2,) [m], or None if the foot carries no load."""
-        f = self.total
-        if f <= 1e-9:
-            return None
-        return self.forces @ self.points[:, :2] / f
 
 
 class Plant:

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from robots import SIDES
+from wbc.config import SIDES
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
 from wbc.sim import GRAVITY, Plant

@@ -1,6 +1,11 @@
-"""Per-tick kinematic state: pinocchio quantities at q, computed once and shared by every task."""
+"""Per-tick state: the kinematics of the commanded configuration (computed once a tick, shared by every
+task) and one sample of what a robot measures (`RobotState`), with the tilt functions every loop uses."""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -18,7 +23,8 @@ class KinematicState:
 
     def __init__(self, robot: RobotModel):
         self.robot = robot
-        self.model, self.data = robot.model, robot.data
+        self.model = robot.model
+        self.data = robot.model.createData()  # its own: no other helper's pinocchio pass can change it
         self.q = robot.q_nominal.copy()
         self._jac: dict[tuple[int, pin.ReferenceFrame], np.ndarray] = {}
         self.oMf = self.data.oMf  # the frame placements (a view into data, valid as long as it lives)
@@ -48,6 +54,11 @@ class KinematicState:
     def T_world_sole(self, side: str) -> pin.SE3:
         return self.oMf[self.robot.sole_frame_id[side]]
 
+    def sole_sensors_world(self, side: str) -> np.ndarray:
+        """World positions (4, 3) [m] of a sole's pressure-sensor points at q."""
+        T = self.oMf[self.robot.sole_frame_id[side]]
+        return (T.rotation @ self.robot.config.soles[side].sensors.T).T + T.translation
+
     def J_frame(self, frame_id: int, reference: pin.ReferenceFrame = WORLD_ALIGNED) -> np.ndarray:
         """Frame Jacobian (6, nv), rows [linear; angular]; cached per tick."""
         key = (frame_id, reference)
@@ -56,3 +67,79 @@ class KinematicState:
             J = pin.getFrameJacobian(self.model, self.data, frame_id, reference)
             self._jac[key] = J
         return J
+
+
+class FootReading(NamedTuple):
+    """Pressure-sensor read-out of one sole: normal forces [N] at the 4 sensors and their world points [m].
+    (A named tuple: made twice a control tick, and a frozen dataclass costs ~1 µs to construct.)"""
+
+    forces: np.ndarray  # (4,)
+    points: np.ndarray  # (4, 3)
+
+    @property
+    def total(self) -> float:
+        return float(self.forces.sum())
+
+    def cop(self) -> np.ndarray | None:
+        """CoP (Eq. 1) on the ground plane (2,) [m], or None if the foot carries no load."""
+        f = self.total
+        if f <= 1e-9:
+            return None
+        return self.forces @ self.points[:, :2] / f
+
+
+def tilt_deg_wxyz(w: float, x: float, y: float, z: float) -> float:
+    """Angle [deg] between a body's z axis and the world's, from its orientation quaternion (w, x, y, z)."""
+    n = w * w + x * x + y * y + z * z
+    zz = 1.0 - 2.0 * (x * x + y * y) / (n if n > 1e-12 else 1e-12)
+    return math.degrees(math.acos(min(1.0, max(-1.0, zz))))
+
+
+def base_tilt_deg(q: np.ndarray) -> np.ndarray:
+    """Angle [deg] between the base's z axis and the world's for configurations q (N, nq) (pinocchio order)."""
+    q = np.asarray(q, dtype=float)
+    if not len(q):
+        return np.zeros(0)
+    x, y = q[:, 3], q[:, 4]
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
+def sole_tilts_deg(points: np.ndarray) -> np.ndarray:
+    """Angles [deg] of soles' planes from the horizontal, from their sensor points (..., 4, 3) (wbc.sim order:
+    two heel points, then two toe points) -> (...)."""
+    n = np.cross(points[..., 2, :] - points[..., 1, :], points[..., 0, :] - points[..., 1, :])
+    norm = np.maximum(np.linalg.norm(n, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.minimum(1.0, np.abs(n[..., 2]) / norm)))
+
+
+@dataclass
+class RobotState:
+    """One robot sample: what the closed loop reads each tick.
+
+    t: robot clock [s]. seq: sample counter (+1 per sample). recv_time: local `time.monotonic()` when
+    it arrived [s]. theta, theta_dot: (nj,) joint positions [rad] and velocities [rad/s] (robot joint
+    order). quat_wxyz: (4,) base orientation, world from base. gyro: (3,) base angular velocity in the
+    base frame [rad/s]. forces: (2, 4) sole pressure-sensor forces [N], left then right, in the order of the
+    robot config's ``sensors``. lost: samples skipped since the previous read (0 normally).
+    What only a simulator knows, else None: p_world_base (3,) [m] the base position (logging and fall
+    detection); sensor_points (2, 4, 3) [m] the sensors' world positions (without them the loop places the
+    forces at the sensor points of the commanded configuration's kinematics); p_world_com (3,) [m] the CoG.
+    """
+
+    t: float
+    seq: int
+    recv_time: float
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    quat_wxyz: np.ndarray
+    gyro: np.ndarray
+    forces: np.ndarray
+    lost: int = 0
+    p_world_base: np.ndarray | None = None
+    sensor_points: np.ndarray | None = None
+    p_world_com: np.ndarray | None = None
+
+    def tilt_deg(self) -> float:
+        """Angle between the base z axis and the world z axis [deg]."""
+        w, x, y, z = self.quat_wxyz.tolist()
+        return tilt_deg_wxyz(w, x, y, z)

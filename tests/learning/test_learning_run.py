@@ -22,8 +22,8 @@ from wbc.learning import DMP, DMPSequence, load_dmp
 from wbc.learning.cli import main as cli_main
 from wbc.learning.learn import learn, play
 from wbc.learning.rollout import load_run
+from wbc.metrics import METRIC_KEYS
 from wbc.model import RobotModel
-from wbc.pipeline import METRIC_KEYS
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = {"iterations": 6, "rollouts": 4, "gamma": 0.5, "n_basis": 15}

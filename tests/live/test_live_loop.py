@@ -10,22 +10,22 @@ import time
 import numpy as np
 import pytest
 
+from wbc.closed_loop import CommandLimiter
 from wbc.errors import ConfigError, StreamError
 from wbc.live.inproc import InProcessRobot
 from wbc.live.interface import RobotState, Ticker
 from wbc.live.loop import (
-    CommandLimiter,
     HoldBlend,
     LiveConfig,
     LiveReference,
     MocapInput,
     MocapSample,
-    StandingHeight,
     parse_udp_url,
     plant_timestep,
     run_live,
     save_live,
 )
+from wbc.mocap.prepare import StandingHeight
 from wbc.sim import Plant
 
 JOINT = "left_elbow_joint"

@@ -26,7 +26,7 @@ import pinocchio as pin
 import pytest
 from mocap_helpers import FILES, load_shared
 
-from robots import load_config
+from wbc.config import load_config
 from wbc.errors import ConfigError, MocapFormatError, RetargetError
 from wbc.mocap import (
     DOUBLE,

@@ -144,7 +144,7 @@ def test_cmu_13_26_single_supports_are_real_turning_steps() -> None:
     of each); the shorter, lower steps stay double support (a recall limit, not a claim that the
     feet are planted).  So this checks that every single support is a real step (>= 10 cm, heel and
     ball >= 1 cm up) and that none is found while both feet are still, not a double-support
-    percentage.  The robot's plan (`wbc.pipeline.plan_support`, 0.5 s minimum) is all double support.
+    percentage.  The robot's plan (`wbc.balance.plan_support`, 0.5 s minimum) is all double support.
     """
     sk = load_shared("cmu-13_26.bvh")
     ph = infer_support(sk)

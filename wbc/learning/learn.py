@@ -797,8 +797,8 @@ def play(
     The joints the DMP does not drive follow the run's commanded trajectory (``run_dir``, default the run
     recorded in the DMP file) or, without a run, hold the nominal pose; Delta_KIN needs the run's mocap.
     ``lambda_one_fraction``, ``tick_us_*`` and ``fallback_count`` are None (no controller runs)."""
+    from wbc.metrics import METRIC_KEYS, compute_metrics
     from wbc.model import RobotModel
-    from wbc.pipeline import METRIC_KEYS, compute_metrics
 
     p = Path(dmp_path)
     dmp = load_dmp(p)  # a DMP or a DMPSequence

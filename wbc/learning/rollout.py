@@ -44,8 +44,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from robots import SIDES
 from wbc.balance import SupportPolygon
+from wbc.config import SIDES
 from wbc.errors import LearningError, WbcError
 from wbc.learning.power import auto_scales, reward
 from wbc.learning.sequence import dmp_from_dict

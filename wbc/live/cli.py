@@ -89,8 +89,8 @@ def _print_json(obj: dict) -> None:
 # ------------------------------------------------------------------------------------------ wbc live
 def _cmd_live(args: argparse.Namespace) -> int:
     from wbc.live.loop import LIVE_METRIC_KEYS, LiveConfig, MocapInput, parse_udp_url, run_live, save_live
+    from wbc.metrics import METRIC_KEYS
     from wbc.model import RobotModel
-    from wbc.pipeline import METRIC_KEYS
 
     cfg = LiveConfig(
         source=args.source,
@@ -241,7 +241,7 @@ def _cmd_sim_robot(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------ parsers
 def add_parsers(subparsers: Any) -> None:
     """Register ``live``, ``stream-replay`` and ``sim-robot`` on the `wbc` sub-command parsers."""
-    from wbc.pipeline import CONTROLLERS
+    from wbc.closed_loop import CONTROLLERS
 
     p = subparsers.add_parser(
         "live",

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from robots import SIDES
+from wbc.config import SIDES
 from wbc.errors import ConfigError
 from wbc.live.interface import RobotInterface, RobotState
 from wbc.sim import Plant
@@ -19,7 +19,8 @@ class InProcessRobot(RobotInterface):
     `send_command` sets the servo targets (positions; MuJoCo's position servos take no velocity
     feed-forward) and advances the physics by one control period `control_dt` [s] (a whole number of
     plant steps); `read_state` returns the sample taken after that step, with the simulator's base
-    position as `p_world_base`, stamped with the time of the read (the plant is never behind: the state
+    position as `p_world_base`, the sensor points' world positions and the CoG (what only a simulator
+    knows), stamped with the time of the read (the plant is never behind: the state
     watchdog of the loop cannot trip on it).
     """
 
@@ -34,24 +35,27 @@ class InProcessRobot(RobotInterface):
         self.clock = clock
         self.joint_names = tuple(plant.robot.joint_names)
         self.nj = len(self.joint_names)
+        self._adr = np.stack([plant.sensor_adr[s] for s in SIDES])  # (2, 4)
+        self._sites = np.stack([plant.sensor_site[s] for s in SIDES])  # (2, 4)
         self._seq = 0
         self._commands = 0
         self._state = self._sample()
 
     def _sample(self) -> RobotState:
         p = self.plant
-        v = p.v()
-        forces = np.stack([p.data.sensordata[p.sensor_adr[s]] for s in SIDES])
+        qpos, qvel = p.data.qpos, p.data.qvel
         state = RobotState(
             t=p.time,
             seq=self._seq,
             recv_time=self.clock(),
-            theta=p.q()[7:],
-            theta_dot=v[6:].copy(),
-            quat_wxyz=p.data.qpos[3:7].copy(),
-            gyro=v[3:6].copy(),
-            forces=forces,
-            p_world_base=p.data.qpos[:3].copy(),
+            theta=qpos[p.map.qpos_index],
+            theta_dot=qvel[p.map.qvel_index],
+            quat_wxyz=qpos[3:7].copy(),
+            gyro=qvel[3:6].copy(),  # (MuJoCo's free joint: angular velocity in the base frame)
+            forces=p.data.sensordata[self._adr],
+            p_world_base=qpos[:3].copy(),
+            sensor_points=p.data.site_xpos[self._sites],
+            p_world_com=p.p_world_com(),
         )
         self._seq += 1
         return state

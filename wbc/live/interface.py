@@ -86,47 +86,17 @@ loop running in a process of its own, as it will against the robot.
 
 from __future__ import annotations
 
-import gc
 import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from wbc.errors import StreamError
+from wbc.state import RobotState
 
-
-@dataclass
-class RobotState:
-    """One robot sample.
-
-    t: robot clock [s]. seq: sample counter (+1 per sample). recv_time: local `time.monotonic()` when
-    it arrived [s]. theta, theta_dot: (nj,) joint positions [rad] and velocities [rad/s] (robot joint
-    order). quat_wxyz: (4,) base orientation, world from base. gyro: (3,) base angular velocity in the
-    base frame [rad/s]. forces: (2, 4) sole pressure-sensor forces [N], left then right. lost: samples
-    skipped since the previous read (0 normally). p_world_base: (3,) [m] base position when the robot
-    knows it (a simulator's truth; logging and fall detection only), else None.
-    """
-
-    t: float
-    seq: int
-    recv_time: float
-    theta: np.ndarray
-    theta_dot: np.ndarray
-    quat_wxyz: np.ndarray
-    gyro: np.ndarray
-    forces: np.ndarray
-    lost: int = 0
-    p_world_base: np.ndarray | None = None
-
-    def tilt_deg(self) -> float:
-        """Angle between the base z axis and the world z axis [deg]."""
-        w, x, y, z = self.quat_wxyz
-        n = w * w + x * x + y * y + z * z
-        zz = 1.0 - 2.0 * (x * x + y * y) / max(n, 1e-12)
-        return float(np.degrees(np.arccos(np.clip(zz, -1.0, 1.0))))
+__all__ = ["RobotInterface", "RobotState", "Ticker"]
 
 
 class RobotInterface(ABC):
@@ -233,38 +203,3 @@ class Ticker:
             pass
         self.k += 1
         return deadline
-
-
-class QuietGc:
-    """Keeps Python's cyclic garbage collector out of a real-time loop: on entry everything allocated so far
-    is collected and frozen and automatic collection is disabled; `idle(budget)` runs a young-generation
-    collection at most every `every` calls when the budget [s] exceeds `min_budget` [s]. Restored on exit."""
-
-    def __init__(self, every: int = 500, min_budget: float = 1e-3) -> None:
-        self.every, self.min_budget = every, min_budget
-        self._n = 0
-        self._enabled = True
-
-    def __enter__(self) -> QuietGc:
-        self._enabled = gc.isenabled()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        return self
-
-    def tick(self) -> None:
-        """Count one loop iteration."""
-        self._n += 1
-
-    def idle(self, budget: float) -> bool:
-        """Collect if due and `budget` allows; True if it did."""
-        if self._n >= self.every and budget > self.min_budget:
-            self._n = 0
-            gc.collect(1)
-            return True
-        return False
-
-    def __exit__(self, *exc: object) -> None:
-        if self._enabled:
-            gc.enable()
-        gc.unfreeze()

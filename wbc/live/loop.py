@@ -93,23 +93,15 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from robots import SIDES
-from wbc.balance import MeasuredPolygon
+from wbc.closed_loop import CONTROLLERS, ClosedLoop, CommandLimiter, ImitationConfig, MotionSample
 from wbc.errors import ConfigError, StreamError, WbcError
 from wbc.jsonio import dumps
-from wbc.live.interface import QuietGc, RobotInterface, RobotState, Ticker
+from wbc.live.interface import RobotInterface, RobotState, Ticker
+from wbc.metrics import METRIC_KEYS, RunLog, compute_metrics
+from wbc.mocap.prepare import StandingHeight
 from wbc.model import RobotModel
-from wbc.pipeline import (
-    CONTROLLERS,
-    METRIC_KEYS,
-    ImitationConfig,
-    RunLog,
-    compute_metrics,
-    make_controller,
-    save_run,
-)
-from wbc.reference import Reference
-from wbc.state import KinematicState
+from wbc.outputs import config_dict, save_run
+from wbc.realtime import QuietGc
 
 log = logging.getLogger(__name__)
 
@@ -271,28 +263,6 @@ class MocapFeed(Protocol):
     def alive(self) -> bool: ...
 
     def stats(self) -> dict[str, Any]: ...
-
-
-class StandingHeight:
-    """CoG height [m] of the robot standing with its lower sole on z = 0 at joint angles θ (nj,), on a
-    private pinocchio data (safe to call between the controller's kinematic updates)."""
-
-    def __init__(self, robot: RobotModel) -> None:
-        import pinocchio as pin
-
-        self._pin = pin
-        self.model = robot.model
-        self.data = robot.model.createData()
-        self.q = pin.neutral(robot.model)
-        self.soles = list(robot.sole_frame_id.values())
-
-    def __call__(self, theta: np.ndarray) -> float:
-        pin = self._pin
-        self.q[7:] = theta
-        pin.framesForwardKinematics(self.model, self.data, self.q)
-        z = min(float(self.data.oMf[f].translation[2]) for f in self.soles)
-        com = pin.centerOfMass(self.model, self.data, self.q, False)
-        return float(com[2] - z)
 
 
 # ---------------------------------------------------------------------------------------------- worker
@@ -659,51 +629,6 @@ class HoldBlend:
         return w, 0.5 * math.pi * math.sin(math.pi * u_new) * rate
 
 
-class CommandLimiter:
-    """Clamps every command: θ to [q_lower, q_upper], the step from the previous θ to ±v_max·dt, θ̇ to
-    ±v_max (joints with no finite positive velocity limit are not rate-limited). Counts the clamped
-    commands and logs the first one."""
-
-    def __init__(self, robot: RobotModel, dt: float) -> None:
-        self.lower, self.upper = robot.q_lower.copy(), robot.q_upper.copy()
-        vmax = np.asarray(robot.v_max, dtype=float)
-        self.v_max = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)
-        self.dt = dt
-        self.prev: np.ndarray | None = None
-        self.clamped = {"position": 0, "step": 0, "velocity": 0}
-        self._warned = False
-        self.names = robot.joint_names
-
-    def reset(self, theta: np.ndarray) -> None:
-        self.prev = np.clip(theta, self.lower, self.upper)
-
-    def __call__(self, theta: np.ndarray, theta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        th = np.clip(theta, self.lower, self.upper)
-        hit_pos = bool(np.any(th != theta))
-        hit_step = False
-        if self.prev is not None:
-            lim = self.v_max * self.dt
-            stepped = np.clip(th, self.prev - lim, self.prev + lim)
-            hit_step = bool(np.any(stepped != th))
-            th = stepped
-        thd = np.clip(theta_dot, -self.v_max, self.v_max)
-        hit_vel = bool(np.any(thd != theta_dot))
-        if hit_pos or hit_step or hit_vel:
-            self.clamped["position"] += hit_pos
-            self.clamped["step"] += hit_step
-            self.clamped["velocity"] += hit_vel
-            if not self._warned:
-                self._warned = True
-                bad = np.flatnonzero((th != theta) | (thd != theta_dot))
-                log.warning(
-                    "live: command clamped to the joint position/velocity limits (%s); counted in "
-                    "metrics 'commands_clamped'",
-                    ", ".join(self.names[i] for i in bad[:6]),
-                )
-        self.prev = th
-        return th, thd
-
-
 # ---------------------------------------------------------------------------------------------- run
 @dataclass
 class LiveMotion:
@@ -768,32 +693,26 @@ def run_live(  # noqa: C901
     `message`; an unexpected exception is in `error`) and holds the logs."""
     dt = cfg.dt
     icfg = cfg.imitation_config()
-    controller = make_controller(robot, icfg)
-    kin = KinematicState(robot)
     limiter = CommandLimiter(robot, dt)
+    loop = ClosedLoop(robot, icfg, limiter=limiter)
+    controller = loop.controller
     ref = LiveReference(robot, cfg.max_extrapolation)
     blend = HoldBlend()
-    min_force = 0.02 * robot.mass * GRAVITY
     state_timeout = cfg.state_timeout_periods * dt
     n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
 
     state0 = link.connect(cfg.connect_timeout)
     theta0 = np.clip(state0.theta, robot.q_lower, robot.q_upper)
-    q_cmd = robot.standing(theta0)
-    kin.update(q_cmd)
-    h_hold = float(kin.p_world_com[2])
+    loop.reset(robot.standing(theta0))
+    h_hold = StandingHeight(robot)(theta0)
     h_current = h_hold
     theta_hold = theta0.copy()
-    limiter.reset(theta0)
     z0 = float(state0.p_world_base[2]) if state0.p_world_base is not None else None
 
-    runlog = RunLog()
-    measured = MeasuredPolygon()
     tim = _Timing()
     samples: list[MocapSample] = []
     pending: list[MocapSample] = []  # samples no command has been computed from yet (latency)
     latency: list[float] = []
-    theta_dot_log: list[np.ndarray] = []
     reason, message = "completed", ""
     error: BaseException | None = None
     fall_time: float | None = None
@@ -818,11 +737,6 @@ def run_live(  # noqa: C901
     # what the previous tick computed (the first tick computes; a hold repeats them)
     theta_cmd = limiter.prev.copy() if limiter.prev is not None else theta0.copy()
     th_K, thd_K, w = theta_hold.copy(), np.zeros(robot.nj), 1.0
-    zmp: np.ndarray | None = None
-    polygon = None
-    pts = [robot.sole_sensors_world(s) for s in SIDES]
-    info: dict[str, Any] = {}
-    tick_us = 0.0
 
     quiet = QuietGc(every=max(1, int(round(cfg.rate))), min_budget=0.6 * dt)
     k = 0
@@ -905,9 +819,7 @@ def run_live(  # noqa: C901
                 stopping = True
                 log.info("live: interrupt: ramping to hold over %.2f s", cfg.stop_seconds)
             mocap_age = ref.age(t_start)
-            f = state.forces
-            f_side = f.sum(axis=1)
-            total = float(f_side.sum())
+            total = float(state.forces.sum())
             if stale:
                 # -- hold for the robot: nothing is computed from a stale state; the last position targets
                 # again, with zero velocity targets (see the module docstring)
@@ -916,7 +828,7 @@ def run_live(  # noqa: C901
                     stale_events += 1
                 stale_ticks += 1
                 thd_K = zero_rate
-                tick_us = 0.0
+                loop.repeat(state, t_start - t0)
                 link.send_command(theta_cmd, zero_rate)
                 t_end = clock()
             else:
@@ -935,7 +847,7 @@ def run_live(  # noqa: C901
                         resume_seconds = min(cfg.blend_seconds, 4.0 * max(stall, dt))
                 hold = stopping or mocap_age > cfg.mocap_timeout
                 if hold and blend.u == 0.0:  # leaving full tracking: hold the posture commanded now
-                    theta_hold = q_cmd[7:].copy()
+                    theta_hold = loop.q_cmd[7:].copy()
                     h_hold = h_current
                     if was_live and not stopping:
                         hold_entries += 1
@@ -955,57 +867,18 @@ def run_live(  # noqa: C901
                 else:
                     th_K, thd_K, h = theta_hold, np.zeros(robot.nj), h_hold
                 h_current = h
-                # -- measured ZMP (Eq. 1): sensor forces at the FK sensor points of q_cmd
-                kin.update(q_cmd)
-                pts = [robot.sole_sensors_world(s) for s in SIDES]
-                zmp = (f[0] @ pts[0][:, :2] + f[1] @ pts[1][:, :2]) / total if total > 1e-6 else None
-                loaded = tuple(i for i in range(2) if f_side[i] > min_force)
-                polygon = measured.update(
-                    loaded, np.vstack([pts[i] for i in loaded]) if loaded else np.zeros((0, 3)), zmp
-                )
-                # -- controller on the commanded configuration
-                tc = time.perf_counter()
-                if controller is None:
-                    v = np.zeros(robot.nv)
-                    v[6:] = (th_K - q_cmd[7:]) / dt
-                else:
-                    r = Reference(theta_K=th_K, theta_dot_K=thd_K, support="double", zmp=zmp, height=h)
-                    v = controller.step(kin, r)
-                q_new = robot.integrate(q_cmd, v, dt)
-                tick_us = (time.perf_counter() - tc) * 1e6
-                theta_cmd, theta_dot_cmd = limiter(q_new[7:], v[6:])
-                q_new[7:] = theta_cmd
-                q_cmd = q_new
+                # -- the closed loop's tick on the commanded configuration (ZMP from the sole forces at the
+                # sensor points of its kinematics: a robot reports no sensor positions)
+                t_run = t_start - t0
+                cmd = loop.tick(state, MotionSample(th_K, thd_K, h, t_run=t_run, t_motion=t_run))
+                theta_cmd, theta_dot_cmd = cmd.theta, cmd.theta_dot
                 link.send_command(theta_cmd, theta_dot_cmd)
                 t_end = clock()
                 for s in pending:
                     latency.append(t_end - s.recv_time)
                 pending.clear()
-                info = getattr(controller, "info", {}) if controller is not None else {}
             last_cmd_time = t_end
-            # -- logs
-            q_meas = q_cmd.copy()
-            if state.p_world_base is not None:
-                q_meas[:3] = state.p_world_base
-            wq, xq, yq, zq = state.quat_wxyz
-            q_meas[3:7] = (xq, yq, zq, wq)
-            q_meas[7:] = state.theta
-            runlog.t.append(t_start - t0)
-            runlog.q.append(q_meas)
-            runlog.q_cmd.append(q_cmd.copy())
-            runlog.theta_K.append(np.array(th_K, dtype=float))
-            theta_dot_log.append(np.array(thd_K, dtype=float))
-            runlog.zmp.append(np.full(2, np.nan) if zmp is None else zmp)
-            runlog.cog.append(kin.p_world_com.copy())
-            runlog.lam.append(float(info.get("lambda", np.nan)))
-            runlog.phase.append(0)
-            runlog.margin.append(
-                polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf
-            )
-            runlog.centre.append(polygon.centre if polygon is not None else np.full(2, np.nan))
-            runlog.polygon.append(polygon.vertices if polygon is not None else None)
-            runlog.foot_height.append([float(p[:, 2].min()) for p in pts])
-            runlog.tick_us.append(tick_us)
+            # -- logs (the run log is the closed loop's)
             tim.deadline.append(deadline - t0)
             tim.start.append(t_start - t0)
             tim.end.append(t_end - t0)
@@ -1019,7 +892,7 @@ def run_live(  # noqa: C901
             quiet.tick()
             # -- fall
             tilt = state.tilt_deg()
-            if total < min_force:
+            if total < loop.min_force:
                 unloaded_since = t_start if unloaded_since is None else unloaded_since
             else:
                 unloaded_since = None
@@ -1056,13 +929,18 @@ def run_live(  # noqa: C901
         fault["last_state_seq"] = last_state_seq
         fault["ticks_run"] = k
 
+    try:  # the state the last command produced completes its record
+        final: RobotState | None = link.read_state()
+    except WbcError:
+        final = None
+    runlog = loop.finish(final)
     timing = {key: np.asarray(val, dtype=float) for key, val in asdict(tim).items()}
     t_ticks = np.asarray(runlog.t)
     in_run = [s for s in samples if s.recv_time - t0 >= 0.0]
     motion = LiveMotion(
         t=t_ticks,
         theta=np.asarray(runlog.theta_K).reshape(-1, robot.nj),
-        theta_dot=np.asarray(theta_dot_log).reshape(-1, robot.nj),
+        theta_dot=np.asarray(runlog.theta_dot_K).reshape(-1, robot.nj),
         phase=np.zeros(len(t_ticks), dtype=np.int8),
         t_mocap=np.array([s.recv_time - t0 for s in in_run]),
         theta_mocap=np.asarray([s.theta for s in in_run]).reshape(-1, robot.nj),
@@ -1148,8 +1026,7 @@ def save_live(out: Path, robot: RobotModel, result: LiveResult, cfg: LiveConfig)
         save_run(out, robot, result.metrics, result.runlog, icfg, result.motion)
     else:  # nothing to plot: the metrics (why it stopped) only
         out.mkdir(parents=True, exist_ok=True)
-        cfg_dict = {k: v for k, v in asdict(icfg).items() if k not in ("qp", "analytic")}
-        (out / "metrics.json").write_text(dumps({**result.metrics, "config": cfg_dict}, indent=2))
+        (out / "metrics.json").write_text(dumps({**result.metrics, "config": config_dict(icfg)}, indent=2))
     arrays: dict[str, Any] = {**result.timing, "rate": np.array(cfg.rate)}
     np.savez(out / "timing.npz", **arrays)
 

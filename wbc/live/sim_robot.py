@@ -22,9 +22,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from robots import SIDES
+from wbc.config import SIDES
 from wbc.errors import ConfigError, StreamError
-from wbc.live.interface import QuietGc, Ticker
+from wbc.live.interface import Ticker
 from wbc.live.protocol import (
     DROP_REASONS,
     FLAG_BASE_POSITION,
@@ -37,6 +37,7 @@ from wbc.live.protocol import (
     seq_newer,
 )
 from wbc.model import RobotModel
+from wbc.realtime import QuietGc
 from wbc.sim import Plant
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,126 @@
+"""The balance reference: desired CoG motion from the measured ZMP (Eqs. 3-7)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from wbc.balance.polygon import SupportPolygon
+
+
+def zmp_from_model(
+    p_com: np.ndarray, a_com: np.ndarray, z_ground: float = 0.0, g: float = 9.81
+) -> np.ndarray:
+    """x_ZMP from the inverted pendulum, Eqs. 3-5 solved for the ZMP: x_ZMP = x_CoG − ẍ_CoG / ω² (2,) [m]."""
+    omega2 = (a_com[2] + g) / (p_com[2] - z_ground)
+    return p_com[:2] - a_com[:2] / omega2
+
+
+@dataclass
+class BalanceConfig:
+    """Gains of the balance reference. Units: 1/s (γ, k_dcm), 1/s² and 1/s (height PD), m."""
+
+    gamma: float = 0.3  # ZMP P-controller γ_x = γ_y (Eqs. 6-7); faster loops overshoot on fast arm motions
+    k_dcm: float = 3.0  # divergent-component feedback that keeps the integrated pendulum bounded
+    k_height: float = 25.0  # height regulator stiffness
+    d_height: float = 10.0  # height regulator damping
+    zmp_margin: float = 0.01  # the commanded ZMP is kept this far inside the polygon
+    max_target_speed: float = 0.15  # [m/s] bound on how fast the CoG target moves (ZMP loop)
+    # [m/s] the CoG target's speed in a weight shift onto one foot. A lift needs the CoG and its capture point
+    # ξ = c + ċ/ω both inside the stance sole, so ċ ≤ ω (w − 2 m): 0.11 m/s for the G1 (ω ≈ 3.6 /s, sole
+    # width w = 5 cm, margins m = 1 cm); at 0.15 m/s the CoG overshot the sole's outer edge (walk1_subject1).
+    # With wbc.pipeline's stabilizer the real CoG follows the target (0.06 m/s before it: a shift across the
+    # G1's 22-cm stance took longer than the lift timeout on 131_01 x2, measured)
+    shift_speed: float = 0.1
+    g: float = 9.81
+
+
+class BalanceReference:
+    """Desired CoG motion from the measured ZMP (Eqs. 3-7).
+
+    ZMP P-controller (Eqs. 6-7): the desired ZMP moves towards the polygon centre x_P at the rate
+    γ (x_P − x_ZMP) of the *measured* ZMP. In quasi-static balance the ZMP is the CoG's ground projection,
+    so this rate moves the CoG target c* (integrated): a robot whose real CoG lies behind the model's (servo
+    sag, model error) sees its ZMP near the heel, and the target moves forwards until the measured ZMP is
+    back at x_P. The CoG reference reaches c* along the inverted pendulum of Eqs. 3-4, c̈ = ω² (c − z_cmd),
+    integrated, with ω from Eq. 5 using the height regulator's z̈ (the paper resolves ω this way). The
+    pendulum is unstable; as in Sugihara's ZMP manipulation (the paper's [20]) the commanded ZMP adds
+    feedback on the divergent component ξ = c + ċ/ω, z_cmd = c* + (1 + k_dcm/ω)(ξ − c*), clamped inside the
+    polygon, so ξ → c* and the commanded ZMP stays feasible. z_CoG follows `height_target` through a
+    separate PD height regulator.
+    """
+
+    def __init__(self, config: BalanceConfig | None = None):
+        self.config = config or BalanceConfig()
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.target = np.zeros(2)  # c*: the CoG ground target
+        self.z_cmd = np.zeros(2)
+        self.height_target = 0.0
+        self.initialized = False
+
+    def reset(
+        self, p_com: np.ndarray, zmp: np.ndarray | None = None, v_com: np.ndarray | None = None
+    ) -> None:
+        self.p = np.array(p_com, dtype=float)
+        self.v = np.zeros(3) if v_com is None else np.array(v_com, dtype=float)
+        self.target = self.p[:2].copy()
+        self.z_cmd = self.target.copy()
+        self.height_target = float(self.p[2])
+        self.initialized = True
+
+    def step(
+        self,
+        dt: float,
+        polygon: SupportPolygon,
+        zmp_measured: np.ndarray,
+        target_polygon: SupportPolygon | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s].
+
+        `polygon` is the support polygon (where the ZMP can be); `target_polygon`, if given, where the CoG
+        should go (a weight shift onto one foot: x_P is that foot's centre), else `polygon`.
+        """
+        cfg = self.config
+        # on Python floats: 2- and 3-vectors, where numpy's per-call cost dominates
+        tx, ty = self.target.tolist()
+        if target_polygon is None:
+            # Eqs. 6-7: the target moves at γ (x_P − x_ZMP), clamped into the polygon
+            gx, gy = polygon.centre.tolist()
+            zx, zy = float(zmp_measured[0]), float(zmp_measured[1])
+            mx, my = polygon.clamp_xy(
+                tx + cfg.gamma * (gx - zx) * dt, ty + cfg.gamma * (gy - zy) * dt, cfg.zmp_margin
+            )
+            sx, sy = mx - tx, my - ty
+            speed = cfg.max_target_speed
+        else:
+            # a weight shift: the target goes to the stance foot's centre x_P (a 5 cm wide G1 sole leaves no
+            # room for the P-controller's slow approach, Eqs. 6-7: it stopped 1.5 cm inside the inner edge,
+            # and the pendulum lifted the other foot with its DCM at the edge, measured on walk1_subject1)
+            gx, gy = target_polygon.centre.tolist()
+            sx, sy = gx - tx, gy - ty
+            speed = cfg.shift_speed
+        # every move of the target, the clamp into a new (e.g. one-foot) polygon included, at most
+        # max_target_speed (shift_speed in a weight shift): a weight shift onto one foot is a ramp, not a step
+        norm = math.hypot(sx, sy)
+        limit = speed * dt
+        if norm > limit:
+            sx, sy = sx * limit / norm, sy * limit / norm
+        tx, ty = tx + sx, ty + sy
+        self.target = np.array((tx, ty))
+        px, py, pz = self.p.tolist()
+        vx, vy, vz = self.v.tolist()
+        a_z = cfg.k_height * (self.height_target - pz) - cfg.d_height * vz
+        omega = math.sqrt(max(a_z + cfg.g, 1e-9) / max(pz, 1e-3))  # Eq. 5 (ground at z = 0)
+        k = 1.0 + cfg.k_dcm / omega
+        zcx, zcy = polygon.clamp_xy(
+            tx + k * (px + vx / omega - tx), ty + k * (py + vy / omega - ty), cfg.zmp_margin
+        )
+        self.z_cmd = np.array((zcx, zcy))
+        w2 = omega * omega
+        vx, vy, vz = vx + w2 * (px - zcx) * dt, vy + w2 * (py - zcy) * dt, vz + a_z * dt  # Eqs. 3-4
+        self.v = np.array((vx, vy, vz))
+        self.p = np.array((px + vx * dt, py + vy * dt, pz + vz * dt))
+        return self.p.copy(), self.v.copy()

@@ -1,0 +1,320 @@
+"""Stabilizers of the measured robot around the kinematic controller: servo-deflection compensation, DCM
+tracking with CoM admittance, foot damping. Each is given what a robot measures (encoders, IMU orientation,
+sole pressure sensors) and the controller's balance reference, and returns targets the loop passes on."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from wbc.balance.polygon import SupportPolygon
+from wbc.balance.reference import BalanceReference
+from wbc.config import SIDES
+from wbc.model import RobotModel
+from wbc.state import KinematicState
+
+
+@dataclass
+class StabilizerConfig:
+    """The stabilizers of a run with planned steps (measured values: CHANGELOG, `benchmarks/walking.py`).
+
+    `zmp_admittance` A [1/s] (0: no `CoGStabilizer`), `dcm_gain` k_ξ [1/s], the offset's bound [m], its decay
+    [1/s] once disengaged, the measured ZMP's filter [s], and when it is engaged: "stepping" (a weight shift,
+    a single support, the recentring) or "always". `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
+    its dead band (a fraction of the sole's half length/width). `deflection_roles`: the joint roles
+    (`wbc.config.ROLES`) whose servo load deflection is compensated while stepping (empty: none).
+    """
+
+    zmp_admittance: float = 5.0
+    dcm_gain: float = 2.0
+    dcm_max_offset: float = 0.05
+    dcm_leak: float = 0.5
+    dcm_zmp_cutoff: float = 0.01
+    dcm_when: str = "stepping"
+    ankle_damping: float = 5.0
+    ankle_deadband: float = 0.5
+    deflection_roles: tuple[str, ...] = ("hip_roll",)
+
+    def __post_init__(self) -> None:
+        from wbc.config import ROLES
+        from wbc.errors import ConfigError
+
+        if self.dcm_when not in ("stepping", "always"):
+            raise ConfigError(f"dcm_when must be 'stepping' or 'always', got {self.dcm_when!r}")
+        unknown = [r for r in self.deflection_roles if r not in ROLES]
+        if unknown:
+            raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
+
+
+def _sole_axis_signs(robot: RobotModel, side: str, idx: np.ndarray) -> tuple[float, float]:
+    """Signs of the (pitch, roll) joints' rotation about the sole's y and x axes at the nominal pose."""
+    model = robot.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, robot.q_nominal)
+    pin.updateFramePlacements(model, data)
+    J = pin.getFrameJacobian(model, data, robot.sole_frame_id[side], pin.LOCAL)
+    pitch, roll = (float(J[4, 6 + int(idx[0])]), float(J[3, 6 + int(idx[1])]))
+    return (1.0 if pitch >= 0.0 else -1.0, 1.0 if roll >= 0.0 else -1.0)
+
+
+class ServoDeflection:
+    """Static load deflection of the position servos, added to their targets.
+
+    A servo of stiffness kp holds its joint at θ = θ_target − τ/kp under the load torque τ. With the robot
+    static, τ = g(q) − Σ_f J_fᵀ w_f over the soles: g the generalized gravity at the measured q, w_f a sole's
+    wrench (world axes, about the sole frame) from its pressure sensors (their normal forces, as in Eq. 1).
+    Commanding θ_cmd + τ/kp makes the joint reach θ_cmd. Only on the joints of `roles` of both legs
+    (`wbc.config.ROLES`, named per robot in its TOML; each offset bounded by
+    `max_offset` [rad]): compensating the ankles too made the feet rigid and they rolled onto their edges
+    (measured), and in double support the normal forces do not determine the legs' pitch torques.
+    """
+
+    def __init__(self, robot: RobotModel, roles: tuple[str, ...], max_offset: float = 0.15):
+        self.robot = robot
+        joints = tuple(robot.config.role(side, r) for side in SIDES for r in roles)
+        self.data = robot.model.createData()  # its own: the controller's data is left alone
+        kp = np.array([robot.config.servos[n].kp for n in robot.joint_names])
+        self.gain = np.zeros(robot.nj)  # [rad/(N·m)]
+        idx = robot.indices(joints)
+        self.gain[idx] = 1.0 / kp[idx]
+        self.max_offset = max_offset
+        self.frames = [robot.sole_frame_id[s] for s in SIDES]
+
+    def offsets(self, q: np.ndarray, feet) -> np.ndarray:
+        """Target offsets (nj,) [rad] at the measured q (nq,) and sole readings `feet` ([left, right])."""
+        model, data = self.robot.model, self.data
+        tau = pin.computeGeneralizedGravity(model, data, q).copy()
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        w = np.zeros(6)
+        for fid, foot in zip(self.frames, feet, strict=True):
+            f = foot.forces
+            total = float(f.sum())
+            if total <= 0.0:
+                continue
+            r = foot.points[:, :2] - data.oMf[fid].translation[:2]
+            w[2] = total
+            w[3] = float(r[:, 1] @ f)  # moment of the normal forces about the sole origin: r × (0, 0, F)
+            w[4] = -float(r[:, 0] @ f)
+            tau -= pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED).T @ w
+        return np.clip(tau[6:] * self.gain, -self.max_offset, self.max_offset)
+
+
+def sole_cop(f: list[float], points: list[list[float]], load: float) -> tuple[float, float, float]:
+    """A sole's CoP (Eq. 1) in its frame [m] from its 4 sensors' normal forces f [N] (sum `load`) at `points`
+    (sensor positions in the sole frame). On Python floats: a tick's few numbers, where numpy's per-call cost
+    dominates."""
+    x = (f[0] * points[0][0] + f[1] * points[1][0] + f[2] * points[2][0] + f[3] * points[3][0]) / load
+    y = (f[0] * points[0][1] + f[1] * points[1][1] + f[2] * points[2][1] + f[3] * points[3][1]) / load
+    z = (f[0] * points[0][2] + f[1] * points[1][2] + f[2] * points[2][2] + f[3] * points[3][2]) / load
+    return x, y, z
+
+
+class CoGStabilizer:
+    """DCM tracking with CoM admittance, from what a robot measures: a correction o of the CoG task's target.
+
+    The kinematic controller integrates its joint rates into servo targets (q_cmd), so its CoG is the commanded
+    robot's; under load the real one is elsewhere (servo sag, soles rolling onto an edge: 2-5 cm in a weight
+    shift or on one foot on the G1, measured), and a fast CoG motion of the real robot goes unseen.
+
+    Measured CoG: forward kinematics at the measured joint angles (encoders) and base orientation (IMU) gives
+    the CoG relative to each sole, c − p_f (world axes; no base position needed); the commanded model gives the
+    same vector, and their difference, weighted by the soles' loads (the pressure sensors' normal forces), is
+    the model error e. The measured CoG in the controller's frame is c_m = c_cmd + e (anchored at the soles: a
+    sole on the floor is where the commanded model holds it), ċ_m its low-passed derivative and
+    ξ_m = c_m + ċ_m/ω the measured capture point (Eqs. 3-5, ω² = g/z_CoG). Measured ZMP: each sole's CoP from
+    its 4 sensors in the sole frame (Eq. 1), placed on the commanded sole, weighted by the loads.
+
+    Law (as on position-controlled HRP-4: Englsberger's DCM tracking, Caron's CoM admittance): the desired ZMP
+    is z_d = z_ref + (1 + k_ξ/ω)(ξ_m − ξ_ref), with the balance reference's commanded ZMP z_ref and capture
+    point ξ_ref = p_ref + v_ref/ω (its pendulum, Eqs. 3-4: z_ref = ξ_ref − ξ̇_ref/ω), clamped into the support
+    polygon; the CoG target moves by ȯ = A (z_m − z_d) − leak·o (|o| ≤ `max_offset`): a measured ZMP ahead
+    of the desired one means the real CoG accelerates backwards more than planned, and a forward acceleration
+    of the commanded CoG moves the ZMP back. At rest this is integral action on the CoG error,
+    ȯ ≈ −(A k_ξ/ω)(c_m − p_ref).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        admittance: float,
+        max_offset: float = 0.05,
+        leak: float = 0.5,
+        velocity_cutoff: float = 0.02,
+        zmp_cutoff: float = 0.01,
+        g: float = 9.81,
+    ):
+        self.robot = robot
+        self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
+        self.frames = [robot.sole_frame_id[s] for s in SIDES]
+        self._points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
+        self.gain, self.admittance, self.max_offset, self.leak = gain, admittance, max_offset, leak
+        self.tau, self.tau_z, self.g = velocity_cutoff, zmp_cutoff, g
+        self.offset = np.zeros(3)
+        self.rate = np.zeros(3)
+        self.error = np.zeros(3)  # e = c_m − c_cmd [m]
+        self.c_m: np.ndarray | None = None
+        self.v_m = np.zeros(3)
+        self.xi_m = np.zeros(2)
+        self.z_m: np.ndarray | None = None
+        self.z_d = np.zeros(2)
+        self.running = False  # engaged, or its offset still decaying
+
+    def measure(
+        self, q_meas: np.ndarray, state: KinematicState, feet
+    ) -> tuple[np.ndarray, tuple[float, float] | None]:
+        """(c_m (3,), z_m (x, y) or None in flight), in the commanded model's frame, from the measured q (nq,)
+        (its base position unused), the commanded kinematic state and the soles' readings ([left, right]).
+        (On Python floats: 2- and 3-vectors, where numpy's per-call cost dominates.)"""
+        model, data = self.robot.model, self.data
+        cx, cy, cz = pin.centerOfMass(model, data, q_meas, False).tolist()
+        forces = (feet[0].forces.tolist(), feet[1].forces.tolist())
+        loads = (sum(forces[0]), sum(forces[1]))
+        total = loads[0] + loads[1]
+        c_cmd = state.p_world_com
+        if total <= 1e-6:
+            return c_cmd + self.error, None
+        qx, qy, qz = c_cmd.tolist()
+        ex = ey = ez = zx = zy = 0.0
+        for fid, load, f, pts in zip(self.frames, loads, forces, self._points, strict=True):
+            if load <= 0.0:
+                continue
+            w = load / total
+            mx, my, mz = pin.updateFramePlacement(model, data, fid).translation.tolist()
+            T = state.oMf[fid]
+            tx, ty, tz = T.translation.tolist()
+            ex += w * ((cx - mx) - (qx - tx))
+            ey += w * ((cy - my) - (qy - ty))
+            ez += w * ((cz - mz) - (qz - tz))
+            px, py, pz = sole_cop(f, pts, load)  # placed on the commanded sole
+            r0, r1, _ = T.rotation.tolist()
+            zx += w * (tx + r0[0] * px + r0[1] * py + r0[2] * pz)
+            zy += w * (ty + r1[0] * px + r1[1] * py + r1[2] * pz)
+        self.error = np.array((ex, ey, ez))
+        return np.array((qx + ex, qy + ey, qz + ez)), (zx, zy)
+
+    def update(
+        self,
+        q_meas: np.ndarray,
+        state: KinematicState,
+        feet,
+        balance: BalanceReference,
+        polygon: SupportPolygon | None,
+        dt: float,
+        engaged: bool = True,
+    ):
+        """The offset (3,) [m] and its rate (3,) [m/s] for this tick, from the measured q (nq,), the commanded
+        kinematic state, the soles' readings, the controller's balance reference (its pendulum and commanded
+        ZMP) and the support polygon the commanded ZMP is clamped into."""
+        c_m, z_m = self.measure(q_meas, state, feet)
+        cx, cy, cz = c_m.tolist()
+        if self.c_m is None:
+            vx = vy = vz = 0.0
+        else:
+            a = min(dt / self.tau, 1.0)
+            px, py, pz = self.c_m.tolist()
+            vx, vy, vz = self.v_m.tolist()
+            vx += ((cx - px) / dt - vx) * a
+            vy += ((cy - py) / dt - vy) * a
+            vz += ((cz - pz) / dt - vz) * a
+        self.v_m = np.array((vx, vy, vz))
+        self.c_m = c_m
+        if z_m is not None:
+            if self.z_m is None:
+                self.z_m = np.array(z_m)
+            else:
+                a = min(dt / self.tau_z, 1.0)
+                zx, zy = self.z_m.tolist()
+                self.z_m = np.array((zx + (z_m[0] - zx) * a, zy + (z_m[1] - zy) * a))
+        omega = math.sqrt(self.g / max(cz, 1e-3))
+        xx, xy = cx + vx / omega, cy + vy / omega
+        self.xi_m = np.array((xx, xy))
+        ox, oy, oz = self.offset.tolist()
+        rx, ry = -self.leak * ox, -self.leak * oy
+        if engaged and balance.initialized and self.z_m is not None:
+            bx, by, _ = balance.p.tolist()
+            bvx, bvy, _ = balance.v.tolist()
+            k = 1.0 + self.gain / omega
+            zc = balance.z_cmd
+            z_d = np.array(
+                (float(zc[0]) + k * (xx - bx - bvx / omega), float(zc[1]) + k * (xy - by - bvy / omega))
+            )
+            self.z_d = polygon.clamp(z_d) if polygon is not None else z_d
+            zmx, zmy = self.z_m.tolist()
+            zdx, zdy = self.z_d.tolist()
+            rx += self.admittance * (zmx - zdx)
+            ry += self.admittance * (zmy - zdy)
+        nx, ny = ox + rx * dt, oy + ry * dt
+        n = math.hypot(nx, ny)
+        if n > self.max_offset:
+            nx, ny = nx * self.max_offset / n, ny * self.max_offset / n
+        self.rate = np.array(((nx - ox) / dt, (ny - oy) / dt, 0.0))
+        self.offset = np.array((nx, ny, oz))
+        if not engaged and n < 1e-4:  # decayed: idle until engaged again, the estimate restarted then
+            self.offset = np.zeros(3)
+            self.rate = np.zeros(3)
+            self.c_m = self.z_m = None
+            self.running = False
+        else:
+            self.running = True
+        return self.offset, self.rate
+
+
+class AnkleDamping:
+    """Foot damping (after Kajita et al. 2010, "Biped walking stabilization based on linear inverted pendulum
+    tracking"): ankle pitch/roll servo-target offsets that move a loaded sole's CoP (its 4 pressure sensors,
+    Eq. 1, in the sole frame) back from the sole's edges, so that the sole does not roll onto an edge. Per
+    sole, with e the CoP's excess beyond `deadband` (a fraction of the half length/width, from the sole's
+    centre): θ̇_pitch = −k e_x, θ̇_roll = +k e_y (on the G1 a positive ankle pitch puts the toe down, a
+    positive roll lifts the sole's left edge), minus `leak`·θ, |θ| ≤ `max_offset` [rad]. Pressing the toe
+    less moves the CoP back. The commanded model does not see these offsets (as `ServoDeflection`'s)."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        gain: float,
+        deadband: float = 0.5,
+        leak: float = 2.0,
+        max_offset: float = 0.1,
+    ):
+        self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
+        self.max_offset = max_offset
+        cfg = robot.config
+        self.joints = [robot.indices((cfg.role(s, "ankle_pitch"), cfg.role(s, "ankle_roll"))) for s in SIDES]
+        self.signs = [_sole_axis_signs(robot, s, idx) for s, idx in zip(SIDES, self.joints, strict=True)]
+        # on Python floats (a handful of numbers per sole, where numpy's per-call cost dominates)
+        self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
+        rect = [robot.config.soles[s].rectangle for s in SIDES]
+        self.centre = [((r[0] + r[1]) / 2, (r[2] + r[3]) / 2) for r in rect]
+        self.band = [(deadband * (r[1] - r[0]) / 2, deadband * (r[3] - r[2]) / 2) for r in rect]
+        self.theta = [[0.0, 0.0], [0.0, 0.0]]  # per sole: (pitch, roll) [rad]
+        self.active = False  # some offset is not zero (still decaying)
+        self.out = np.zeros(robot.nj)
+
+    def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
+        """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
+        m, decay = self.max_offset, 1.0 - self.leak * dt
+        for k, foot in enumerate(feet):
+            th = self.theta[k]
+            pitch, roll = th[0] * decay, th[1] * decay
+            f = foot.forces.tolist()
+            load = f[0] + f[1] + f[2] + f[3]
+            if engaged and load > 1e-3:
+                pts, (cx, cy), (bx, by) = self.points[k], self.centre[k], self.band[k]
+                px, py, _ = sole_cop(f, pts, load)
+                ex, ey = px - cx, py - cy
+                ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)  # the excess beyond the dead band
+                ey = max(ey - by, 0.0) + min(ey + by, 0.0)
+                sp, sr = self.signs[k]
+                pitch -= sp * self.gain * ex * dt
+                roll += sr * self.gain * ey * dt
+            if abs(pitch) < 1e-9 and abs(roll) < 1e-9:
+                pitch = roll = 0.0
+            th[0], th[1] = min(max(pitch, -m), m), min(max(roll, -m), m)
+            self.out[self.joints[k]] = th
+        self.active = any(v != 0.0 for th in self.theta for v in th)
+        return self.out

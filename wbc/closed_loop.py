@@ -1,0 +1,542 @@
+"""The closed loop: one control tick shared by imitation runs, the live loop and learning.
+
+`ClosedLoop.tick(robot_state, sample) -> Command` runs, in this order:
+
+1. kinematics of the commanded configuration q_cmd (the controller works on it, as on a position-controlled
+   robot; `KinematicState.update` is the tick's one pinocchio pass);
+2. measure: the ZMP of Eq. 1 from the sole pressure sensors (at the sensor points the robot state reports,
+   a simulator's; else at those of the commanded kinematics), the measured support polygon of the loaded
+   soles, the CoG;
+3. support decision (`wbc.balance.Stepper`, only for a motion with planned single supports);
+4. balance: the landed sole's new hold and the stabilizer's CoG correction (`wbc.balance.stabilizers`);
+5. controller (`QPController`, `AnalyticController`, or none: `direct` copies θ_K), its θ̇ integrated into
+   q_cmd;
+6. command limits: joint position limits (the live loop adds the step and velocity limits), then the
+   servo-target offsets of the stabilizers, which the commanded model does not see.
+
+The tick logs one `RunLog` record; the robot state of the next tick completes it with the measured q and
+CoG that the command produced (`finish` completes the last one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wbc.balance import (
+    PHASES,
+    AnkleDamping,
+    CoGStabilizer,
+    MeasuredPolygon,
+    ServoDeflection,
+    StabilizerConfig,
+    Stepper,
+    SteppingConfig,
+)
+from wbc.config import SIDES
+from wbc.controller import QPConfig, QPController
+from wbc.errors import ConfigError
+from wbc.metrics import RunLog
+from wbc.model import RobotModel
+from wbc.reference import AnalyticConfig, AnalyticController, Reference
+from wbc.state import FootReading, KinematicState, RobotState
+
+log = logging.getLogger(__name__)
+
+CONTROLLERS = ("qp", "qp-strict", "analytic", "analytic-eq19", "direct")
+GRAVITY = 9.81
+_NAN2 = np.full(2, np.nan)
+_NAN3 = np.full(3, np.nan)
+_ZERO3 = np.zeros(3)
+
+
+@dataclass
+class ImitationConfig:
+    """Options of a closed-loop run. Times [s], rates [Hz]; why each default is what it is, with the
+    measurements: CHANGELOG and `benchmarks/walking.py`.
+
+    `pelvis_upright`: an upright-pelvis task (base roll and pitch at zero) at the balance level of both
+    controllers (not in the paper: without it the legs' null-space imitation tilts the pelvis and fast arm
+    motions tip the robot over). `upper_cog_rows`: Eq. 14's upper-body CoG rows, horizontal only (2) in
+    closed loop (with all 3 the arms chase the height regulator). `analytic_damping`: the analytic
+    controller's pseudoinverse damping μ (its legs' J̃ is square with the pelvis rows and turns singular as
+    a knee straightens). `qp_stack`: the QP controllers' stack when `qp` is not given: "eq19" (the λ level
+    of Eqs. 14 and 19) or "eq13" (Section II alone: imitation in the null space of balance).
+    `swing_leg_weight`: the QP's swing-leg imitation weight, below the upright pelvis.
+    `min_cog_height`: the CoG height target's floor, a fraction of the nominal pose's.
+    `end_hold_seconds`: after the motion the controller holds its last frame this long (not logged), and a
+    fall then is a fall of the run.
+    """
+
+    controller: str = "qp"
+    rate: float = 500.0
+    physics_dt: float = 0.002
+    seconds: float | None = None  # truncate the motion
+    settle_seconds: float = 0.5  # blend from the nominal pose to the first θ_K before the motion starts
+    fall_height_fraction: float = 0.6  # fell when the base is below this fraction of its start height
+    fall_tilt_deg: float = 45.0  # or the base tilts more than this [deg]
+    stop_on_fall: bool = True
+    end_hold_seconds: float = 1.0
+    video: bool = False
+    video_fps: int = 25
+    video_size: tuple[int, int] = (480, 360)
+    qp: QPConfig | None = None
+    analytic: AnalyticConfig | None = None
+    pelvis_upright: bool = True
+    upper_cog_rows: int = 2
+    analytic_damping: float = 0.02
+    qp_stack: str = "eq19"
+    swing_leg_weight: float = 1.0
+    min_cog_height: float = 0.7
+    stepping: SteppingConfig = field(default_factory=SteppingConfig)
+    stabilizer: StabilizerConfig = field(default_factory=StabilizerConfig)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0.0):
+            raise ConfigError(
+                f"seconds must be a finite number > 0 (or None for the whole motion), got {self.seconds}"
+            )
+        if self.qp_stack not in ("eq19", "eq13"):
+            raise ConfigError(f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13")
+        steps = round(1.0 / (self.rate * self.physics_dt))
+        if steps < 1 or abs(steps * self.physics_dt * self.rate - 1.0) > 1e-9:
+            raise ConfigError(
+                f"the control period 1/{self.rate} s must be a whole number of physics steps of {self.physics_dt} s"
+            )
+
+
+def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConfig:
+    """A copy of `cfg` with `options` set: field names of `ImitationConfig`, or dotted names of its nested
+    configs (``stepping.swing_height``, ``stabilizer.zmp_admittance``)."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    fields = {f.name for f in dataclasses.fields(ImitationConfig)}
+    for key, value in options.items():
+        head, _, rest = key.partition(".")
+        if head not in fields:
+            raise ConfigError(
+                f"unknown option {key!r}; valid: {', '.join(sorted(fields))} (nested: stepping.*, stabilizer.*)"
+            )
+        if rest:
+            sub = getattr(cfg, head)
+            if not dataclasses.is_dataclass(sub) or rest not in {f.name for f in dataclasses.fields(sub)}:
+                valid = (
+                    sorted(f.name for f in dataclasses.fields(sub)) if dataclasses.is_dataclass(sub) else []
+                )
+                raise ConfigError(f"unknown option {key!r}; valid {head}.*: {', '.join(valid) or 'none'}")
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[key] = value
+    for head, values in nested.items():
+        top[head] = dataclasses.replace(getattr(cfg, head), **values)
+    return dataclasses.replace(cfg, **top)
+
+
+def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | AnalyticController | None:
+    """The controller `cfg.controller` names (None for `direct`), with the run's options applied to copies
+    of `cfg.qp` / `cfg.analytic` (the caller's config is not changed)."""
+    dt = 1.0 / cfg.rate
+    if cfg.controller in ("qp", "qp-strict"):
+        qp = dataclasses.replace(
+            cfg.qp or QPConfig(stack=cfg.qp_stack),
+            mode="strict" if cfg.controller == "qp-strict" else "weighted",
+            dt=dt,
+            pelvis_upright=cfg.pelvis_upright,
+            upper_cog_rows=cfg.upper_cog_rows,
+            w_swing=cfg.swing_leg_weight,
+        )
+        return QPController(robot, qp)
+    if cfg.controller in ("analytic", "analytic-eq19"):
+        an = dataclasses.replace(
+            cfg.analytic or AnalyticConfig(damping=cfg.analytic_damping),
+            mode="eq19" if cfg.controller == "analytic-eq19" else "eq15",
+            dt=dt,
+            pelvis_upright=cfg.pelvis_upright,
+            upper_cog_rows=cfg.upper_cog_rows,
+        )
+        return AnalyticController(robot, an)
+    return None
+
+
+@dataclass
+class MotionSample:
+    """What the loop imitates this tick: θ_K, θ̇_K (nj,) [rad, rad/s] and the CoG height target [m].
+
+    `index`: the sample's index in the support plan (None: no support decision, double support). `settling`:
+    the blend from the nominal pose before the motion (no decision, stabilizers idle, not logged). `tail`:
+    the hold after the motion (the last support kept, zero rates, not logged). `t_run`, `t_motion`: the run
+    clock and the motion time played [s], for the log."""
+
+    theta_K: np.ndarray
+    theta_dot_K: np.ndarray
+    height: float | None
+    index: int | None = None
+    settling: bool = False
+    tail: bool = False
+    t_run: float = 0.0
+    t_motion: float = 0.0
+
+
+@dataclass
+class Command:
+    """The tick's output: servo position targets and velocity targets (nj,) [rad, rad/s]; `hold`: the motion
+    sample must be played again (the robot waits for a weight shift or a touch-down); `phase` the support
+    phase code the controller ran in (`wbc.balance.PHASES`)."""
+
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    hold: bool
+    phase: int
+
+
+class CommandLimiter:
+    """Clamps every command: θ to [q_lower, q_upper], the step from the previous θ to ±v_max·dt, θ̇ to
+    ±v_max (joints with no finite positive velocity limit are not rate-limited). Counts the clamped
+    commands and logs the first one."""
+
+    def __init__(self, robot: RobotModel, dt: float) -> None:
+        self.lower, self.upper = robot.q_lower.copy(), robot.q_upper.copy()
+        vmax = np.asarray(robot.v_max, dtype=float)
+        self.v_max = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)
+        self.dt = dt
+        self.prev: np.ndarray | None = None
+        self.clamped = {"position": 0, "step": 0, "velocity": 0}
+        self._warned = False
+        self.names = robot.joint_names
+
+    def reset(self, theta: np.ndarray) -> None:
+        self.prev = np.clip(theta, self.lower, self.upper)
+
+    def __call__(self, theta: np.ndarray, theta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        th = np.clip(theta, self.lower, self.upper)
+        hit_pos = bool(np.any(th != theta))
+        hit_step = False
+        if self.prev is not None:
+            lim = self.v_max * self.dt
+            stepped = np.clip(th, self.prev - lim, self.prev + lim)
+            hit_step = bool(np.any(stepped != th))
+            th = stepped
+        thd = np.clip(theta_dot, -self.v_max, self.v_max)
+        hit_vel = bool(np.any(thd != theta_dot))
+        if hit_pos or hit_step or hit_vel:
+            self.clamped["position"] += hit_pos
+            self.clamped["step"] += hit_step
+            self.clamped["velocity"] += hit_vel
+            if not self._warned:
+                self._warned = True
+                bad = np.flatnonzero((th != theta) | (thd != theta_dot))
+                log.warning(
+                    "command clamped to the joint position/velocity limits (%s); counted in metrics "
+                    "'commands_clamped'",
+                    ", ".join(self.names[i] for i in bad[:6]),
+                )
+        self.prev = th
+        return th, thd
+
+
+class ClosedLoop:
+    """One closed loop over a robot (see the module docstring for the tick's order).
+
+    `phase`, `times` (N,): the human's support phases at the control rate and their times [s] (None: a
+    motion without a plan, e.g. a live stream: double support throughout). `limiter`: the live loop's
+    `CommandLimiter` (step and velocity limits too); without it θ is clamped to the position limits.
+    Built once; `reset(q_cmd)` starts it from a commanded configuration.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        cfg: ImitationConfig,
+        phase: np.ndarray | None = None,
+        times: np.ndarray | None = None,
+        limiter: CommandLimiter | None = None,
+    ) -> None:
+        self.robot, self.cfg = robot, cfg
+        self.dt = 1.0 / cfg.rate
+        self.controller = make_controller(robot, cfg)
+        self.kin = KinematicState(robot)
+        self.limiter = limiter
+        controller = self.controller
+        self.stepper: Stepper | None = None
+        if phase is not None and times is not None:
+            stepper = Stepper(
+                cfg.stepping,
+                robot,
+                np.asarray(phase),
+                np.asarray(times),
+                cfg.rate,
+                waits_lift=controller is not None,
+                swing_task=isinstance(controller, QPController),
+            )
+            if np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
+                self.stepper = stepper
+        stepping = self.stepper is not None
+        st = cfg.stabilizer
+        self.deflection = (
+            ServoDeflection(robot, st.deflection_roles)
+            if st.deflection_roles and controller is not None
+            else None
+        )
+        self.stabilizer = (
+            CoGStabilizer(
+                robot,
+                st.dcm_gain,
+                st.zmp_admittance,
+                st.dcm_max_offset,
+                st.dcm_leak,
+                zmp_cutoff=st.dcm_zmp_cutoff,
+            )
+            if st.zmp_admittance > 0.0 and controller is not None and (stepping or st.dcm_when == "always")
+            else None
+        )
+        self.ankle = (
+            AnkleDamping(robot, st.ankle_damping, st.ankle_deadband)
+            if st.ankle_damping > 0.0 and controller is not None and stepping
+            else None
+        )
+        self.balance = getattr(controller, "balance", None)
+        self.measured = MeasuredPolygon()
+        self.min_force = 0.02 * robot.mass * GRAVITY
+        self.runlog = RunLog()
+        if self.stepper is not None:
+            self.runlog.steps = self.stepper.steps
+            planned = self.stepper.planned != 0
+            self.runlog.steps_planned = int(np.count_nonzero(np.diff(np.r_[0, planned].astype(int)) == 1))
+        self.q_cmd = robot.q_nominal.copy()
+        self.code = 0
+        self.info: dict[str, Any] = {}
+        self._com_prev: np.ndarray | None = None
+        self._com_vel = np.zeros(3)
+        self._pending = False  # the last record waits for the measured q and CoG
+        self._zero = np.zeros(robot.nj)
+        self._last: dict[str, Any] = {}
+
+    # -- set-up ------------------------------------------------------------------------------------
+
+    def reset(self, q_cmd: np.ndarray) -> None:
+        """Start from the commanded configuration q_cmd (nq,)."""
+        self.q_cmd = np.array(q_cmd, dtype=float)
+        if self.limiter is not None:
+            self.limiter.reset(self.q_cmd[7:])
+
+    def measured_q(self, rs: RobotState) -> np.ndarray:
+        """The measured configuration (nq,): encoders, the IMU's orientation and the base position where the
+        robot knows it (else the commanded one)."""
+        q = np.empty(self.robot.nq)
+        q[:3] = self.q_cmd[:3] if rs.p_world_base is None else rs.p_world_base
+        w, x, y, z = rs.quat_wxyz
+        q[3], q[4], q[5], q[6] = x, y, z, w
+        q[7:] = rs.theta
+        return q
+
+    # -- the tick ------------------------------------------------------------------------------------
+
+    def _measure(self, rs: RobotState) -> tuple[list[FootReading], np.ndarray | None, list[str], np.ndarray]:
+        """Feet readings [left, right], the ZMP (Eq. 1) (2,) or None, the loaded sides, the points (2, 4, 3)."""
+        if rs.sensor_points is not None:
+            points = rs.sensor_points
+        else:
+            points = np.stack([self.kin.sole_sensors_world(s) for s in SIDES])
+        forces = rs.forces.reshape(8)
+        pts = points.reshape(8, 3)
+        f = forces.tolist()
+        loads = (f[0] + f[1] + f[2] + f[3], f[4] + f[5] + f[6] + f[7])
+        total = loads[0] + loads[1]
+        zmp = None if total <= 1e-6 else forces @ pts[:, :2] / total
+        loaded = [s for s, load in zip(SIDES, loads, strict=True) if load > self.min_force]
+        feet = [FootReading(forces[:4], pts[:4]), FootReading(forces[4:], pts[4:])]
+        return feet, zmp, loaded, points
+
+    def _complete(self, rs: RobotState) -> None:
+        """The pending record's measured q and CoG: the state its command produced."""
+        if self._pending:
+            log_ = self.runlog
+            log_.q.append(self.measured_q(rs))
+            log_.cog.append(rs.p_world_com if rs.p_world_com is not None else self._last["cog_cmd"])
+            self._pending = False
+
+    def tick(self, rs: RobotState, sample: MotionSample) -> Command:
+        """One control tick on the robot state `rs` for the motion sample (see the module docstring)."""
+        self._complete(rs)
+        cfg, robot, controller, stepper = self.cfg, self.robot, self.controller, self.stepper
+        dt = self.dt
+        kin = self.kin
+        t0 = time.perf_counter()
+        if controller is not None or rs.sensor_points is None:
+            kin.update(self.q_cmd)  # 1. kinematics of the commanded configuration
+        t_kin = time.perf_counter() - t0
+        # 2. measure
+        feet, zmp, loaded, points = self._measure(rs)
+        pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
+        polygon = self.measured.update(tuple(loaded), np.concatenate(pts) if pts else np.zeros((0, 3)), zmp)
+        com = rs.p_world_com if rs.p_world_com is not None else kin.p_world_com.copy()
+        if stepper is not None:  # (the CoG velocity is used only to decide a lift)
+            prev = self._com_prev
+            self._com_vel += (np.zeros(3) if prev is None else (com - prev) / dt - self._com_vel) * min(
+                dt / 0.01, 1.0
+            )
+            self._com_prev = com
+        # 3. support decision
+        shift_to, swing_height, hold = None, None, sample.tail
+        if not sample.tail:
+            self.code = 0
+        if stepper is not None and not sample.settling and not sample.tail and sample.index is not None:
+            stab = self.stabilizer
+            measured_cog = None
+            if stab is not None and stab.running and stab.z_m is not None:
+                measured_cog = (stab.c_m, stab.xi_m, stab.z_m)
+            self.code, shift_to, swing_height, hold = stepper.decide(
+                sample.index, feet, zmp, com, self._com_vel, kin, len(self.runlog.t), measured_cog
+            )
+        code = self.code
+        active = stepper is not None and stepper.active
+        t1 = time.perf_counter()
+        q_cmd = self.q_cmd
+        th_K, thd_K = sample.theta_K, sample.theta_dot_K
+        if controller is None:  # direct: θ_K copied to the servos
+            q_cmd[7:] = th_K
+            theta_dot = np.asarray(thd_K, dtype=float)
+        else:
+            # 4. balance: the landed sole's new hold, the stabilizer's CoG correction
+            contact = stepper.level(feet, controller.contact_targets()) if stepper is not None else None
+            offset = rate = None
+            stab = self.stabilizer
+            if stab is not None:
+                engaged = not sample.settling and (cfg.stabilizer.dcm_when == "always" or active)
+                if engaged or stab.running:  # (idle: no cost)
+                    offset, rate = stab.update(
+                        self.measured_q(rs),
+                        kin,
+                        feet,
+                        controller.balance,
+                        controller.support_polygon,
+                        dt,
+                        engaged,
+                    )
+            # 5. controller
+            ref = Reference(
+                theta_K=th_K,
+                theta_dot_K=self._zero if hold else thd_K,
+                support=PHASES[code],
+                zmp=zmp,
+                height=sample.height,
+                shift_to=shift_to,
+                swing_height=swing_height,
+                swing_clear=stepper.clearing if stepper is not None else 0.0,
+                cog_offset=offset,
+                cog_offset_rate=rate,
+                contact_target=contact,
+            )
+            v = controller.step(kin, ref)
+            q_cmd = robot.integrate(q_cmd, v, dt)
+            theta_dot = v[6:]
+        tick_us = (t_kin + time.perf_counter() - t1) * 1e6
+        # 6. command limits, then the stabilizers' servo offsets (the commanded model does not see them)
+        if self.limiter is not None:
+            q_cmd[7:], theta_dot = self.limiter(q_cmd[7:], theta_dot)
+        else:  # (in place; np.clip costs more)
+            theta_cmd = q_cmd[7:]
+            np.minimum(np.maximum(theta_cmd, robot.q_lower, out=theta_cmd), robot.q_upper, out=theta_cmd)
+        self.q_cmd = q_cmd
+        target = q_cmd[7:]
+        if self.deflection is not None and active:
+            target = np.clip(
+                target + self.deflection.offsets(self.measured_q(rs), feet), robot.q_lower, robot.q_upper
+            )
+        if self.ankle is not None and (active or self.ankle.active):
+            target = np.clip(target + self.ankle.offsets(feet, dt, active), robot.q_lower, robot.q_upper)
+        if stepper is not None and not sample.settling and not sample.tail:
+            stepper.wait = stepper.wait + dt if hold else 0.0
+        self.info = controller.info if controller is not None else {}
+        self._last = {
+            "zmp": zmp,
+            "polygon": polygon,
+            "points": points,
+            "cog_cmd": kin.p_world_com.copy() if rs.p_world_com is None else None,
+        }
+        if not sample.settling and not sample.tail:
+            self._record(sample, zmp, polygon, points, code, tick_us)
+        return Command(target, theta_dot, hold, code)
+
+    def _record(self, sample: MotionSample, zmp, polygon, points, code: int, tick_us: float) -> None:
+        log_ = self.runlog
+        balance, stab = self.balance, self.stabilizer
+        log_.t.append(sample.t_run)
+        log_.t_motion.append(sample.t_motion)
+        log_.q_cmd.append(self.q_cmd.copy())
+        log_.theta_K.append(np.array(sample.theta_K, dtype=float))
+        log_.theta_dot_K.append(np.array(sample.theta_dot_K, dtype=float))
+        log_.zmp.append(_NAN2 if zmp is None else zmp)
+        # (no copies: the balance reference and the stabilizer make new arrays when these change)
+        log_.cog_ref.append(balance.p if balance is not None else _NAN3)
+        log_.cog_offset.append(stab.offset if stab is not None else _ZERO3)
+        log_.cog_error.append(stab.error if stab is not None else _ZERO3)
+        log_.lam.append(float(self.info.get("lambda", np.nan)))
+        log_.phase.append(code)
+        log_.margin.append(polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf)
+        log_.centre.append(polygon.centre if polygon is not None else _NAN2)
+        log_.polygon.append(polygon.vertices if polygon is not None else None)
+        log_.sole_points.append(points)
+        log_.tick_us.append(tick_us)
+        self._pending = True
+
+    def repeat(self, rs: RobotState, t_run: float) -> None:
+        """Log a tick that computed nothing (the live loop holding for a stale robot state): the last
+        record's reference and measurements again, tick time 0."""
+        self._complete(rs)
+        log_ = self.runlog
+        if not log_.t:
+            return
+        log_.t.append(t_run)
+        log_.t_motion.append(t_run)
+        log_.q_cmd.append(self.q_cmd.copy())
+        log_.theta_K.append(log_.theta_K[-1])
+        log_.theta_dot_K.append(self._zero)
+        for name in ("zmp", "cog_ref", "cog_offset", "cog_error", "lam", "phase", "margin", "centre"):
+            getattr(log_, name).append(getattr(log_, name)[-1])
+        log_.polygon.append(log_.polygon[-1])
+        log_.sole_points.append(log_.sole_points[-1])
+        log_.tick_us.append(0.0)
+        self._last = {**self._last, "cog_cmd": self.kin.p_world_com.copy()}
+        self._pending = True
+
+    def finish(self, rs: RobotState | None) -> RunLog:
+        """Complete the last record with the final robot state and the log's derived columns."""
+        if rs is not None:
+            self._complete(rs)
+        elif self._pending:  # no state after the last command: its record is dropped
+            for name in (
+                "t", "t_motion", "q_cmd", "theta_K", "theta_dot_K", "zmp", "cog_ref", "cog_offset",
+                "cog_error", "lam", "phase", "margin", "centre", "polygon", "sole_points", "tick_us",
+            ):  # fmt: skip
+                getattr(self.runlog, name).pop()
+            self._pending = False
+        self.runlog.finish(self.cfg.rate)
+        return self.runlog
+
+
+def hold_pose(robot: RobotModel, theta: np.ndarray) -> np.ndarray:
+    """q (nq,) standing at joint angles θ (nj,) clamped into the joint range (the live loop's start)."""
+    return robot.standing(np.clip(theta, robot.q_lower, robot.q_upper))
+
+
+__all__ = [
+    "CONTROLLERS",
+    "ClosedLoop",
+    "Command",
+    "CommandLimiter",
+    "ImitationConfig",
+    "MotionSample",
+    "hold_pose",
+    "make_controller",
+    "with_options",
+]

@@ -1,0 +1,231 @@
+"""Robot configs: the loader of the TOML files in `robots/` (one per robot).
+
+A config names the URDF (inside an installed wheel, or a path), the actuated joints in URDF order, the two
+sole frames with their support rectangles and pressure-sensor points, the nominal standing pose, servo
+gains and joint groups. Adding a humanoid means writing one TOML file there (or anywhere, passed by path);
+see the README.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import importlib.metadata
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robots import CONFIG_DIR
+from wbc.errors import ConfigError, ModelError, UnknownRobotError
+
+SIDES = ("left", "right")
+#: Joint roles a config names per side in [roles.left] / [roles.right]: the joints the stabilizers (servo
+#: deflection, foot damping) and the stepper act on.
+ROLES = ("hip_pitch", "hip_roll", "knee", "ankle_pitch", "ankle_roll")
+
+
+@dataclass(frozen=True)
+class SoleConfig:
+    """One sole: its frame, support rectangle and pressure sensors, all in the sole frame [m]."""
+
+    side: str
+    frame: str
+    parent: str | None  # set when the frame is added to the model (the URDF lacks it)
+    offset: np.ndarray  # (3,) sole origin in the parent link frame, used only with `parent`
+    rectangle: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
+    sensors: np.ndarray  # (4, 3) sensor points on the sole plane
+    sensor_radius: float  # radius of the contact sphere at each sensor
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    kp: float  # [N·m/rad]
+    kd: float  # [N·m·s/rad]
+    armature: float  # [kg·m²]
+    damping: float  # [N·m·s/rad]
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    description: str
+    source: Path  # the TOML file
+    urdf_path: Path
+    package_dirs: tuple[Path, ...]  # where `package://NAME/...` resolves: NAME is a folder in one of them
+    root_link: str
+    joints: tuple[str, ...]
+    groups: dict[str, tuple[str, ...]]
+    soles: dict[str, SoleConfig]
+    nominal: dict[str, float]
+    servos: dict[str, ServoConfig]
+    raw: dict[str, Any] = field(repr=False)
+    # [roles]: per side, the joint that plays each role the stabilizers and the stepper use
+    roles: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def role(self, side: str, name: str) -> str:
+        """The joint of `side` ("left"/"right") with role `name` (one of `ROLES`)."""
+        try:
+            return self.roles[side][name]
+        except KeyError:
+            raise ConfigError(
+                f"{self.source}: no joint for role {name!r} of side {side!r} in [roles.{side}]; "
+                f"roles: {', '.join(ROLES)}"
+            ) from None
+
+    @property
+    def upper_body(self) -> tuple[str, ...]:
+        return self.groups["upper_body"]
+
+    @property
+    def lower_body(self) -> tuple[str, ...]:
+        return self.groups["left_leg"] + self.groups["right_leg"]
+
+
+def available_robots() -> list[str]:
+    """Names of the robots with a config in `robots/`, sorted."""
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def _share_dir(package: str, source: Path) -> Path:
+    """The cmeel `share/` folder of an installed wheel (e.g. example-robot-data)."""
+    try:
+        dist = importlib.metadata.distribution(package)
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise ModelError(
+            f"{source}: [urdf] package = {package!r} is not installed; install it with pip "
+            f"(`pip install {package}`) or give [urdf] path as a file path without `package`"
+        ) from exc
+    share = Path(str(dist.locate_file("cmeel.prefix/share")))
+    if not (share / package).is_dir():
+        raise ModelError(f"{source}: package {package!r} has no folder {share / package}")
+    return share
+
+
+def _require(table: dict[str, Any], key: str, source: Path, where: str) -> Any:
+    if key not in table:
+        raise ConfigError(f"{source}: missing key {key!r} in [{where}]")
+    return table[key]
+
+
+def _vec(value: Any, shape: tuple[int, ...], source: Path, where: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{source}: {where} must be finite numbers of shape {shape}, got {value!r}")
+    return arr
+
+
+def load_config(robot: str | Path) -> RobotConfig:
+    """Load a robot config by name (see `available_robots()`) or by path to a TOML file.
+
+    Only the file is checked here; names of frames and joints are checked against the URDF when the
+    model is built (`wbc.model.RobotModel`).
+    """
+    path = Path(robot)
+    if path.suffix == ".toml":
+        if not path.is_file():
+            raise UnknownRobotError(f"robot config file {path} does not exist")
+    else:
+        path = CONFIG_DIR / f"{robot}.toml"
+        if not path.is_file():
+            raise UnknownRobotError(
+                f"unknown robot {str(robot)!r}; known robots: {', '.join(available_robots())} "
+                "(or pass the path of a .toml config)"
+            )
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+
+    urdf = _require(raw, "urdf", path, "top level")
+    urdf_rel = _require(urdf, "path", path, "urdf")
+    if "package" in urdf:
+        share = _share_dir(urdf["package"], path)
+        urdf_path = share / urdf["package"] / urdf_rel
+        package_dirs: tuple[Path, ...] = (share,)
+    else:
+        urdf_path = (path.parent / urdf_rel).resolve()
+        package_dirs = tuple((path.parent / d).resolve() for d in urdf.get("package_dirs", []))
+    if not urdf_path.is_file():
+        raise ModelError(f"{path}: URDF file {urdf_path} does not exist ([urdf] path = {urdf_rel!r})")
+
+    joints = tuple(_require(raw, "joints", path, "top level"))
+    if len(set(joints)) != len(joints):
+        raise ConfigError(f"{path}: `joints` lists a joint twice")
+    groups = {k: tuple(v) for k, v in _require(raw, "groups", path, "top level").items()}
+    for key in ("left_leg", "right_leg", "upper_body"):
+        _require(groups, key, path, "groups")
+    for gname, members in groups.items():
+        unknown = [j for j in members if j not in joints]
+        if unknown:
+            raise ConfigError(f"{path}: [groups] {gname} names joints not in `joints`: {unknown}")
+
+    soles = {}
+    sole_tables = _require(raw, "soles", path, "top level")
+    for side in SIDES:
+        t = _require(sole_tables, side, path, "soles")
+        where = f"soles.{side}"
+        rect = _vec(_require(t, "rectangle", path, where), (4,), path, f"[{where}] rectangle")
+        if not (rect[0] < rect[1] and rect[2] < rect[3]):
+            raise ConfigError(f"{path}: [{where}] rectangle must be x_min < x_max, y_min < y_max, got {rect}")
+        soles[side] = SoleConfig(
+            side=side,
+            frame=_require(t, "frame", path, where),
+            parent=t.get("parent"),
+            offset=_vec(t.get("offset", [0.0, 0.0, 0.0]), (3,), path, f"[{where}] offset"),
+            rectangle=(float(rect[0]), float(rect[1]), float(rect[2]), float(rect[3])),
+            sensors=_vec(_require(t, "sensors", path, where), (4, 3), path, f"[{where}] sensors"),
+            sensor_radius=float(_require(t, "sensor_radius", path, where)),
+        )
+
+    nominal = {k: float(v) for k, v in raw.get("nominal", {}).items()}
+    unknown = [j for j in nominal if j not in joints]
+    if unknown:
+        raise ConfigError(f"{path}: [nominal] names joints not in `joints`: {unknown}")
+
+    roles: dict[str, dict[str, str]] = {}
+    role_tables = _require(raw, "roles", path, "top level")
+    for side in SIDES:
+        t = _require(role_tables, side, path, "roles")
+        unknown_roles = [r for r in t if r not in ROLES]
+        if unknown_roles:
+            raise ConfigError(
+                f"{path}: [roles.{side}] unknown roles {unknown_roles}; valid: {', '.join(ROLES)}"
+            )
+        for r in ROLES:
+            j = _require(t, r, path, f"roles.{side}")
+            if j not in joints:
+                raise ConfigError(f"{path}: [roles.{side}] {r} = {j!r} is not in `joints`")
+        roles[side] = {r: str(t[r]) for r in ROLES}
+
+    servo_rules = _require(raw, "servo", path, "top level")
+    servos = {}
+    for j in joints:
+        for rule in servo_rules:
+            if fnmatch.fnmatchcase(j, rule["match"]):
+                servos[j] = ServoConfig(
+                    kp=float(rule["kp"]),
+                    kd=float(rule["kd"]),
+                    armature=float(rule.get("armature", 0.0)),
+                    damping=float(rule.get("damping", 0.0)),
+                )
+                break
+        else:
+            raise ConfigError(f'{path}: no [[servo]] rule matches joint {j!r}; add one with match = "*"')
+
+    return RobotConfig(
+        name=str(raw.get("name", path.stem)),
+        description=str(raw.get("description", "")),
+        source=path,
+        urdf_path=urdf_path,
+        package_dirs=package_dirs,
+        root_link=_require(urdf, "root_link", path, "urdf"),
+        joints=joints,
+        groups=groups,
+        soles=soles,
+        nominal=nominal,
+        servos=servos,
+        raw=raw,
+        roles=roles,
+    )

@@ -1,0 +1,175 @@
+"""The run log and the metrics every closed loop reports (imitation, live, learning): `compute_metrics`,
+`METRIC_KEYS`, foot lifts and step records."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wbc.state import base_tilt_deg, sole_tilts_deg
+
+
+@dataclass
+class RunLog:
+    """What a closed loop logs per tick (one entry per tick after the settling; `finish` completes it)."""
+
+    t: list = field(default_factory=list)  # run time [s] (from the motion's first sample time)
+    q: list = field(default_factory=list)  # measured
+    q_cmd: list = field(default_factory=list)
+    theta_K: list = field(default_factory=list)
+    theta_dot_K: list = field(default_factory=list)
+    zmp: list = field(default_factory=list)  # measured (NaN in flight)
+    cog: list = field(default_factory=list)  # measured
+    cog_ref: list = field(default_factory=list)  # the balance reference's CoG (before a stabilizer's offset)
+    cog_offset: list = field(default_factory=list)  # the stabilizer's offset (`CoGStabilizer`) [m]
+    cog_error: list = field(default_factory=list)  # its estimate of the model error e = c_m − c_cmd [m]
+    lam: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    margin: list = field(default_factory=list)  # ZMP distance to the measured support polygon [m]
+    centre: list = field(default_factory=list)  # x_P of the measured support polygon
+    polygon: list = field(default_factory=list)
+    sole_points: list = field(default_factory=list)  # the sensor points (2, 4, 3) the ZMP was measured at [m]
+    foot_height: list = field(default_factory=list)  # sole heights (2,) [m], from sole_points by `finish`
+    foot_tilt: list = field(default_factory=list)  # sole tilts from the horizontal (2,) [deg], by `finish`
+    tick_us: list = field(default_factory=list)
+    t_motion: list = field(default_factory=list)  # the motion time played (held while the robot waits) [s]
+    steps: list = field(default_factory=list)  # one dict per planned single support reached (`step_report`)
+    steps_planned: int = 0  # single supports in the support plan
+
+    def finish(self, rate: float) -> None:
+        """After the run: the soles' heights (each sole's lowest sensor point) and tilts from the logged
+        sensor points, in one go, and the step records (`step_report`)."""
+        if self.sole_points:
+            points = np.asarray(self.sole_points)
+            self.foot_height = points[..., 2].min(axis=2).tolist()
+            self.foot_tilt = sole_tilts_deg(points).tolist()
+        step_report(self, rate)
+
+
+def foot_lifts(
+    foot_height: np.ndarray,
+    tilt_deg: np.ndarray | None = None,
+    up: float = 0.02,
+    down: float = 0.005,
+    max_tilt: float = 15.0,
+) -> list[list[tuple[int, int]]]:
+    """Per foot, the lifts [start, end) tick index pairs in a run's `foot_height` (N, 2) [m]: the sole's
+    lowest sensor point rises more than `up` [m] above its height at the first tick, and comes back below
+    `down` [m], with the base tilted less than `max_tilt` [deg] throughout (`tilt_deg` (N,), if given: a
+    foot thrown up and down in a fall is no step). A lift that never comes down is not counted."""
+    h = np.asarray(foot_height, dtype=float)
+    out: list[list[tuple[int, int]]] = [[], []]
+    if not len(h):
+        return out
+    h = h - h[0]
+    upright = np.ones(len(h), dtype=bool) if tilt_deg is None else np.asarray(tilt_deg) < max_tilt
+    for f in range(h.shape[1]):
+        start = None
+        for n, z in enumerate(h[:, f]):
+            if start is None and z > up:
+                start = n
+            elif start is not None and z < down:
+                if upright[start : n + 1].all():
+                    out[f].append((start, n))
+                start = None
+    return out
+
+
+def step_report(runlog: RunLog, rate: float) -> None:
+    """Completes `runlog.steps` (one dict per planned single support) from the run's log: the executed single
+    support [s], the swing sole's highest clearance [m] and the stance sole's largest tilt [deg] during it."""
+    phase = np.asarray(runlog.phase)
+    h = np.asarray(runlog.foot_height, dtype=float)
+    tilt = np.asarray(runlog.foot_tilt, dtype=float)
+    for st in runlog.steps:
+        if not st.get("lifted") or "lift_tick" not in st:
+            continue
+        a = int(st["lift_tick"])
+        down = np.flatnonzero(phase[a:] == 0)
+        b = a + int(down[0]) if len(down) else len(phase)
+        stance = 0 if st["stance"] == "left" else 1
+        st["t_lift"] = float(runlog.t[a]) if a < len(runlog.t) else None
+        st["single_support_s"] = (b - a) / rate
+        st["landed"] = bool(len(down))
+        st["max_swing_clearance_m"] = float((h[a:b, 1 - stance] - h[0, 1 - stance]).max()) if b > a else 0.0
+        st["max_stance_tilt_deg"] = float(tilt[a:b, stance].max()) if b > a else 0.0
+
+
+def compute_metrics(
+    robot, motion, runlog: RunLog, fall_time, wall: float, sim_seconds: float, controller
+) -> dict:
+    """The run's metrics (see `METRIC_KEYS`)."""
+    t = np.asarray(runlog.t)
+    zmp = np.asarray(runlog.zmp)
+    centre = np.asarray(runlog.centre)
+    margin = np.asarray(runlog.margin)
+    has_zmp = np.isfinite(margin)  # (-inf: no sole loaded, no measured ZMP)
+    q = np.asarray(runlog.q)
+    lam = np.asarray(runlog.lam)
+    ok = np.isfinite(zmp).all(axis=1) & np.isfinite(centre).all(axis=1)
+    delta_zmp = float(np.mean(np.sum((zmp[ok] - centre[ok]) ** 2, axis=1))) if ok.any() else None  # Eq. 25
+    # Eq. 26 at the mocap sample times (within the run), on the motion's clock: where the playback held a
+    # sample (the robot waiting for a weight shift or a touch-down), the last tick that played it
+    delta_kin = None
+    t_motion = getattr(runlog, "t_motion", ())  # (other run records, e.g. a learning rollout's, have none)
+    t_m = np.asarray(t_motion) if len(t_motion) == len(t) else t
+    last = np.r_[t_m[1:] > t_m[:-1], True] if len(t_m) else np.zeros(0, dtype=bool)
+    t_m, q_m = t_m[last], q[last] if len(q) else q
+    if len(t_m) > 1:
+        tm = np.asarray(motion.t_mocap)
+        sel = (tm >= t_m[0]) & (tm <= t_m[-1])
+        if sel.any():
+            q_at = np.stack([np.interp(tm[sel], t_m, q_m[:, 7 + j]) for j in range(robot.nj)], axis=1)
+            delta_kin = float(np.mean(np.sum((q_at - np.asarray(motion.theta_mocap)[sel]) ** 2, axis=1)))
+    ticks = np.asarray(runlog.tick_us)
+    lifts = (
+        foot_lifts(np.asarray(runlog.foot_height), base_tilt_deg(q)) if len(runlog.foot_height) else [[], []]
+    )
+    h = np.asarray(runlog.foot_height, dtype=float)
+    all_steps = getattr(runlog, "steps", [])
+    steps = [st for st in all_steps if st.get("lifted")]
+    return {
+        "fell": fall_time is not None,
+        "fall_time_s": fall_time,
+        "delta_zmp": delta_zmp,
+        "delta_kin": delta_kin,
+        "zmp_inside_fraction": float(np.mean(margin >= 0.0)) if len(margin) else None,
+        # over the ticks with a measured ZMP (no sole loaded: no ZMP, counted in zmp_missing_ticks and as
+        # outside in zmp_inside_fraction); null if there is none
+        "min_zmp_margin_m": float(np.min(margin[has_zmp])) if has_zmp.any() else None,
+        "zmp_missing_ticks": int(np.count_nonzero(~has_zmp)),
+        "lambda_one_fraction": float(np.mean(lam >= 1.0 - 1e-12)) if np.isfinite(lam).any() else None,
+        "tick_us_median": float(np.median(ticks)) if len(ticks) else None,
+        "tick_us_p99": float(np.percentile(ticks, 99)) if len(ticks) else None,
+        "fallback_count": int(getattr(controller, "fallback_count", 0)),
+        # strict QP ticks that kept the levels above a failed lower level (QPController.truncated_count)
+        "truncated_count": int(getattr(controller, "truncated_count", 0)),
+        "real_time_factor": float(sim_seconds / wall) if wall > 0 else None,
+        "simulated_seconds": float(sim_seconds),
+        "motion_seconds": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+        # stepping: lifts of each sole by > 2 cm that come down again, upright ([left, right]; `foot_lifts`),
+        # the highest clearance [m], single supports planned, reached and lifted, and how long the motion was
+        # held for the robot [s]
+        "foot_lifts": [len(x) for x in lifts],
+        "max_foot_clearance_m": [float(x) for x in (h - h[0]).max(axis=0)] if len(h) else None,
+        "steps_planned": int(getattr(runlog, "steps_planned", 0)),
+        "steps_reached": len(all_steps),
+        "steps_lifted": len(steps),
+        "wait_seconds": float((len(t) - len(t_m)) * (t[-1] - t[0]) / (len(t) - 1)) if len(t) > 1 else 0.0,
+    }
+
+
+METRIC_KEYS = (
+    "fell",
+    "fall_time_s",
+    "delta_zmp",
+    "delta_kin",
+    "zmp_inside_fraction",
+    "min_zmp_margin_m",
+    "lambda_one_fraction",
+    "tick_us_median",
+    "tick_us_p99",
+    "fallback_count",
+    "real_time_factor",
+)

@@ -1,0 +1,141 @@
+"""Motion preparation for a closed-loop run: a recording (or the embedded default) loaded, retargeted,
+its support phases inferred, rate-limited and cut; the standing CoG heights that the height regulator
+follows."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from wbc.errors import ConfigError
+from wbc.model import RobotModel
+
+log = logging.getLogger(__name__)
+
+
+class MotionLike(Protocol):
+    """A motion reference as the closed loop plays it (`MotionReference`, or a live run's record)."""
+
+    t: np.ndarray  # (N,) control times [s]
+    theta: np.ndarray  # (N, nj) θ_K [rad]
+    theta_dot: np.ndarray  # (N, nj) θ̇_K [rad/s]
+    phase: np.ndarray  # (N,) support phase codes
+    t_mocap: np.ndarray  # (T,) mocap sample times [s]
+    theta_mocap: np.ndarray  # (T, nj) θ_K at the mocap sample times [rad]
+
+
+class StandingHeight:
+    """CoG height [m] of the robot standing with its lower sole on z = 0 at joint angles θ (nj,): the height
+    regulator's target, so that the robot squats when the human does. On a private pinocchio data (safe
+    between a controller's kinematic updates, and in the live mocap worker)."""
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.robot = robot
+        self.data = robot.model.createData()
+
+    def __call__(self, theta: np.ndarray) -> float:
+        q = self.robot.standing(theta)
+        return float(pin.centerOfMass(self.robot.model, self.data, q, False)[2])
+
+
+def cog_heights(robot: RobotModel, theta: np.ndarray, every: int = 10) -> np.ndarray:
+    """`StandingHeight` at each θ_K (N, nj), computed every `every` samples and interpolated (N,) [m]."""
+    height = StandingHeight(robot)
+    idx = np.unique(np.r_[np.arange(0, len(theta), every), len(theta) - 1])
+    z = np.array([height(theta[i]) for i in idx])
+    return np.interp(np.arange(len(theta)), idx, z)
+
+
+def limit_rate(theta: np.ndarray, dt: float, max_rate: float) -> tuple[np.ndarray, int]:
+    """θ (N, nj) with no sample-to-sample change faster than `max_rate` [rad/s] (causal); returns the
+    limited trajectory and the number of limited samples. Retargeting can jump by up to π where a limb passes
+    a gimbal lock of its joint chain (e.g. Boxing_Toes, right shoulder, t ≈ 14.3 s); played as it is, such a
+    jump throws the arm and the robot over."""
+    out = np.array(theta, dtype=float)
+    step = max_rate * dt
+    limited = 0
+    for i in range(1, len(out)):
+        d = out[i] - out[i - 1]
+        over = np.abs(d) > step
+        if over.any():
+            limited += 1
+            out[i, over] = out[i - 1, over] + np.sign(d[over]) * step
+    return out, limited
+
+
+def load_reference(
+    robot: RobotModel,
+    motion: str | Path | None,
+    rate: float,
+    fmt: str | None = None,
+    scale: float | str | None = None,
+    mirror: bool = False,
+    max_rate: float = 10.0,
+    time_scale: float = 1.0,
+    start: float = 0.0,
+    stop: float | None = None,
+):
+    """The motion reference at the control rate: a mocap file retargeted to the robot, with support phases
+    inferred from the human's feet; without a file, the embedded default (waving while squatting). Joint
+    rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples).
+    `time_scale` > 1 plays the motion that many times slower. `start`, `stop` [s of the recording, from its
+    first frame] keep a part of it (e.g. the walk in 131_01.bvh), cut after retargeting and support inference
+    so that both see the whole recording."""
+    from wbc.mocap import infer_support, load_motion
+    from wbc.mocap.default_motion import default_motion
+    from wbc.mocap.retarget import Retargeter, make_reference
+
+    if not (start >= 0.0 and (stop is None or stop > start)):  # also refuses NaN
+        raise ConfigError(
+            f"start={start} s, stop={stop} s: expected 0 <= start < stop (seconds of the recording from its "
+            "first frame; stop None for its end)"
+        )
+    skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
+    result = Retargeter(robot, mirror=mirror).retarget(skeleton)
+    if not (math.isfinite(time_scale) and time_scale > 0):
+        raise ConfigError(
+            f"time_scale must be a finite number > 0 (1 plays the motion as recorded), got {time_scale}"
+        )
+    # support phases on the recording's own clock: infer_support's thresholds are a human's foot speeds
+    # [m/s], and a slowed-down swing falls under them (walk1_subject1 at time_scale 3: 1 single support
+    # of 3); the phases are then stretched with the motion
+    support = infer_support(skeleton)
+    if time_scale != 1.0:  # the paper's demonstrator walked slowly for the robot; this plays a clip slower
+        result.times = np.asarray(result.times) * time_scale
+        support.times = np.asarray(support.times) * time_scale
+    ref = make_reference(result, support, rate=rate)
+    if max_rate and max_rate > 0:
+        theta, n = limit_rate(ref.theta, 1.0 / rate, max_rate)
+        if n:
+            log.warning(
+                "%s: %d reference samples exceeded %.1f rad/s and were rate-limited",
+                skeleton.source,
+                n,
+                max_rate,
+            )
+            ref.theta = theta
+            ref.theta_dot = np.gradient(theta, np.asarray(ref.t), axis=0)
+    if start > 0.0 or stop is not None:
+        t = np.asarray(ref.t)
+        lo = t[0] + start * time_scale
+        hi = t[-1] if stop is None else t[0] + stop * time_scale
+        keep, keep_m = (t >= lo) & (t <= hi), (ref.t_mocap >= lo) & (ref.t_mocap <= hi)
+        if keep.sum() < 2:
+            raise ConfigError(f"start={start} s, stop={stop} s leave no motion of {skeleton.source}")
+        ref = dataclasses.replace(
+            ref,
+            t=t[keep],
+            theta=ref.theta[keep],
+            theta_dot=ref.theta_dot[keep],
+            phase=ref.phase[keep],
+            main_foot=ref.main_foot[keep],
+            t_mocap=ref.t_mocap[keep_m],
+            theta_mocap=ref.theta_mocap[keep_m],
+        )
+    return ref

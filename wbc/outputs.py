@@ -1,0 +1,78 @@
+"""A run's files: metrics.json, trajectories.npz, reference.npz and the plots."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wbc.jsonio import dumps
+from wbc.metrics import RunLog
+from wbc.mocap.prepare import MotionLike
+from wbc.model import RobotModel
+from wbc.state import base_tilt_deg
+
+
+def config_dict(cfg: Any) -> dict:
+    """A run config as JSON-ready data (the controllers' own option objects left out)."""
+    return {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
+
+
+def save_reference(path: Path, motion: MotionLike, robot: RobotModel) -> None:
+    """The motion reference the run followed (θ_K at the control rate and at the mocap sample times)."""
+    np.savez(
+        path,
+        time=np.asarray(motion.t),
+        theta_K=np.asarray(motion.theta),
+        theta_dot_K=np.asarray(motion.theta_dot),
+        phase=np.asarray(motion.phase),
+        t_mocap=np.asarray(motion.t_mocap),
+        theta_mocap=np.asarray(motion.theta_mocap),
+        joint_names=np.array(robot.joint_names),
+    )
+
+
+def save_run(
+    out: Path,
+    robot: RobotModel,
+    metrics: dict,
+    runlog: RunLog,
+    cfg: Any,
+    motion: MotionLike | None = None,
+) -> None:
+    """metrics.json, trajectories.npz, reference.npz (the motion reference) and the plots."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(dumps({**metrics, "config": config_dict(cfg)}, indent=2))
+    n = len(runlog.t)
+    # per tick, where the run logged them: the motion clock, the soles' and the base's tilt [deg]
+    extra: dict[str, Any] = {}
+    if len(runlog.t_motion) == n:
+        extra["t_motion"] = np.asarray(runlog.t_motion)
+    if n and len(runlog.foot_tilt) == n:
+        extra["sole_tilt_deg"] = np.asarray(runlog.foot_tilt, dtype=float)
+    q = np.asarray(runlog.q)
+    if n and q.ndim == 2 and len(q) == n:
+        extra["base_tilt_deg"] = base_tilt_deg(q)
+    np.savez(
+        out / "trajectories.npz",
+        time=np.asarray(runlog.t),
+        q=np.asarray(runlog.q),
+        q_cmd=np.asarray(runlog.q_cmd),
+        theta_K=np.asarray(runlog.theta_K),
+        zmp=np.asarray(runlog.zmp),
+        cog=np.asarray(runlog.cog),
+        lam=np.asarray(runlog.lam),
+        phase=np.asarray(runlog.phase),
+        margin=np.asarray(runlog.margin),
+        centre=np.asarray(runlog.centre),
+        foot_height=np.asarray(runlog.foot_height),
+        joint_names=np.array(robot.joint_names),
+        **extra,
+    )
+    if motion is not None:
+        save_reference(out / "reference.npz", motion, robot)
+    from wbc.plots import plot_run
+
+    plot_run(out, robot, runlog)
