@@ -34,7 +34,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
-from wbc import balance, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc import balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc.live import inproc  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
 from wbc.pipeline import ImitationConfig, load_reference, run_imitation  # noqa: E402
 
@@ -49,7 +50,8 @@ STAGES = (  # (owner, attribute, label)
     (fastqp, "solve_tasks", "  compiled QP (wbc.fastqp)"),
     (state.KinematicState, "update", "kinematics (pinocchio)"),
     (sim.Plant, "step", "MuJoCo step"),
-    (sim.Plant, "read_soles", "sole sensors (Eq. 1)"),
+    (inproc.InProcessRobot, "_sample", "robot state (in-process read of the plant)"),
+    (closed_loop.ClosedLoop, "_measure", "measure: sole sensors, ZMP (Eq. 1)"),
     (balance.MeasuredPolygon, "update", "measured support polygon"),
 )
 

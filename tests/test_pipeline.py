@@ -7,6 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import chain_joint, part_joint, role_joint
 
 from wbc.closed_loop import ImitationConfig
 from wbc.errors import ConfigError
@@ -18,14 +19,13 @@ def _wave(robot, seconds=2.0, rate=500.0):
     """The right arm waving, a gentle squat; double support."""
     t = np.arange(0.0, seconds, 1.0 / rate)
     th = np.tile(robot.q_nominal[7:], (len(t), 1))
-    j = robot.joint_index
-    th[:, j["right_shoulder_pitch_joint"]] = -1.0 * np.minimum(t, 1.0)
-    th[:, j["right_elbow_joint"]] = 0.3 + 0.4 * np.sin(2 * np.pi * 0.8 * t)
+    th[:, chain_joint(robot, "right_shoulder")] = -1.0 * np.minimum(t, 1.0)
+    th[:, chain_joint(robot, "right_elbow")] = 0.3 + 0.4 * np.sin(2 * np.pi * 0.8 * t)
     squat = 0.1 * (1 - np.cos(2 * np.pi * 0.25 * t))
     for s in ("left", "right"):
-        th[:, j[f"{s}_hip_pitch_joint"]] -= squat
-        th[:, j[f"{s}_knee_joint"]] += 2 * squat
-        th[:, j[f"{s}_ankle_pitch_joint"]] -= squat
+        th[:, role_joint(robot, s, "hip_pitch")] -= squat
+        th[:, role_joint(robot, s, "knee")] += 2 * squat
+        th[:, role_joint(robot, s, "ankle_pitch")] -= squat
     return _motion(t, th)
 
 
@@ -41,8 +41,8 @@ def _motion(t, th):
     )
 
 
-def test_outputs_metrics_and_plots(g1, tmp_path):
-    metrics = imitate(g1, _wave(g1), ImitationConfig(controller="qp"), tmp_path, progress=False)
+def test_outputs_metrics_and_plots(robot, tmp_path):
+    metrics = imitate(robot, _wave(robot), ImitationConfig(controller="qp"), tmp_path, progress=False)
     for key in METRIC_KEYS:
         assert key in metrics
     assert not metrics["fell"] and metrics["zmp_inside_fraction"] >= 0.99
@@ -60,24 +60,24 @@ def test_outputs_metrics_and_plots(g1, tmp_path):
     data = np.load(tmp_path / "trajectories.npz")
     for key in ("time", "q", "theta_K", "zmp", "cog", "lam", "phase"):
         assert key in data
-    assert data["q"].shape == (len(data["time"]), g1.nq)
+    assert data["q"].shape == (len(data["time"]), robot.nq)
     n = len(data["time"])
     assert data["t_motion"].shape == (n,) and np.all(np.diff(data["t_motion"]) >= 0.0)
     assert data["sole_tilt_deg"].shape == (n, 2) and data["base_tilt_deg"].shape == (n,)
     assert data["base_tilt_deg"].max() < 10.0  # standing upright while it waves
 
 
-def test_video_is_rendered(g1, tmp_path):
+def test_video_is_rendered(robot, tmp_path):
     """The MP4 path with MuJoCo's offscreen renderer (EGL on a headless machine: see wbc.video)."""
     cfg = ImitationConfig(controller="qp", video=True, seconds=1.0, video_size=(320, 240))
-    metrics = imitate(g1, _wave(g1, seconds=1.0), cfg, tmp_path, progress=False)
+    metrics = imitate(robot, _wave(robot, seconds=1.0), cfg, tmp_path, progress=False)
     assert "video_error" not in metrics, metrics.get("video_error")
     assert (tmp_path / "video.mp4").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("controller", ["analytic", "analytic-eq19", "qp-strict", "direct"])
-def test_every_controller_runs(g1, controller):
-    metrics, log = run_imitation(g1, _wave(g1, seconds=1.0), ImitationConfig(controller=controller))
+def test_every_controller_runs(robot, controller):
+    metrics, log = run_imitation(robot, _wave(robot, seconds=1.0), ImitationConfig(controller=controller))
     assert len(log.t) > 400
     assert metrics["real_time_factor"] > 0
 
@@ -94,19 +94,19 @@ def test_rate_must_divide_the_physics_step():
         ImitationConfig(rate=300.0)
 
 
-def test_a_fall_after_the_clip_ends_is_a_fall(g1):
+def test_a_fall_after_the_clip_ends_is_a_fall(robot):
     """The ankles pitch 0.4 rad in the last 0.1 s (direct controller): the robot tips as the motion ends.
     Without the hold after the motion the run reads as no fall; with it (the default), a fall after the end."""
     rate = 500.0
     t = np.arange(0.0, 1.0, 1 / rate)
-    th = np.tile(g1.q_nominal[7:], (len(t), 1))
-    for name in ("left_ankle_pitch_joint", "right_ankle_pitch_joint"):
-        th[t > 0.9, g1.joint_index[name]] += 0.4
+    th = np.tile(robot.q_nominal[7:], (len(t), 1))
+    for side in ("left", "right"):
+        th[t > 0.9, role_joint(robot, side, "ankle_pitch")] += 0.4
     motion = _motion(t, th)
-    cut, _ = run_imitation(g1, motion, ImitationConfig(controller="direct", end_hold_seconds=0.0))
+    cut, _ = run_imitation(robot, motion, ImitationConfig(controller="direct", end_hold_seconds=0.0))
     assert not cut["fell"] and cut["simulated_seconds"] == pytest.approx(1.5, abs=0.003)
     assert ImitationConfig().end_hold_seconds == 1.0
-    held, log = run_imitation(g1, motion, ImitationConfig(controller="direct"))
+    held, log = run_imitation(robot, motion, ImitationConfig(controller="direct"))
     assert held["fell"] and t[-1] < held["fall_time_s"] < t[-1] + 1.0
     assert len(log.t) == len(t)  # the hold is not logged
 
@@ -115,18 +115,18 @@ def _lean(robot, seconds=2.0, rate=500.0):
     """Bending forward at the waist and hips with both arms raised forward, within 0.5 s; double support."""
     t = np.arange(0.0, seconds, 1.0 / rate)
     th = np.tile(robot.q_nominal[7:], (len(t), 1))
-    j, s = robot.joint_index, np.minimum(t / 0.5, 1.0)
-    th[:, j["waist_pitch_joint"]] = 0.5 * s
+    s = np.minimum(t / 0.5, 1.0)
+    th[:, part_joint(robot, "torso", "y")] = 0.5 * s
     for side in ("left", "right"):
-        th[:, j[f"{side}_shoulder_pitch_joint"]] = -1.5 * s
-        th[:, j[f"{side}_hip_pitch_joint"]] -= 0.6 * s
+        th[:, chain_joint(robot, f"{side}_shoulder")] = -1.5 * s
+        th[:, role_joint(robot, side, "hip_pitch")] -= 0.6 * s
     return _motion(t, th)
 
 
-def test_compare_table_json_and_plot(g1, tmp_path):
+def test_compare_table_json_and_plot(robot, tmp_path):
     """`compare`: one row per controller in compare.md and compare.json (every metric), each run's outputs in
     its folder, and compare.png; on the lean, θ_K copied to the servos falls and the QP does not."""
-    table = compare(g1, _lean(g1), ["direct", "qp"], tmp_path, source="lean")
+    table = compare(robot, _lean(robot), ["direct", "qp"], tmp_path, source="lean")
     rows = [line for line in table.splitlines() if line.startswith("| direct |") or line.startswith("| qp |")]
     assert len(rows) == 2 and "![" in table
     assert (tmp_path / "compare.md").read_text() == table
@@ -137,4 +137,4 @@ def test_compare_table_json_and_plot(g1, tmp_path):
     for c in ("direct", "qp"):
         assert (tmp_path / c / "metrics.json").exists() and (tmp_path / c / "trajectories.npz").exists()
     with pytest.raises(ConfigError, match=r"unknown controllers \['pid'\]; valid: qp, qp-strict, analytic"):
-        compare(g1, _lean(g1), ["qp", "pid"], tmp_path / "bad")
+        compare(robot, _lean(robot), ["qp", "pid"], tmp_path / "bad")

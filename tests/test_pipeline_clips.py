@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import mocap_file
+from conftest import mocap_file, role_joint, xfail_on_talos
 
 from wbc.balance import SteppingConfig
 from wbc.closed_loop import ImitationConfig, make_controller
@@ -13,6 +13,7 @@ from wbc.metrics import METRIC_KEYS
 from wbc.mocap.prepare import load_reference
 from wbc.pipeline import run_imitation
 
+PREVIOUS = "as on the previous main (the support-changes issue covers TALOS balance)"
 CLIPS = {
     "cmu-13_26.bvh": 10.0,  # directing traffic, waving
     "a01_s01_e01_skeleton3D.txt": None,  # Kinect (MSR Action3D) high arm wave, 3.6 s
@@ -21,15 +22,25 @@ CLIPS = {
 
 
 @pytest.fixture(scope="module")
-def references(g1):
-    return {name: load_reference(g1, mocap_file(name), 500.0) for name in CLIPS}
+def references(robot):
+    return {name: load_reference(robot, mocap_file(name), 500.0) for name in CLIPS}
+
+
+TALOS_FALLS = {  # measured with this test: fall time on the run clock [s]
+    ("cmu-13_26.bvh", "qp"): "falls at 2.58 s (Δ_KIN 1.41)",
+    ("cmu-13_26.bvh", "analytic"): "falls at 3.24 s",
+    ("Boxing_Toes.bvh", "qp"): "falls at 7.83 s",
+    ("Boxing_Toes.bvh", "analytic"): "falls at 7.62 s",
+}
 
 
 @pytest.mark.parametrize("controller", ["qp", "analytic"])
 @pytest.mark.parametrize("clip", list(CLIPS))
-def test_clip_without_fall(g1, references, clip, controller):
+def test_clip_without_fall(request, robot, references, clip, controller):
+    reason = TALOS_FALLS.get((clip, controller))
+    xfail_on_talos(request, robot, reason and f"{reason}, {PREVIOUS}")
     metrics, _ = run_imitation(
-        g1, references[clip], ImitationConfig(controller=controller, seconds=CLIPS[clip])
+        robot, references[clip], ImitationConfig(controller=controller, seconds=CLIPS[clip])
     )
     for key in METRIC_KEYS:
         assert key in metrics
@@ -38,34 +49,36 @@ def test_clip_without_fall(g1, references, clip, controller):
     assert metrics["fallback_count"] == 0 and metrics["truncated_count"] == 0
 
 
-def test_embedded_default_motion(g1):
+def test_embedded_default_motion(robot):
     """The main job without a file: waving while squatting (the paper's Fig. 4 motion)."""
-    metrics, log = run_imitation(g1, load_reference(g1, None, 500.0), ImitationConfig(controller="qp"))
+    metrics, log = run_imitation(robot, load_reference(robot, None, 500.0), ImitationConfig(controller="qp"))
     assert not metrics["fell"] and metrics["zmp_inside_fraction"] >= 0.99
-    knee = g1.joint_index["left_knee_joint"]
+    knee = role_joint(robot, "left", "knee")
     q = np.asarray(log.q)
     assert np.ptp(q[:, 7 + knee]) > 0.3  # the robot does squat
 
 
-def test_direct_falls_on_boxing_while_qp_does_not(g1):
+def test_direct_falls_on_boxing_while_qp_does_not(request, robot):
     """Full Boxing_Toes (the boxer goes down to the canvas and gets up): θ_K copied to the servos is not
     dynamically stable; the QP controller stays up."""
-    ref = load_reference(g1, mocap_file("Boxing_Toes.bvh"), 500.0)
-    direct, _ = run_imitation(g1, ref, ImitationConfig(controller="direct"))
+    xfail_on_talos(request, robot, "qp falls at 7.83 s on the full clip")
+    ref = load_reference(robot, mocap_file("Boxing_Toes.bvh"), 500.0)
+    direct, _ = run_imitation(robot, ref, ImitationConfig(controller="direct"))
     assert direct["fell"] or direct["zmp_inside_fraction"] < 1.0
-    qp, _ = run_imitation(g1, ref, ImitationConfig(controller="qp"))
+    qp, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not qp["fell"]
     assert qp["motion_seconds"] > 30.0
 
 
-def test_strict_section_ii_stack_stands_on_the_waving_clip(g1, references):
+def test_strict_section_ii_stack_stands_on_the_waving_clip(request, robot, references):
+    xfail_on_talos(request, robot, "qp-strict eq13 falls at 7.29 s on the waving clip's 10 s")
     """qp-strict with the paper's Section II stack (`qp_stack="eq13"`: imitation in the null space of
     balance, no λ level) on the first 10 s of cmu-13_26: no fall, the ZMP inside. (With the default λ level,
     "eq19", the strict hierarchy fell there at 9.38 s, measured; see `ImitationConfig.qp_stack`.)"""
     cfg = ImitationConfig(controller="qp-strict", seconds=10.0, qp_stack="eq13")
-    controller = make_controller(g1, cfg)
+    controller = make_controller(robot, cfg)
     assert controller.config.stack == "eq13" and controller.config.mode == "strict"
-    metrics, log = run_imitation(g1, references["cmu-13_26.bvh"], cfg)
+    metrics, log = run_imitation(robot, references["cmu-13_26.bvh"], cfg)
     assert not metrics["fell"], metrics
     assert metrics["zmp_inside_fraction"] >= 0.99, metrics
     assert metrics["fallback_count"] == 0 and metrics["truncated_count"] == 0
@@ -87,7 +100,10 @@ def test_seconds_and_min_single_support_are_checked(seconds):
         SteppingConfig(min_single_support=min(seconds, 0.0))
 
 
-def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(g1, references, tmp_path):
+def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, robot, references, tmp_path):
+    xfail_on_talos(
+        request, robot, "qp-strict on cmu-13_26 (3 s) has no tick without a ZMP to count (0 ticks)"
+    )
     """qp-strict (eq19) on the first 3 s of cmu-13_26 has one tick with no sole loaded (t = 2.59 s): it counts
     as outside the polygon and in zmp_missing_ticks; the least margin is over the ticks with a ZMP, and
     metrics.json is strict JSON (it held -Infinity)."""
@@ -96,7 +112,11 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(g1, referenc
     from wbc.pipeline import imitate
 
     metrics = imitate(
-        g1, references["cmu-13_26.bvh"], ImitationConfig(controller="qp-strict", seconds=3.0), tmp_path, False
+        robot,
+        references["cmu-13_26.bvh"],
+        ImitationConfig(controller="qp-strict", seconds=3.0),
+        tmp_path,
+        False,
     )
     assert metrics["zmp_missing_ticks"] >= 1  # (the case under test; a controller change may remove it)
     n = round(metrics["motion_seconds"] * 500) + 1

@@ -13,7 +13,7 @@ velocity, x̃̇ − J̃_U θ̇_U, so balance stays strictly first. In single sup
 and its columns are excluded from J̃ (the note after Eq. 13); its effect on the CoG is compensated by
 the stance leg (a known term moved to the right-hand side). Mode "eq13" applies Eq. 13 to the whole body.
 Eq. 14's J_CoG for the upper body has the 3 CoG rows (`upper_cog_rows=3`, the paper), or the horizontal ones
-only (`upper_cog_rows=2`, used in closed loop by `wbc.pipeline`): the upper body's share of balance is the
+only (`upper_cog_rows=2`, used in closed loop by `wbc.closed_loop`): the upper body's share of balance is the
 ZMP's (horizontal) one; the arms can barely move the CoG vertically, and J_U⁺ turns the height regulator's
 vertical CoG velocity into large arm motions (measured on the shared clips). The legs keep the 3-D CoG task.
 θ̇_K is feedback imitation, θ̇_K = K(θ_K − θ) + θ̇_K,ref (Section III).
@@ -143,7 +143,7 @@ class Reference:
     # follow θ_K; in between the two swing-sole tasks are blended
     swing_clear: float = 0.0
     # (3,) [m] and (3,) [m/s]: added to the CoG task's target and its velocity (a stabilizer's correction of
-    # the balance reference for the measured robot, `wbc.pipeline.CoGStabilizer`); None: none
+    # the balance reference for the measured robot, `wbc.balance.CoGStabilizer`); None: none
     cog_offset: np.ndarray | None = None
     cog_offset_rate: np.ndarray | None = None
     # (side, pose): a new target for that sole's contact task (the stepper levelling a landed sole); None: none
@@ -162,7 +162,7 @@ class AnalyticConfig:
     foot_gain: float = 200.0
     damping: float = 0.0  # pseudoinverse damping μ (0: exact)
     dt: float = 0.002  # [s] control period, used by the balance reference
-    # add the base's roll/pitch = 0 rows to J̃ (not in the paper; see wbc.pipeline)
+    # add the base's roll/pitch = 0 rows to J̃ (not in the paper; see wbc.closed_loop.ImitationConfig)
     pelvis_upright: bool = False
     pelvis_gain: float = 10.0
     upper_cog_rows: int = 3  # CoG rows of Eq. 14's upper-body Jacobian: 3 (the paper) or 2 (horizontal)

@@ -31,7 +31,7 @@ class BalanceConfig:
     # [m/s] the CoG target's speed in a weight shift onto one foot. A lift needs the CoG and its capture point
     # ξ = c + ċ/ω both inside the stance sole, so ċ ≤ ω (w − 2 m): 0.11 m/s for the G1 (ω ≈ 3.6 /s, sole
     # width w = 5 cm, margins m = 1 cm); at 0.15 m/s the CoG overshot the sole's outer edge (walk1_subject1).
-    # With wbc.pipeline's stabilizer the real CoG follows the target (0.06 m/s before it: a shift across the
+    # With the stepping stabilizer (wbc.balance.CoGStabilizer) the real CoG follows the target (0.06 m/s before it: a shift across the
     # G1's 22-cm stance took longer than the lift timeout on 131_01 x2, measured)
     shift_speed: float = 0.1
     g: float = 9.81

@@ -396,7 +396,7 @@ class Rollout:
 
     def run(self, theta: Any, record: bool = False, full_length: bool = False) -> tuple[RolloutResult, Any]:
         """Play ``theta`` (D*M,); returns (result, log). With ``record`` the log is a per-tick record with
-        the fields of :class:`wbc.pipeline.RunLog` (else None). The rollout stops at a fall unless
+        the fields of :class:`wbc.metrics.RunLog` (else None). The rollout stops at a fall unless
         ``full_length``."""
         spec = self.spec
         y = self.trajectory(theta)  # (N, D)

@@ -11,7 +11,7 @@ The mocap worker is a separate process so that retargeting (about 0.25 ms per fr
 `benchmarks/live_frame.py`) never delays a control tick. Per frame it computes the Skeleton part frames
 (`part_orientations_frame`), `Retargeter.step` (causal filter, no look-ahead), θ̇ as the low-passed finite
 difference of the filtered θ over the sender's time stamps, and the CoG height target: the CoG height of the
-robot standing at that θ (as `wbc.pipeline.cog_heights`). The
+robot standing at that θ (`wbc.mocap.prepare.StandingHeight`). The
 first `calibrate_seconds` of frames calibrate the retargeter (flat-foot pitch, scales; the subject should
 stand still); `calibrate_seconds = 0` uses the neutral calibration.
 
@@ -25,7 +25,7 @@ Each control tick (period 1/rate, absolute deadlines, sleep then spin):
 4. support phase: live input is always double support (no causal stepping detection: the feet stay
    where they are, the legs imitate in the null space of the foot and balance tasks);
 5. measured ZMP (Eq. 1) from the sole pressure forces at the sensor positions of the model FK of the
-   commanded configuration q_cmd; the controller runs on q_cmd (as in `wbc.pipeline.run_imitation`); its θ̇
+   commanded configuration q_cmd; the controller runs on q_cmd (`wbc.closed_loop.ClosedLoop`, as in `wbc.pipeline.run_imitation`); its θ̇
    is integrated into q_cmd; the joint targets are clamped to the position limits, to a step of v_max·dt
    and the velocity targets to ±v_max, and sent.
 
@@ -632,7 +632,7 @@ class HoldBlend:
 # ---------------------------------------------------------------------------------------------- run
 @dataclass
 class LiveMotion:
-    """What the run followed, in the `wbc.pipeline.MotionLike` form (times on the run clock, s from the
+    """What the run followed, in the `wbc.mocap.prepare.MotionLike` form (times on the run clock, s from the
     first tick): θ_K, θ̇_K per tick; the mocap samples' arrival times and θ_K."""
 
     t: np.ndarray
