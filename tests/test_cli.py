@@ -39,12 +39,13 @@ def test_console_script_help():
         assert "usage: wbc" in out
 
 
-def test_imitate_plays_a_part_of_the_recording(tmp_path, capsys):
+@pytest.mark.parametrize("name", ["g1", "talos"])
+def test_imitate_plays_a_part_of_the_recording(tmp_path, capsys, name):
     """--start/--stop [s of the recording]: 0.5 s of the walk in 131_01 (from 4.13 s)."""
     from conftest import mocap_file
 
     out = tmp_path / "part"
-    args = ["imitate", "--robot", "g1", "--motion", str(mocap_file("131_01.bvh")), "--controller", "qp"]
+    args = ["imitate", "--robot", name, "--motion", str(mocap_file("131_01.bvh")), "--controller", "qp"]
     rc = main([*args, "--start", "4.13", "--stop", "4.63", "--no-video", "--out", str(out)])
     assert rc == 0, capsys.readouterr()
     t = np.load(out / "trajectories.npz")["time"]
@@ -83,15 +84,17 @@ def test_imitate_qp_stack(tmp_path, capsys):
     assert "invalid choice: 'eq15' (choose from 'eq19', 'eq13')" in capsys.readouterr().err
 
 
-def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys):
+@pytest.mark.parametrize("name", ["g1", "talos"])
+def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys, name):
     """--min-single-support 0.25: the walk of 131_01 (4.13-6.9 s) at x1, every step lifted and landed, each foot
-    lifted twice, no fall (with the default 0.5 s only its longest single support is stepped)."""
+    lifted twice, no fall (with the default 0.5 s only its longest single support is stepped). On TALOS this
+    stopped before the run (the foot damping named G1's ankle joints)."""
     from conftest import mocap_file
 
     args = [
         "imitate",
         "--robot",
-        "g1",
+        name,
         "--motion",
         str(mocap_file("131_01.bvh")),
         "--start",

@@ -237,9 +237,9 @@ def _closed_loop(robot, config, seconds=2.0, lam=None, dt=0.002):
 
 
 @pytest.mark.parametrize("mode", ["eq15", "eq19", "eq13"])
-def test_kinematic_closed_loop_feet_and_cog(g1, mode):
+def test_kinematic_closed_loop_feet_and_cog(robot, mode):
     seconds = 2.0
-    log = _closed_loop(g1, AnalyticConfig(mode=mode), seconds=seconds)
+    log = _closed_loop(robot, AnalyticConfig(mode=mode), seconds=seconds)
     assert log["drift"].max() / seconds < 1e-6  # support feet drift per simulated second [m/s]
     assert np.sqrt(np.mean(log["cog_err"] ** 2)) < 1e-4  # CoG follows the desired CoG [m RMS]
 

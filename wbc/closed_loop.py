@@ -317,8 +317,9 @@ class ClosedLoop:
         self._com_prev: np.ndarray | None = None
         self._com_vel = np.zeros(3)
         self._pending = False  # the last record waits for the measured q and CoG
+        self._unlogged: tuple | None = None  # the last tick's record, until `log_tick` writes it
         self._zero = np.zeros(robot.nj)
-        self._last: dict[str, Any] = {}
+        self._cog_cmd = _NAN3
 
     # -- set-up ------------------------------------------------------------------------------------
 
@@ -333,8 +334,9 @@ class ClosedLoop:
         robot knows it (else the commanded one)."""
         q = np.empty(self.robot.nq)
         q[:3] = self.q_cmd[:3] if rs.p_world_base is None else rs.p_world_base
-        w, x, y, z = rs.quat_wxyz
-        q[3], q[4], q[5], q[6] = x, y, z, w
+        quat = rs.quat_wxyz
+        q[3:6] = quat[1:4]
+        q[6] = quat[0]
         q[7:] = rs.theta
         return q
 
@@ -356,17 +358,19 @@ class ClosedLoop:
         feet = [FootReading(forces[:4], pts[:4]), FootReading(forces[4:], pts[4:])]
         return feet, zmp, loaded, points
 
-    def _complete(self, rs: RobotState) -> None:
+    def _complete(self, rs: RobotState, q_meas: np.ndarray | None = None) -> None:
         """The pending record's measured q and CoG: the state its command produced."""
+        self.log_tick()
         if self._pending:
             log_ = self.runlog
-            log_.q.append(self.measured_q(rs))
-            log_.cog.append(rs.p_world_com if rs.p_world_com is not None else self._last["cog_cmd"])
+            log_.q.append(self.measured_q(rs) if q_meas is None else q_meas)
+            log_.cog.append(rs.p_world_com if rs.p_world_com is not None else self._cog_cmd)
             self._pending = False
 
     def tick(self, rs: RobotState, sample: MotionSample) -> Command:
         """One control tick on the robot state `rs` for the motion sample (see the module docstring)."""
-        self._complete(rs)
+        q_meas = self.measured_q(rs)
+        self._complete(rs, q_meas)
         cfg, robot, controller, stepper = self.cfg, self.robot, self.controller, self.stepper
         dt = self.dt
         kin = self.kin
@@ -414,7 +418,7 @@ class ClosedLoop:
                 engaged = not sample.settling and (cfg.stabilizer.dcm_when == "always" or active)
                 if engaged or stab.running:  # (idle: no cost)
                     offset, rate = stab.update(
-                        self.measured_q(rs),
+                        q_meas,
                         kin,
                         feet,
                         controller.balance,
@@ -449,23 +453,24 @@ class ClosedLoop:
         self.q_cmd = q_cmd
         target = q_cmd[7:]
         if self.deflection is not None and active:
-            target = np.clip(
-                target + self.deflection.offsets(self.measured_q(rs), feet), robot.q_lower, robot.q_upper
-            )
+            target = np.clip(target + self.deflection.offsets(q_meas, feet), robot.q_lower, robot.q_upper)
         if self.ankle is not None and (active or self.ankle.active):
             target = np.clip(target + self.ankle.offsets(feet, dt, active), robot.q_lower, robot.q_upper)
         if stepper is not None and not sample.settling and not sample.tail:
             stepper.wait = stepper.wait + dt if hold else 0.0
         self.info = controller.info if controller is not None else {}
-        self._last = {
-            "zmp": zmp,
-            "polygon": polygon,
-            "points": points,
-            "cog_cmd": kin.p_world_com.copy() if rs.p_world_com is None else None,
-        }
+        if rs.p_world_com is None:  # (a robot that does not know its CoG: the record logs the commanded one)
+            self._cog_cmd = kin.p_world_com.copy()
         if not sample.settling and not sample.tail:
-            self._record(sample, zmp, polygon, points, code, tick_us)
+            self._unlogged = (sample, zmp, polygon, points, code, tick_us)
         return Command(target, theta_dot, hold, code)
+
+    def log_tick(self) -> None:
+        """Write the last tick's record into the run log. A driver calls it after sending the command, so that
+        logging does not delay the command; the next tick (or `finish`) does it otherwise."""
+        if self._unlogged is not None:
+            self._record(*self._unlogged)
+            self._unlogged = None
 
     def _record(self, sample: MotionSample, zmp, polygon, points, code: int, tick_us: float) -> None:
         log_ = self.runlog
@@ -506,11 +511,12 @@ class ClosedLoop:
         log_.polygon.append(log_.polygon[-1])
         log_.sole_points.append(log_.sole_points[-1])
         log_.tick_us.append(0.0)
-        self._last = {**self._last, "cog_cmd": self.kin.p_world_com.copy()}
+        self._cog_cmd = self.kin.p_world_com.copy()
         self._pending = True
 
     def finish(self, rs: RobotState | None) -> RunLog:
         """Complete the last record with the final robot state and the log's derived columns."""
+        self.log_tick()
         if rs is not None:
             self._complete(rs)
         elif self._pending:  # no state after the last command: its record is dropped

@@ -109,6 +109,7 @@ def run_imitation(
                 )
             cmd = loop.tick(rs, sample)
             link.send_command(cmd.theta, cmd.theta_dot)
+            loop.log_tick()
             rs = link.read_state()
             if tail:
                 i = n_motion

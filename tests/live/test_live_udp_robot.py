@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import chain_joint
 
 from wbc.errors import StreamError
 from wbc.live.protocol import (
@@ -169,25 +170,25 @@ def test_newest_state_stale_gap_and_foreign_packets(link, robot_sock) -> None:
     assert st["good"] == 4 and link.read_state().seq == 6
 
 
-def test_sim_robot_server_in_a_thread(g1) -> None:
+def test_sim_robot_server_in_a_thread(robot) -> None:
     from wbc.live.sim_robot import SimRobotServer
 
-    server = SimRobotServer(g1, port=0, rate=500.0)
+    server = SimRobotServer(robot, port=0, rate=500.0)
     stop = threading.Event()
     out: dict = {}
     th = threading.Thread(target=lambda: out.update(server.run(stop=stop)), daemon=True)
     th.start()
-    link = UdpRobot("127.0.0.1", server.port, g1.joint_names)
+    link = UdpRobot("127.0.0.1", server.port, robot.joint_names)
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         s0 = link.connect(timeout=3.0)
-        target = g1.q_nominal[7:].copy()
-        j = g1.joint_index["left_elbow_joint"]
+        target = robot.q_nominal[7:].copy()
+        j = chain_joint(robot, "left_elbow")
         target[j] += 0.3
         deadline = time.monotonic() + 0.6
         while time.monotonic() < deadline:
             link.read_state()  # keep the receive buffer drained, as the loop does
-            link.send_command(target, np.zeros(g1.nj))
+            link.send_command(target, np.zeros(robot.nj))
             garbage.sendto(b"\x00" * 40, ("127.0.0.1", server.port))  # malformed, foreign sender
             time.sleep(0.005)
         s1 = link.read_state()
@@ -199,7 +200,7 @@ def test_sim_robot_server_in_a_thread(g1) -> None:
         server.close()
     assert s1.seq > s0.seq and s1.p_world_base is not None
     assert abs(s1.theta[j] - target[j]) < 0.05  # the servo followed the command
-    assert s1.forces.sum() > 0.8 * g1.mass * 9.81  # standing on its sole sensors
+    assert s1.forces.sum() > 0.8 * robot.mass * 9.81  # standing on its sole sensors
     st = out["stats"]
     assert st["commands"] > 50 and st["hellos"] >= 1 and st["short"] + st["foreign"] >= 50
     assert out["fell"] is False

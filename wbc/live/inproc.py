@@ -37,25 +37,31 @@ class InProcessRobot(RobotInterface):
         self.nj = len(self.joint_names)
         self._adr = np.stack([plant.sensor_adr[s] for s in SIDES])  # (2, 4)
         self._sites = np.stack([plant.sensor_site[s] for s in SIDES])  # (2, 4)
+        d = plant.data
+        self._data, self._qpos, self._qvel = d, d.qpos, d.qvel
+        self._sensordata, self._site_xpos, self._subtree_com = d.sensordata, d.site_xpos, d.subtree_com
+        self._qpos_index, self._qvel_index = plant.map.qpos_index, plant.map.qvel_index
+        self._root = plant.root_body
         self._seq = 0
         self._commands = 0
         self._state = self._sample()
 
     def _sample(self) -> RobotState:
-        p = self.plant
-        qpos, qvel = p.data.qpos, p.data.qvel
+        # (the MjData arrays as views cached once, read with `take`: an attribute access of MjData and a
+        # fancy index cost about a microsecond each, and this runs every tick)
+        qpos, qvel = self._qpos, self._qvel
         state = RobotState(
-            t=p.time,
+            t=self._data.time,
             seq=self._seq,
             recv_time=self.clock(),
-            theta=qpos[p.map.qpos_index],
-            theta_dot=qvel[p.map.qvel_index],
+            theta=qpos.take(self._qpos_index),
+            theta_dot=qvel.take(self._qvel_index),
             quat_wxyz=qpos[3:7].copy(),
             gyro=qvel[3:6].copy(),  # (MuJoCo's free joint: angular velocity in the base frame)
-            forces=p.data.sensordata[self._adr],
+            forces=self._sensordata.take(self._adr),
             p_world_base=qpos[:3].copy(),
-            sensor_points=p.data.site_xpos[self._sites],
-            p_world_com=p.p_world_com(),
+            sensor_points=self._site_xpos.take(self._sites, axis=0),
+            p_world_com=self._subtree_com[self._root].copy(),
         )
         self._seq += 1
         return state

@@ -874,6 +874,7 @@ def run_live(  # noqa: C901
                 theta_cmd, theta_dot_cmd = cmd.theta, cmd.theta_dot
                 link.send_command(theta_cmd, theta_dot_cmd)
                 t_end = clock()
+                loop.log_tick()
                 for s in pending:
                     latency.append(t_end - s.recv_time)
                 pending.clear()
