@@ -31,7 +31,7 @@ LAYERS = (
     ("tasks",),
     ("wbc.balance",),
     ("wbc.qp", "wbc.fastqp", "wbc.controller", "wbc.reference", "wbc.placo_backend"),
-    ("wbc.metrics", "wbc.closed_loop", "wbc.sim", "wbc.mocap", "wbc.plots", "wbc.video"),
+    ("wbc.metrics", "wbc.closed_loop", "wbc.sim", "wbc.mocap", "wbc.plots", "wbc.video", "wbc.audit"),
     ("wbc.outputs", "wbc.live", "wbc.pipeline", "wbc.standing", "wbc.learning"),
     ("wbc.cli",),
 )

@@ -82,12 +82,17 @@ def _reference(robot, args: argparse.Namespace):
 def _cmd_imitate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from wbc.errors import ConfigError
     from wbc.model import RobotModel
     from wbc.pipeline import imitate
 
     robot = RobotModel(args.robot)
     motion = _reference(robot, args)
-    metrics = imitate(robot, motion, _imitation_config(args, args.controller), Path(args.out), progress=True)
+    export = Path(args.export) if args.export else None
+    if export is not None and export.suffix.lower() not in (".npz", ".csv", ".pkl"):
+        raise ConfigError(f"--export {export}: expected a .npz, .csv or .pkl file name")
+    cfg = _imitation_config(args, args.controller)
+    metrics = imitate(robot, motion, cfg, Path(args.out), progress=True, export=export)
     print(dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2))
     return 1 if metrics["fell"] else 0
 
@@ -113,13 +118,31 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from wbc.model import RobotModel
+    from wbc.pipeline import audit_motion
+
+    robot = RobotModel(args.robot)
+    result = audit_motion(robot, args.motion, direct=not args.no_direct)
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(dumps(result, indent=2))
+    for k, v in result.items():
+        print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
+    return 0
+
+
 def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
     p.add_argument(
         "--motion",
         required=required,
         default=None,
-        help="mocap file (BVH, NTU .skeleton, UTKinect/MSR .txt, .npz)"
+        help="mocap file (BVH, NTU .skeleton, UTKinect/MSR .txt, .npz) or a robot-space motion (GMR .pkl or "
+        "its .npz, robot .csv)"
         + ("" if required else "; default: the embedded waving-while-squatting motion"),
     )
     p.add_argument(
@@ -229,7 +252,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="qp (weighted QP), qp-strict (strict hierarchy), analytic (Eq. 15), analytic-eq19, "
         "direct (θ_K copied to the servos, no balance control); default qp",
     )
+    p.add_argument(
+        "--export",
+        default=None,
+        metavar="FILE",
+        help="also write what the robot did (root pose, joint angles, at the motion's frame rate) as a "
+        "robot-space motion: .npz, .csv (root xyz, quaternion xyzw, joints) or .pkl (GMR's keys)",
+    )
     p.set_defaults(func=_cmd_imitate)
+
+    p = sub.add_parser(
+        "audit",
+        help="the quality of a motion: joint limits, floating and penetrating feet, skating, jitter, ZMP, "
+        "whether direct playback falls",
+        description="Audit a motion (a robot-space file: GMR .pkl/.npz, robot .csv; or a mocap file, "
+        "retargeted): the metrics of wbc.audit (defined in the README), printed as a table or JSON.",
+    )
+    p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
+    p.add_argument("--motion", required=True, help="motion file (robot-space or mocap)")
+    p.add_argument("--json", default=None, metavar="OUT", help="also write the metrics to OUT (JSON)")
+    p.add_argument("--no-direct", action="store_true", help="skip the direct playback in MuJoCo")
+    p.set_defaults(func=_cmd_audit)
 
     p = sub.add_parser(
         "compare",

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -32,7 +34,15 @@ from wbc.sim import Plant
 log = logging.getLogger(__name__)
 
 # the offline entry points, with the config and the motion preparation they take
-__all__ = ["CONTROLLERS", "ImitationConfig", "compare", "imitate", "load_reference", "run_imitation"]
+__all__ = [
+    "CONTROLLERS",
+    "ImitationConfig",
+    "audit_motion",
+    "compare",
+    "imitate",
+    "load_reference",
+    "run_imitation",
+]
 
 
 def run_imitation(
@@ -142,8 +152,48 @@ def run_imitation(
     return metrics, runlog
 
 
-def imitate(robot: RobotModel, motion, cfg: ImitationConfig, out: Path, progress: bool = True) -> dict:
-    """One run with outputs: metrics.json, trajectories.npz, PNG plots and (with cfg.video) video.mp4."""
+def stabilized_motion(robot: RobotModel, runlog: RunLog, fps: float, source: str = ""):
+    """What the robot did as a robot-space motion (`wbc.mocap.robot_motion.RobotMotion`) at `fps` [Hz] on the
+    run clock: the measured root position (the simulator's), orientation and joint angles interpolated
+    linearly between the control ticks (the quaternion renormalised)."""
+    from wbc.mocap.robot_motion import RobotMotion
+
+    t = np.asarray(runlog.t, dtype=float)
+    q = np.asarray(runlog.q, dtype=float)
+    if len(t) < 2:
+        raise ConfigError("the run is too short to export (fewer than 2 ticks)")
+    times = np.arange(int(np.floor((t[-1] - t[0]) * fps + 1e-9)) + 1) / fps
+    frames = np.stack([np.interp(times, t - t[0], q[:, j]) for j in range(q.shape[1])], axis=1)
+    quat = frames[:, 3:7] / np.linalg.norm(frames[:, 3:7], axis=1, keepdims=True)
+    return RobotMotion(
+        times=times,
+        p_world_root=frames[:, :3],
+        quat_world_root_xyzw=quat,
+        joint_names=tuple(robot.joint_names),
+        joint_angles=frames[:, 7:],
+        source=source,
+        frame_rate_hz=float(fps),
+    )
+
+
+def motion_fps(motion) -> float:
+    """The frame rate [Hz] of a motion's own samples (its mocap or robot-motion frames)."""
+    tm = np.asarray(getattr(motion, "t_mocap", ()), dtype=float)
+    dt = float(np.median(np.diff(tm))) if tm.size > 2 else 0.0
+    return 1.0 / dt if dt > 0 else 50.0
+
+
+def imitate(
+    robot: RobotModel,
+    motion,
+    cfg: ImitationConfig,
+    out: Path,
+    progress: bool = True,
+    export: Path | None = None,
+) -> dict:
+    """One run with outputs: metrics.json (with the audit of what the robot did, `wbc.audit`, at the motion's
+    own frame rate), trajectories.npz, PNG plots and (with cfg.video) video.mp4; with `export`, the stabilized
+    motion as a robot-space file (.npz, .csv or .pkl: `wbc.mocap.robot_motion`) at that frame rate."""
     from wbc.video import VideoRecorder, VideoUnavailable
 
     out = Path(out)
@@ -176,6 +226,18 @@ def imitate(robot: RobotModel, motion, cfg: ImitationConfig, out: Path, progress
     metrics["video"] = str(video) if video else None
     if video_error:
         metrics["video_error"] = video_error
+    if len(runlog.t) >= 3:
+        from wbc.audit import audit_frames
+
+        done = stabilized_motion(robot, runlog, motion_fps(motion), source=str(getattr(motion, "source", "")))
+        if len(done.times) >= 3:
+            q = np.concatenate([done.p_world_root, done.quat_world_root_xyzw, done.joint_angles], axis=1)
+            metrics.update(audit_frames(robot, done.times, q))
+        if export is not None:
+            from wbc.mocap.robot_motion import save_robot_motion
+
+            save_robot_motion(done, Path(export))
+            metrics["export"] = str(export)
     save_run(out, robot, metrics, runlog, cfg, motion)
     return metrics
 
@@ -243,3 +305,44 @@ def compare(
         dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
     )
     return table
+
+
+def motion_frames(
+    robot: RobotModel, path: str | Path | None, **load: Any
+) -> tuple[np.ndarray, np.ndarray, Any]:
+    """(times (T,), q (T, nq), the motion reference) of a motion file at its own frames: a robot-space motion
+    with its root trajectory; a mocap file retargeted, standing on the lower sole at each frame."""
+    from wbc.mocap.prepare import is_robot_motion, load_reference, robot_frames
+
+    ref = load_reference(robot, path, 500.0, max_rate=0.0, **load)
+    if path is not None and is_robot_motion(path):
+        from wbc.mocap.robot_motion import load_robot_motion
+
+        motion = load_robot_motion(path)
+        t = np.asarray(motion.times, dtype=float)
+        return t - t[0], robot_frames(robot, motion), ref
+    t = np.asarray(ref.t_mocap, dtype=float)
+    q = np.array([robot.standing(th) for th in ref.theta_mocap])
+    return t, q, ref
+
+
+def audit_motion(
+    robot: RobotModel, path: str | Path | None, direct: bool = True, **load: Any
+) -> dict[str, Any]:
+    """The audit of a motion file (`wbc.audit`), with its `direct` playback in MuJoCo."""
+    from wbc.audit import audit_frames
+
+    times, q, ref = motion_frames(robot, path, **load)
+    out: dict[str, Any] = {
+        "robot": robot.config.name,
+        "motion": str(path) if path is not None else "default",
+        "frames": int(len(times)),
+        "seconds": float(times[-1] - times[0]),
+        **audit_frames(robot, times, q),
+    }
+    if direct:
+        metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="direct"))
+        out["direct_fell"] = bool(metrics["fell"])
+        fall = metrics["fall_time_s"]
+        out["direct_fall_time_s"] = None if fall is None or not math.isfinite(fall) else float(fall)
+    return out

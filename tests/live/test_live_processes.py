@@ -306,7 +306,10 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
     # mocap's hold, so those ticks are left out
     for t_stale in t[tim["stale"] > 0]:
         after &= ~((t >= t_stale) & (t <= t_stale + 0.5))
-    assert after.sum() > 400 and np.all(w[after] == 0.0)  # frames back: tracking again
+    # frames back: tracking again on every tick outside a robot stall's ease. At least 0.2 s of such ticks: on a
+    # loaded 2-core machine the stalls' windows take most of the 2.4 s after the pause (240-315 ticks were left in
+    # runs beside another job, for the previous main as for this one)
+    assert after.sum() > 100 and np.all(w[after] == 0.0)
     tr = np.load(tmp_path / "out" / "trajectories.npz")
     chains = load_config(procs.robot).raw["retarget"]["chains"]
     arm_joints = {j for c in chains if c["name"].endswith(("_shoulder", "_elbow")) for j in c["joints"]}

@@ -69,6 +69,89 @@ def limit_rate(theta: np.ndarray, dt: float, max_rate: float) -> tuple[np.ndarra
     return out, limited
 
 
+ROBOT_MOTION_SUFFIXES = (".pkl", ".pickle", ".csv")
+
+
+def is_robot_motion(path: str | Path) -> bool:
+    """Whether `path` holds a robot-space motion (`wbc.mocap.robot_motion`: GMR pickle, CSV, or an NPZ with
+    GMR's ``dof_pos``) rather than a human skeleton."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix in ROBOT_MOTION_SUFFIXES:
+        return True
+    if suffix == ".npz" and p.is_file():
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                return "dof_pos" in z.files
+        except (OSError, ValueError):
+            return False  # (the skeleton reader says what is wrong with it)
+    return False
+
+
+def robot_frames(robot: RobotModel, motion) -> np.ndarray:
+    """q (T, nq) of a robot-space motion: its root pose and its joint angles in the robot's joint order."""
+    theta = motion.in_robot_order(robot.joint_names)
+    q = np.empty((len(theta), robot.nq))
+    q[:, :3] = motion.p_world_root
+    q[:, 3:7] = motion.quat_world_root_xyzw  # (pinocchio's free flyer is x, y, z, w too)
+    q[:, 7:] = theta
+    return q
+
+
+def sole_points(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """The soles' pressure-sensor points (T, 2, 4, 3) [m] in the world at configurations q (T, nq)."""
+    from wbc.config import SIDES
+
+    data = robot.model.createData()
+    out = np.empty((len(q), 2, 4, 3))
+    for i, qi in enumerate(q):
+        pin.framesForwardKinematics(robot.model, data, qi)
+        for k, side in enumerate(SIDES):
+            T = data.oMf[robot.sole_frame_id[side]]
+            out[i, k] = (T.rotation @ robot.config.soles[side].sensors.T).T + T.translation
+    return out
+
+
+def robot_support(robot: RobotModel, motion, q: np.ndarray | None = None):
+    """Support phases of a robot-space motion from its own soles (forward kinematics): each sole's heel and
+    toe (the mean of its two heel and two toe sensor points) as the feet points of `support_from_points`."""
+    from wbc.mocap.support import support_from_points
+
+    pts = sole_points(robot, robot_frames(robot, motion) if q is None else q)
+    feet = {
+        side: {"ankle": pts[:, k, :2].mean(axis=1), "toe": pts[:, k, 2:].mean(axis=1)}
+        for k, side in enumerate(("left", "right"))
+    }
+    return support_from_points(np.asarray(motion.times, dtype=float), feet, motion.source)
+
+
+def robot_reference(robot: RobotModel, motion, rate: float, time_scale: float = 1.0):
+    """The motion reference of a robot-space motion: its joint angles at the control rate, support phases
+    from its own soles (`robot_support`, on the motion's own clock), no retargeting."""
+    from wbc.mocap.resample import resample, resample_labels
+    from wbc.mocap.retarget import MotionReference
+
+    times = np.asarray(motion.times, dtype=float)
+    if times.size < 2:
+        raise ConfigError(f"{motion.source}: a motion reference needs at least 2 frames, got {times.size}")
+    theta = motion.in_robot_order(robot.joint_names)
+    support = robot_support(robot, motion)
+    t = (times - times[0]) * time_scale
+    rs = resample(t, theta, rate=rate, method="pchip")
+    return MotionReference(
+        t=rs.times,
+        theta=rs.values,
+        theta_dot=rs.derivatives,
+        phase=resample_labels(t, support.phase, rs.times, "previous").astype(np.int8),
+        main_foot=resample_labels(t, support.support_foot, rs.times, "previous").astype(np.int8),
+        t_mocap=t.copy(),
+        theta_mocap=theta.copy(),
+        joint_names=tuple(robot.joint_names),
+        source=motion.source,
+        rate=float(rate),
+    )
+
+
 def load_reference(
     robot: RobotModel,
     motion: str | Path | None,
@@ -82,7 +165,9 @@ def load_reference(
     stop: float | None = None,
 ):
     """The motion reference at the control rate: a mocap file retargeted to the robot, with support phases
-    inferred from the human's feet; without a file, the embedded default (waving while squatting). Joint
+    inferred from the human's feet, or a robot-space motion (`is_robot_motion`: a GMR pickle, its NPZ form, a
+    robot CSV) with support phases from its own soles; without a file, the embedded default (waving while
+    squatting). Joint
     rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples).
     `time_scale` > 1 plays the motion that many times slower. `start`, `stop` [s of the recording, from its
     first frame] keep a part of it (e.g. the walk in 131_01.bvh), cut after retargeting and support inference
@@ -96,26 +181,36 @@ def load_reference(
             f"start={start} s, stop={stop} s: expected 0 <= start < stop (seconds of the recording from its "
             "first frame; stop None for its end)"
         )
-    skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
-    result = Retargeter(robot, mirror=mirror).retarget(skeleton)
     if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(
             f"time_scale must be a finite number > 0 (1 plays the motion as recorded), got {time_scale}"
         )
-    # support phases on the recording's own clock: infer_support's thresholds are a human's foot speeds
-    # [m/s], and a slowed-down swing falls under them (walk1_subject1 at time_scale 3: 1 single support
-    # of 3); the phases are then stretched with the motion
-    support = infer_support(skeleton)
-    if time_scale != 1.0:  # the paper's demonstrator walked slowly for the robot; this plays a clip slower
-        result.times = np.asarray(result.times) * time_scale
-        support.times = np.asarray(support.times) * time_scale
-    ref = make_reference(result, support, rate=rate)
+    if motion is not None and is_robot_motion(motion):  # a robot-space motion: no retargeting
+        from wbc.mocap.robot_motion import load_robot_motion
+
+        robot_motion = load_robot_motion(motion)
+        source = robot_motion.source
+        ref = robot_reference(robot, robot_motion, rate, time_scale)
+    else:
+        skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
+        source = skeleton.source
+        result = Retargeter(robot, mirror=mirror).retarget(skeleton)
+        # support phases on the recording's own clock: infer_support's thresholds are a human's foot speeds
+        # [m/s], and a slowed-down swing falls under them (walk1_subject1 at time_scale 3: 1 single support
+        # of 3); the phases are then stretched with the motion
+        support = infer_support(skeleton)
+        if (
+            time_scale != 1.0
+        ):  # the paper's demonstrator walked slowly for the robot; this plays a clip slower
+            result.times = np.asarray(result.times) * time_scale
+            support.times = np.asarray(support.times) * time_scale
+        ref = make_reference(result, support, rate=rate)
     if max_rate and max_rate > 0:
         theta, n = limit_rate(ref.theta, 1.0 / rate, max_rate)
         if n:
             log.warning(
                 "%s: %d reference samples exceeded %.1f rad/s and were rate-limited",
-                skeleton.source,
+                source,
                 n,
                 max_rate,
             )
@@ -127,7 +222,7 @@ def load_reference(
         hi = t[-1] if stop is None else t[0] + stop * time_scale
         keep, keep_m = (t >= lo) & (t <= hi), (ref.t_mocap >= lo) & (ref.t_mocap <= hi)
         if keep.sum() < 2:
-            raise ConfigError(f"start={start} s, stop={stop} s leave no motion of {skeleton.source}")
+            raise ConfigError(f"start={start} s, stop={stop} s leave no motion of {source}")
         ref = dataclasses.replace(
             ref,
             t=t[keep],

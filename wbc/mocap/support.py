@@ -133,6 +133,43 @@ def infer_support(
     max_flight: float = 0.5,
 ) -> SupportPhases:
     """Per-frame support phase and main support foot from foot heights and speeds (see module doc)."""
+    kinds = ["ankle"] + (
+        ["toe"] if "left_toe" in skeleton.joint_names and "right_toe" in skeleton.joint_names else []
+    )
+    points = {side: {kind: skeleton.joint(f"{side}_{kind}") for kind in kinds} for side in ("left", "right")}
+    return support_from_points(
+        skeleton.times,
+        points,
+        skeleton.source,
+        height_on=height_on,
+        height_off=height_off,
+        speed_on=speed_on,
+        speed_off=speed_off,
+        min_duration=min_duration,
+        min_phase=min_phase,
+        smooth=smooth,
+        baseline_percentile=baseline_percentile,
+        max_flight=max_flight,
+    )
+
+
+def support_from_points(
+    times: np.ndarray,
+    points: dict[str, dict[str, np.ndarray]],
+    source: str = "",
+    *,
+    height_on: float = 0.08,
+    height_off: float = 0.12,
+    speed_on: float = 1.5,
+    speed_off: float = 1.8,
+    min_duration: float = 0.1,
+    min_phase: float = 0.03,
+    smooth: float = 0.05,
+    baseline_percentile: float = 5.0,
+    max_flight: float = 0.5,
+) -> SupportPhases:
+    """`infer_support` on foot points: ``points[side][kind]`` (T, 3) [m] world positions (Z up) of each foot's
+    points of the same kinds ("ankle", "toe"; a robot's heel and toe), at `times` (T,) [s]."""
     if not (height_off >= height_on > 0 and speed_off >= speed_on > 0):
         raise MocapFormatError(
             "infer_support: need height_off >= height_on > 0 and speed_off >= speed_on > 0, got "
@@ -140,11 +177,8 @@ def infer_support(
         )
     if not max_flight > 0:  # (also refuses NaN)
         raise MocapFormatError(f"infer_support: need max_flight > 0 [s], got {max_flight}")
-    times = skeleton.times
     t = times.size
-    kinds = ["ankle"] + (
-        ["toe"] if "left_toe" in skeleton.joint_names and "right_toe" in skeleton.joint_names else []
-    )
+    kinds = list(points["left"])
     contact = np.zeros((t, 2), dtype=bool)
     heights = np.zeros((t, 2))
     for f, side in enumerate(("left", "right")):
@@ -152,11 +186,9 @@ def infer_support(
         stay = np.zeros(t, dtype=bool)
         low = np.full(t, np.inf)
         for kind in kinds:
-            pooled = np.concatenate(
-                [skeleton.joint(f"left_{kind}")[:, 2], skeleton.joint(f"right_{kind}")[:, 2]]
-            )
+            pooled = np.concatenate([points["left"][kind][:, 2], points["right"][kind][:, 2]])
             base = np.percentile(pooled, baseline_percentile)
-            pos = skeleton.joint(f"{side}_{kind}")
+            pos = points[side][kind]
             h = pos[:, 2] - base
             if t > 1:
                 vel = np.gradient(_smooth(pos, times, smooth), times, axis=0)
@@ -183,12 +215,12 @@ def infer_support(
     if lost.any():
         phase[lost] = DOUBLE
         warnings.warn(
-            f"{skeleton.source or '<skeleton>'}: both feet off the floor for longer than {max_flight} s in "
+            f"{source or '<skeleton>'}: both feet off the floor for longer than {max_flight} s in "
             f"{int(lost.sum())} of {t} frames "
             f"(from t = {float(times[np.argmax(lost)] - times[0]):.2f} s): feet the tracker lost, taken as "
             "double support",
             MocapWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     phase = _merge_short_phases(phase, times, min_phase)
 
