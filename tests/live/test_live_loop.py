@@ -162,7 +162,9 @@ def test_stale_robot_state_holds_then_the_lost_limit_stops_commanding(robot) -> 
     m = res.metrics
     assert res.reason == "robot_state_lost" and res.exit_code == 3
     assert "no robot state for" in res.message and "the robot link is down; stopped commanding" in res.message
-    assert 250.0 < m["fault"]["state_age_ms"] < 256.0  # the first tick past state_lost_seconds
+    # the first tick past state_lost_seconds: its state is older than 250 ms, the tick before it was not (a loaded
+    # machine may start that tick late, so its age is not bounded above)
+    assert m["fault"]["state_age_ms"] > 250.0 and res.timing["robot_age"][-1] * 1e3 <= 250.0
     assert m["ticks"] == len(link.commands)  # nothing sent after the fault
     # stale once the state is more than 3 periods old (the robot's share of its age: a late tick of this
     # process does not count, so a loaded machine can take a tick or two more): the last command again, zero

@@ -416,7 +416,9 @@ def test_ctrl_c_ramps_to_hold_and_exits_cleanly(request, procs, tmp_path) -> Non
     assert m["stop_reason"] == "interrupted" and not m["fell"]
     tim = np.load(tmp_path / "out" / "timing.npz")
     w, t = tim["hold"], tim["start"]
-    assert (w == 0.0).sum() > 500  # it was tracking (>= 1 s) before the interrupt
+    # it was tracking before the interrupt: at least 0.2 s of ticks at full tracking (a loaded machine delays the
+    # stream, and late mocap blends towards the hold: 287 such ticks were left in a run beside another job)
+    assert (w == 0.0).sum() > 100
     ramp = np.flatnonzero((w > 0.0) & (w < 1.0))
     ramp = ramp[ramp > np.flatnonzero(w == 0.0).max()]  # the last ramp: the stop
     assert np.all(np.diff(w[ramp]) > 0) and 0.4 < t[ramp[-1]] - t[ramp[0]] < 0.55  # 0→1 in 0.5 s, C¹ cosine
