@@ -31,7 +31,16 @@ LAYERS = (
     ("tasks",),
     ("wbc.balance",),
     ("wbc.qp", "wbc.fastqp", "wbc.controller", "wbc.reference", "wbc.placo_backend"),
-    ("wbc.metrics", "wbc.closed_loop", "wbc.sim", "wbc.mocap", "wbc.plots", "wbc.video", "wbc.audit"),
+    (
+        "wbc.metrics",
+        "wbc.closed_loop",
+        "wbc.sim",
+        "wbc.mocap",
+        "wbc.plots",
+        "wbc.video",
+        "wbc.audit",
+        "wbc.record",
+    ),
     ("wbc.outputs", "wbc.live", "wbc.pipeline", "wbc.standing", "wbc.learning"),
     ("wbc.cli",),
 )

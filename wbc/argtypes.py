@@ -51,3 +51,17 @@ def port(text: str) -> int:
     if not 1 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"expected a UDP port 1-65535, got {text!r}")
     return value
+
+
+def video_size(text: str) -> tuple[int, int]:
+    """``WxH`` in pixels, both even and in 16..4096 (the H.264 encoder needs even sizes)."""
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        size = (0, 0)
+    if not sep or not all(16 <= v <= 4096 and v % 2 == 0 for v in size):
+        raise argparse.ArgumentTypeError(
+            f"expected WxH with even sizes in 16..4096 (e.g. 1280x720), got {text!r}"
+        )
+    return size

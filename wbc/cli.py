@@ -57,6 +57,8 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         rate=args.rate,
         seconds=args.seconds,
         video=not getattr(args, "no_video", True),
+        video_size=args.video_size,
+        video_overlays=not args.no_overlays,
         qp_stack=args.qp_stack,
         stepping=SteppingConfig(min_single_support=args.min_single_support),
     )
@@ -92,7 +94,19 @@ def _cmd_imitate(args: argparse.Namespace) -> int:
     if export is not None and export.suffix.lower() not in (".npz", ".csv", ".pkl"):
         raise ConfigError(f"--export {export}: expected a .npz, .csv or .pkl file name")
     cfg = _imitation_config(args, args.controller)
-    metrics = imitate(robot, motion, cfg, Path(args.out), progress=True, export=export)
+    record = Path(args.record) if args.record else None
+    if record is not None and record.suffix.lower() != ".rrd":
+        raise ConfigError(f"--record {record}: expected a .rrd file name (a rerun recording)")
+    metrics = imitate(
+        robot,
+        motion,
+        cfg,
+        Path(args.out),
+        progress=True,
+        export=export,
+        record=record,
+        overwrite=args.overwrite,
+    )
     print(dumps({k: metrics[k] for k in metrics if k != "config"}, indent=2))
     return 1 if metrics["fell"] else 0
 
@@ -113,6 +127,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         Path(args.out),
         _imitation_config(args, "qp"),
         source=str(args.motion or "embedded default"),
+        overwrite=args.overwrite,
     )
     print(table)
     return 0
@@ -185,7 +200,24 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         help="only the first S seconds of the motion [s, played: after --time-scale]",
     )
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the outputs of a previous run in --out (without it such a folder is refused)",
+    )
     p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
+    p.add_argument(
+        "--video-size",
+        type=argtypes.video_size,
+        default=(1280, 720),
+        metavar="WxH",
+        help="video size (1280x720)",
+    )
+    p.add_argument(
+        "--no-overlays",
+        action="store_true",
+        help="video without the ZMP, the support polygon, the human skeleton and the text",
+    )
     p.add_argument(
         "--min-single-support",
         type=argtypes.positive,
@@ -251,6 +283,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=CONTROLLERS,
         help="qp (weighted QP), qp-strict (strict hierarchy), analytic (Eq. 15), analytic-eq19, "
         "direct (θ_K copied to the servos, no balance control); default qp",
+    )
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="RUN.rrd",
+        help="also write a rerun recording (link poses, human skeleton, ZMP, polygon, CoG, λ, joints per tick); "
+        'needs the rerun-sdk package: pip install "wbc-imitate[viz]"',
     )
     p.add_argument(
         "--export",

@@ -85,7 +85,8 @@ class ImitationConfig:
     end_hold_seconds: float = 1.0
     video: bool = False
     video_fps: int = 25
-    video_size: tuple[int, int] = (480, 360)
+    video_size: tuple[int, int] = (1280, 720)
+    video_overlays: bool = True  # the ZMP, the support polygon, the human skeleton and the text
     qp: QPConfig | None = None
     analytic: AnalyticConfig | None = None
     pelvis_upright: bool = True

@@ -14,6 +14,59 @@ from wbc.mocap.prepare import MotionLike
 from wbc.model import RobotModel
 from wbc.state import base_tilt_deg
 
+MANIFEST = ".wbc-outputs.json"
+#: What a run writes into its folder (for folders from before the manifest): files and run subfolders.
+RUN_FILES = ("metrics.json", "trajectories.npz", "reference.npz", "timing.npz", "video.mp4", "compare.md")
+
+
+def _files(out: Path) -> set[str]:
+    return {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} if out.is_dir() else set()
+
+
+def prepare_output(out: Path, overwrite: bool = False) -> set[str]:
+    """Make the output folder `out`. If it holds a previous run's outputs (its manifest, or a metrics.json or
+    compare.json), refuse (`ConfigError`) unless `overwrite`, then remove exactly the files that run wrote (its
+    manifest's list; without one, the known outputs and the run subfolders holding a metrics.json). Returns the
+    files left in the folder (not ours), for `write_manifest`."""
+    import shutil
+
+    from wbc.errors import ConfigError
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / MANIFEST
+    previous = manifest.is_file() or (out / "metrics.json").is_file() or (out / "compare.json").is_file()
+    if previous and not overwrite:
+        raise ConfigError(
+            f"{out} holds the outputs of a previous run; pass --overwrite to replace them, or choose another --out"
+        )
+    if previous:
+        if manifest.is_file():
+            import json
+
+            listed = json.loads(manifest.read_text()).get("files", [])
+        else:
+            listed = [
+                f for f in _files(out) if Path(f).name in RUN_FILES or f.endswith((".png", ".json", ".npz"))
+            ]
+        for rel in listed:
+            p = out / rel
+            if p.is_file():
+                p.unlink()
+        manifest.unlink(missing_ok=True)
+        for sub in sorted((d for d in out.rglob("*") if d.is_dir()), key=lambda d: -len(d.parts)):
+            if not any(sub.iterdir()):
+                shutil.rmtree(sub)
+    return _files(out)
+
+
+def write_manifest(out: Path, before: set[str]) -> None:
+    """Record the files this run wrote into `out` (all but those `prepare_output` found there)."""
+    import json
+
+    files = sorted(_files(out) - before - {MANIFEST})
+    (Path(out) / MANIFEST).write_text(json.dumps({"files": files}, indent=1))
+
 
 def config_dict(cfg: Any) -> dict:
     """A run config as JSON-ready data (the controllers' own option objects left out)."""

@@ -53,7 +53,7 @@ def run_imitation(
     recorder_factory=None,
 ) -> tuple[dict, RunLog]:
     """Run one imitation; returns (metrics, log). `recorder_factory(plant)` may return a callable
-    `frame(plant, t)`, called at the video rate."""
+    `frame(plant, t, runlog)`, called at the video rate after the tick's record is logged."""
     plant = Plant(robot, visual=cfg.video, timestep=cfg.physics_dt)
     frame_callback = recorder_factory(plant) if recorder_factory is not None else None
     dt = 1.0 / cfg.rate
@@ -125,7 +125,7 @@ def run_imitation(
                 i = n_motion
             elif not settling:
                 if frame_callback is not None and (k - n_settle) % video_every == 0:
-                    frame_callback(plant, t_run)
+                    frame_callback(plant, t_run, loop.runlog)
                 if not cmd.hold:
                     i += 1
                     if bar is not None:
@@ -190,14 +190,19 @@ def imitate(
     out: Path,
     progress: bool = True,
     export: Path | None = None,
+    record: Path | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """One run with outputs: metrics.json (with the audit of what the robot did, `wbc.audit`, at the motion's
     own frame rate), trajectories.npz, PNG plots and (with cfg.video) video.mp4; with `export`, the stabilized
-    motion as a robot-space file (.npz, .csv or .pkl: `wbc.mocap.robot_motion`) at that frame rate."""
+    motion as a robot-space file (.npz, .csv or .pkl: `wbc.mocap.robot_motion`) at that frame rate; with
+    `record`, a rerun recording (`wbc.record`). A folder holding a previous run's outputs is refused, or with
+    `overwrite` cleared of them first (`wbc.outputs.prepare_output`)."""
+    from wbc.outputs import prepare_output, write_manifest
     from wbc.video import VideoRecorder, VideoUnavailable
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)  # (before the run: a path that cannot be a folder fails at once)
+    before = prepare_output(out, overwrite)  # (before the run: a path that cannot be a folder fails at once)
     recorder: dict[str, VideoRecorder] = {}
     video_error = None
 
@@ -205,7 +210,13 @@ def imitate(
         nonlocal video_error
         try:
             recorder["r"] = VideoRecorder(
-                plant, out / "video.mp4", fps=cfg.video_fps, size=cfg.video_size, progress=progress
+                plant,
+                out / "video.mp4",
+                fps=cfg.video_fps,
+                size=cfg.video_size,
+                progress=progress,
+                overlays=cfg.video_overlays,
+                motion=motion,
             )
             return recorder["r"]
         except VideoUnavailable as exc:
@@ -224,8 +235,15 @@ def imitate(
             video_error = str(exc)
             log.warning("%s", exc)
     metrics["video"] = str(video) if video else None
+    if video:
+        metrics["render_seconds"] = recorder["r"].render_seconds  # (beside the loop's own wall time)
+        metrics["video_frames"] = len(recorder["r"].qpos)
     if video_error:
         metrics["video_error"] = video_error
+    if record is not None:
+        from wbc.record import write_recording
+
+        metrics["record"] = str(write_recording(Path(record), robot, runlog, motion))
     if len(runlog.t) >= 3:
         from wbc.audit import audit_frames
 
@@ -239,6 +257,7 @@ def imitate(
             save_robot_motion(done, Path(export))
             metrics["export"] = str(export)
     save_run(out, robot, metrics, runlog, cfg, motion)
+    write_manifest(out, before)
     return metrics
 
 
@@ -249,6 +268,7 @@ def compare(
     out: Path,
     config: ImitationConfig | None = None,
     source: str = "",
+    overwrite: bool = False,
 ) -> str:
     """Run each controller on the same motion; writes compare.md, compare.json and compare.png; returns the
     table. `config` (default `ImitationConfig()`) sets every run's options; its `controller` is replaced."""
@@ -258,11 +278,14 @@ def compare(
         raise ConfigError(f"unknown controllers {unknown}; valid: {', '.join(CONTROLLERS)}")
     if not controllers:
         raise ConfigError(f"no controller to compare; give one or more of: {', '.join(CONTROLLERS)}")
-    out.mkdir(parents=True, exist_ok=True)
+    from wbc.outputs import prepare_output, write_manifest
+
+    before = prepare_output(out, overwrite)
     base = config or ImitationConfig()
     rows = {}
     for c in controllers:
-        rows[c] = imitate(robot, motion, dataclasses.replace(base, controller=c), out / c, progress=True)
+        cfg = dataclasses.replace(base, controller=c)
+        rows[c] = imitate(robot, motion, cfg, out / c, progress=True, overwrite=True)
     cols = [
         "fell",
         "fall_time_s",
@@ -304,6 +327,12 @@ def compare(
     (out / "compare.json").write_text(
         dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
     )
+    videos = {c: Path(m["video"]) for c, m in rows.items() if m.get("video")}
+    if videos:
+        from wbc.video import side_by_side
+
+        side_by_side(videos, out / "compare.mp4", fps=base.video_fps, size=base.video_size)
+    write_manifest(out, before)
     return table
 
 

@@ -28,35 +28,147 @@ class VideoUnavailable(WbcError):
     """No OpenGL backend for offscreen rendering, or no MP4 encoder."""
 
 
-class VideoRecorder:
-    """Records the robot's configuration at the video rate during a run (cheap: a copy of qpos) and renders
-    the MP4 afterwards in `close()`, with a camera following the robot, so the run's timing is unaffected.
+PHASE_NAMES = {0: "double support", 1: "left foot", 2: "right foot"}
+RGBA_ZMP = (0.9, 0.1, 0.1, 1.0)
+RGBA_POLYGON = (0.1, 0.75, 0.2, 1.0)
+RGBA_HUMAN = (0.2, 0.45, 0.95, 0.9)
 
-    Shadows and reflections are off: with software OpenGL (Mesa llvmpipe) they make a frame of the G1's
-    290k mesh faces take ~0.3 s instead of ~0.09 s (measured at 480×360).
+
+class VideoRecorder:
+    """Records the robot's configuration and the overlays' data at the video rate during a run (cheap: a copy of
+    qpos and a few numbers) and renders the MP4 afterwards in `close()`, so the run's timing is unaffected.
+
+    The camera follows the robot's base, smoothed (time constant `follow_seconds`). With `overlays`: the
+    measured ZMP as a red dot and the measured support polygon as green lines on the floor, the retarget
+    source's human skeleton (capsules, from the motion reference) beside the robot at the motion time played,
+    and the time, the support phase and λ as text. Shadows and reflections are off: with software OpenGL (Mesa
+    llvmpipe) they make a frame of the G1's 290k mesh faces take ~0.3 s instead of ~0.09 s (480×360).
     """
 
     def __init__(
-        self, plant, path: Path, fps: int = 25, size: tuple[int, int] = (480, 360), progress: bool = True
+        self,
+        plant,
+        path: Path,
+        fps: int = 25,
+        size: tuple[int, int] = (1280, 720),
+        progress: bool = True,
+        overlays: bool = True,
+        motion=None,
+        follow_seconds: float = 0.5,
     ):
         self.plant, self.path, self.fps, self.progress = plant, Path(path), fps, progress
+        self.overlays, self.motion, self.follow_seconds = overlays, motion, follow_seconds
         width, height = size
+        vis = (
+            plant.model.vis.global_
+        )  # the offscreen framebuffer must hold the frame (MuJoCo's default: 640×480)
+        vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
         try:
             self.renderer = mujoco.Renderer(plant.model, height, width)
         except Exception as exc:  # MuJoCo raises FatalError/RuntimeError/AttributeError by backend
             raise VideoUnavailable(f"cannot render video: {exc}; {GL_HINT}") from exc
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE  # its look-at point follows the base (see close)
-        self.camera.distance = 2.8
-        self.camera.azimuth = 145.0
-        self.camera.elevation = -10.0
+        self.camera.distance = 3.4
+        self.camera.azimuth = 135.0
+        self.camera.elevation = -12.0
         self.qpos: list[np.ndarray] = []
+        self.info: list[dict] = []
+        self.render_seconds = 0.0
 
-    def __call__(self, plant, t: float) -> None:
+    def __call__(self, plant, t: float, runlog=None) -> None:
         self.qpos.append(plant.data.qpos.copy())
+        if runlog is not None and runlog.t:
+            self.info.append(
+                {
+                    "t": float(runlog.t[-1]),
+                    "t_motion": float(runlog.t_motion[-1]),
+                    "phase": int(runlog.phase[-1]),
+                    "lam": float(runlog.lam[-1]),
+                    "zmp": runlog.zmp[-1],
+                    "polygon": runlog.polygon[-1],
+                }
+            )
+        else:
+            self.info.append({"t": float(t)})
+
+    # -- overlays ----------------------------------------------------------------------------------
+
+    @staticmethod
+    def _geom(scene) -> object | None:
+        if scene.ngeom >= scene.maxgeom:
+            return None
+        g = scene.geoms[scene.ngeom]
+        scene.ngeom += 1
+        return g
+
+    def _sphere(self, scene, pos, radius: float, rgba) -> None:
+        g = self._geom(scene)
+        if g is not None:
+            mujoco.mjv_initGeom(
+                g,
+                mujoco.mjtGeom.mjGEOM_SPHERE,
+                np.array([radius, 0, 0]),
+                np.asarray(pos, float),
+                np.eye(3).ravel(),
+                np.asarray(rgba, np.float32),
+            )
+
+    def _capsule(self, scene, a, b, radius: float, rgba) -> None:
+        g = self._geom(scene)
+        if g is not None:
+            mujoco.mjv_initGeom(
+                g,
+                mujoco.mjtGeom.mjGEOM_CAPSULE,
+                np.zeros(3),
+                np.zeros(3),
+                np.zeros(9),
+                np.asarray(rgba, np.float32),
+            )
+            mujoco.mjv_connector(
+                g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, np.asarray(a, float), np.asarray(b, float)
+            )
+
+    def _draw(self, scene, info: dict, human) -> None:
+        zmp = info.get("zmp")
+        if zmp is not None and np.all(np.isfinite(zmp)):
+            self._sphere(scene, (zmp[0], zmp[1], 0.004), 0.018, RGBA_ZMP)
+        poly = info.get("polygon")
+        if poly is not None:
+            for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+                self._capsule(scene, (a[0], a[1], 0.002), (b[0], b[1], 0.002), 0.004, RGBA_POLYGON)
+        if human is not None:
+            pts, pairs = human
+            for a, b in pairs:
+                self._capsule(scene, pts[a], pts[b], 0.022, RGBA_HUMAN)
+            for p in pts:
+                self._sphere(scene, p, 0.03, RGBA_HUMAN)
+
+    def _text(self, frame: np.ndarray, info: dict) -> np.ndarray:
+        from PIL import Image, ImageDraw, ImageFont
+
+        img = Image.fromarray(frame)
+        draw = ImageDraw.Draw(img)
+        size = max(12, frame.shape[0] // 28)
+        font = ImageFont.load_default(size=size)
+        lines = [f"t = {info['t']:.2f} s"]
+        if "phase" in info:
+            lam = info["lam"]
+            lines.append(f"support: {PHASE_NAMES.get(info['phase'], '?')}")
+            lines.append(
+                "lambda = -" if not np.isfinite(lam) else f"lambda = {lam:.2f}"
+            )  # (λ: not in the font)
+        x, y = size // 2, size // 2
+        for line in lines:
+            draw.text((x + 1, y + 1), line, fill=(0, 0, 0), font=font)
+            draw.text((x, y), line, fill=(255, 255, 255), font=font)
+            y += int(size * 1.3)
+        return np.asarray(img)
 
     def close(self) -> Path | None:
         """Render the recorded frames and write the MP4; returns its path (None if nothing was recorded)."""
+        import time
+
         if not self.qpos:
             self.renderer.close()
             return None
@@ -67,23 +179,81 @@ class VideoRecorder:
             raise VideoUnavailable(
                 "writing MP4 needs imageio and imageio-ffmpeg (pip install imageio-ffmpeg)"
             ) from exc
+        t0 = time.perf_counter()
         model = self.plant.model
         data = mujoco.MjData(model)
-        frames = self.qpos
+        humans = None
+        if self.overlays and self.motion is not None and len(self.info) == len(self.qpos):
+            from wbc.record import BONES, human_at
+
+            got = human_at(self.motion, np.array([i.get("t_motion", i["t"]) for i in self.info]))
+            if got is not None:
+                pts, names = got
+                pairs = [(names.index(a), names.index(b)) for a, b in BONES if a in names and b in names]
+                humans = [(p, pairs) for p in pts]
+        frames = range(len(self.qpos))
         if self.progress:
             from tqdm import tqdm
 
             frames = tqdm(frames, desc="rendering video", unit="frame", leave=False)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        a = 1.0 - np.exp(-1.0 / (self.fps * max(self.follow_seconds, 1e-6)))
+        lookat = None
         with imageio.get_writer(self.path, fps=self.fps, codec="libx264", quality=7, macro_block_size=8) as w:
-            for qpos in frames:
+            for n in frames:
+                qpos = self.qpos[n]
                 data.qpos[:] = qpos
                 mujoco.mj_kinematics(model, data)
-                self.camera.lookat[:] = [qpos[0], qpos[1], 0.55 * qpos[2] + 0.15]  # mid-body
+                target = np.array([qpos[0], qpos[1], 0.55 * qpos[2] + 0.15])  # mid-body
+                lookat = target if lookat is None else lookat + a * (target - lookat)
+                if humans is not None:  # keep the human in view too: look between the two
+                    lookat_h = 0.5 * (lookat + np.r_[humans[n][0][:, :2].mean(axis=0), lookat[2]])
+                    self.camera.lookat[:] = lookat_h
+                else:
+                    self.camera.lookat[:] = lookat
                 mujoco.mj_camlight(model, data)
                 self.renderer.update_scene(data, self.camera)
-                self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-                self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-                w.append_data(self.renderer.render())  # type: ignore[attr-defined]
+                scene = self.renderer.scene
+                scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+                scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+                info = self.info[n] if n < len(self.info) else {"t": 0.0}
+                if self.overlays:
+                    self._draw(scene, info, humans[n] if humans is not None else None)
+                frame = self.renderer.render()
+                if self.overlays:
+                    frame = self._text(frame, info)
+                w.append_data(frame)  # type: ignore[attr-defined]
         self.renderer.close()
+        self.render_seconds = time.perf_counter() - t0
         return self.path
+
+
+def side_by_side(
+    videos: dict[str, Path], path: Path, fps: int = 25, size: tuple[int, int] = (1280, 720)
+) -> Path:
+    """One MP4 of several runs' videos ({label: path}) in a grid of `size` (2 columns from 2 runs on), each
+    panel labelled; a run that ended early (a fall) holds its last frame."""
+    import imageio.v2 as imageio
+    from PIL import Image, ImageDraw, ImageFont
+
+    labels = list(videos)
+    cols = 1 if len(labels) == 1 else 2
+    rows = (len(labels) + cols - 1) // cols
+    width, height = size
+    pw, ph = width // cols - (width // cols) % 2, height // rows - (height // rows) % 2
+    clips = {c: [np.asarray(f) for f in imageio.mimread(videos[c], memtest=False)] for c in labels}
+    n = max(len(v) for v in clips.values())
+    font = ImageFont.load_default(size=max(12, ph // 16))
+    path = Path(path)
+    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        for k in range(n):
+            canvas = Image.new("RGB", (pw * cols, ph * rows))
+            for i, c in enumerate(labels):
+                frames = clips[c]
+                if not frames:
+                    continue
+                panel = Image.fromarray(frames[min(k, len(frames) - 1)]).resize((pw, ph))
+                ImageDraw.Draw(panel).text((pw - 10, ph - 10), c, fill=(255, 255, 0), font=font, anchor="rb")
+                canvas.paste(panel, ((i % cols) * pw, (i // cols) * ph))
+            w.append_data(np.asarray(canvas))  # type: ignore[attr-defined]
+    return path

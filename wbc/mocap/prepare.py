@@ -205,6 +205,9 @@ def load_reference(
             result.times = np.asarray(result.times) * time_scale
             support.times = np.asarray(support.times) * time_scale
         ref = make_reference(result, support, rate=rate)
+        ref.skeleton_t = np.asarray(skeleton.times, dtype=float) * time_scale
+        ref.skeleton_points = np.asarray(skeleton.joint_positions, dtype=float)
+        ref.skeleton_names = tuple(skeleton.joint_names)
     if max_rate and max_rate > 0:
         theta, n = limit_rate(ref.theta, 1.0 / rate, max_rate)
         if n:

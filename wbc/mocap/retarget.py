@@ -1421,6 +1421,11 @@ class MotionReference:
     joint_names: tuple[str, ...]
     source: str = ""
     rate: float = float("nan")
+    # the human skeleton the motion was retargeted from, for drawing (None for a robot-space motion):
+    # skeleton_t (S,) [s] on the clock of `t`, skeleton_points (S, J, 3) [m] world, skeleton_names (J,)
+    skeleton_t: np.ndarray | None = None
+    skeleton_points: np.ndarray | None = None
+    skeleton_names: tuple[str, ...] = ()
 
     def save(self, path: str | Path) -> None:
         """Write an NPZ with the keys of `REFERENCE_KEYS` (plus source and rate)."""
