@@ -157,7 +157,97 @@ def compute_metrics(
         "steps_reached": len(all_steps),
         "steps_lifted": len(steps),
         "wait_seconds": float((len(t) - len(t_m)) * (t[-1] - t[0]) / (len(t) - 1)) if len(t) > 1 else 0.0,
+        **balance_margin_metrics(runlog),
+        "tempo_ratio": tempo_ratio(runlog),
+        "human_single_supports": human_single_supports(motion),
+        **swing_apex_metrics(robot, motion, runlog),
     }
+
+
+#: The measured ZMP this close to the support polygon's boundary is at the edge: a sole about to roll [m].
+EDGE_MARGIN = 0.005
+
+
+def balance_margin_metrics(runlog: RunLog) -> dict:
+    """``zmp_edge_fraction``: the share of ticks whose measured ZMP is less than `EDGE_MARGIN` from the
+    boundary of the measured support polygon, ticks with no measured ZMP included; per support phase
+    (``_double``, ``_single``; null without such ticks); ``zmp_margin_p05_m``: the 5th percentile of the margin
+    over the ticks with a ZMP [m]."""
+    margin = np.asarray(runlog.margin, dtype=float)
+    phase = np.asarray(runlog.phase)
+    edge = ~(margin >= EDGE_MARGIN)  # (-inf, no ZMP: at the edge)
+    has = np.isfinite(margin)
+
+    def share(sel: np.ndarray) -> float | None:
+        return float(np.mean(edge[sel])) if sel.any() else None
+
+    every = np.ones(len(margin), dtype=bool)
+    return {
+        "zmp_edge_fraction": share(every),
+        "zmp_edge_fraction_double": share(phase == 0) if len(phase) == len(margin) else None,
+        "zmp_edge_fraction_single": share(phase != 0) if len(phase) == len(margin) else None,
+        "zmp_margin_p05_m": float(np.percentile(margin[has], 5)) if has.any() else None,
+    }
+
+
+def tempo_ratio(runlog: RunLog) -> float | None:
+    """The run clock's length of the motion (waits included) over the motion time it played; 1.0 is the
+    human's pace (the played length is the recording's `(stop - start) / time_scale` when the run ends it)."""
+    t, tm = np.asarray(runlog.t, dtype=float), np.asarray(runlog.t_motion, dtype=float)
+    if len(t) < 2 or len(tm) != len(t) or tm[-1] <= tm[0]:
+        return None
+    return float((t[-1] - t[0]) / (tm[-1] - tm[0]))
+
+
+def human_single_supports(motion) -> int:
+    """Single-support phases in the human's (the motion's) support phases."""
+    phase = np.asarray(getattr(motion, "phase", ()))
+    if not len(phase):
+        return 0
+    single = (phase != 0).astype(int)
+    starts = np.diff(np.r_[0, single]) == 1
+    changes = np.r_[False, (phase[1:] != phase[:-1]) & (phase[1:] != 0) & (phase[:-1] != 0)]
+    return int(np.count_nonzero(starts | changes))
+
+
+def swing_apex_metrics(robot, motion, runlog: RunLog) -> dict:
+    """``swing_apex_ratio`` (the minimum over the run's lifted steps) and ``swing_apex_ratio_median``: per
+    lifted planned single support, the swing sole's highest point above the stance sole in the run (the soles'
+    sensor centres, world heights) over the same in the retargeted reference (forward kinematics of θ_K over
+    the planned single support, in the stance sole's frame); null without a lifted step."""
+    steps = [st for st in getattr(runlog, "steps", []) if st.get("lifted") and "lift_tick" in st]
+    pts = runlog.sole_points
+    theta = np.asarray(getattr(motion, "theta", ()))
+    times = np.asarray(getattr(motion, "t", ()))
+    if not steps or not pts or not len(theta):
+        return {"swing_apex_ratio": None, "swing_apex_ratio_median": None}
+    import pinocchio as pin
+
+    centre = np.asarray(pts).mean(axis=2)[..., 2]  # (N, 2) sole centre heights [m]
+    phase = np.asarray(runlog.phase)
+    data = robot.model.createData()
+    q = pin.neutral(robot.model)
+    ratios = []
+    for st in steps:
+        stance = 0 if st["stance"] == "left" else 1
+        a = int(st["lift_tick"])
+        down = np.flatnonzero(phase[a:] == 0)
+        b = a + int(down[0]) if len(down) else len(phase)
+        run_apex = float((centre[a:b, 1 - stance] - centre[a:b, stance]).max()) if b > a else 0.0
+        lo, hi = np.searchsorted(times, [st["t_plan"], st["t_plan"] + st["planned_s"]])
+        apex = 0.0
+        f_st = robot.sole_frame_id["left" if stance == 0 else "right"]
+        f_sw = robot.sole_frame_id["right" if stance == 0 else "left"]
+        for i in range(int(lo), int(max(hi, lo + 1)), 5):
+            q[7:] = theta[min(i, len(theta) - 1)]
+            pin.framesForwardKinematics(robot.model, data, q)
+            rel = data.oMf[f_st].actInv(data.oMf[f_sw]).translation
+            apex = max(apex, float(rel[2]))
+        if apex > 1e-3:
+            ratios.append(run_apex / apex)
+    if not ratios:
+        return {"swing_apex_ratio": None, "swing_apex_ratio_median": None}
+    return {"swing_apex_ratio": float(min(ratios)), "swing_apex_ratio_median": float(np.median(ratios))}
 
 
 METRIC_KEYS = (

@@ -1,0 +1,120 @@
+"""Support changes at the human's pace: walks, kicks, a bend and upper-body clips, per robot and controller.
+
+    python benchmarks/stepping.py [--json OUT.json] [--robots g1,talos] [--controllers qp,qp-strict,analytic]
+        [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...]
+
+Each run is `wbc imitate`'s closed loop with default options at time scale 1 (qp-strict with the Section II
+stack, `--qp-stack eq13`, the one that stands), whole clips. Per run: fell and the fall time, the balance
+margin at the edge (`zmp_edge_fraction`: the share of ticks with the measured ZMP < 5 mm from the support
+polygon's boundary), `tempo_ratio` (1.0: the human's pace), the human's single supports, the steps planned
+and lifted, `swing_apex_ratio` (minimum over the steps of the swing sole's apex over the reference's), Δ_KIN and
+Δ_ZMP (Eqs. 25-26). The clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): two walks (CMU 131_01, LAFAN1
+walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs and the UTKinect take.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, set before numpy is imported
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import wbc  # noqa: E402,F401  (before mujoco)
+from wbc.closed_loop import ImitationConfig, with_options  # noqa: E402
+from wbc.jsonio import dumps  # noqa: E402
+from wbc.model import RobotModel  # noqa: E402
+from wbc.pipeline import load_reference, run_imitation  # noqa: E402
+
+DEFAULT_DIR = Path(os.environ.get("WBC_MOCAP_DIR", REPO.parent / "shared" / "mocap"))
+CLIPS = (
+    "131_01.bvh",
+    "walk1_subject1.bvh",
+    "a13_s01_e01_skeleton3D.txt",
+    "a14_s01_e01_skeleton3D.txt",
+    "a15_s01_e01_skeleton3D.txt",
+    "cmu-13_26.bvh",
+    "Boxing_Toes.bvh",
+    "joints_s01_e01.txt",
+)
+KEYS = (
+    "fell",
+    "fall_time_s",
+    "zmp_edge_fraction",
+    "tempo_ratio",
+    "human_single_supports",
+    "steps_planned",
+    "steps_lifted",
+    "swing_apex_ratio",
+    "delta_kin",
+    "delta_zmp",
+)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--robots", default="g1,talos")
+    ap.add_argument("--controllers", default="qp,qp-strict,analytic")
+    ap.add_argument("--clips", default=",".join(CLIPS))
+    ap.add_argument("--mocap", type=Path, default=DEFAULT_DIR)
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="ImitationConfig option"
+    )
+    args = ap.parse_args()
+    overrides = {k: json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
+    logging.basicConfig(level=logging.ERROR)
+    warnings.simplefilter("ignore")
+    rows = []
+    for name in [r for r in args.robots.split(",") if r]:
+        robot = RobotModel(name)
+        print(f"\n## {name}\n")
+        print("| controller | clip | " + " | ".join(KEYS) + " | wall [s] |")
+        print("|---|---|" + "---:|" * (len(KEYS) + 1))
+        for clip in [c for c in args.clips.split(",") if c]:
+            ref = load_reference(robot, args.mocap / clip, 500.0)
+            for controller in [c for c in args.controllers.split(",") if c]:
+                cfg = ImitationConfig(
+                    controller=controller, qp_stack="eq13" if controller == "qp-strict" else "eq19"
+                )
+                cfg = with_options(cfg, overrides)
+                t0 = time.perf_counter()
+                metrics, _ = run_imitation(robot, ref, cfg)
+                wall = time.perf_counter() - t0
+                row = {"robot": name, "controller": controller, "clip": clip, "wall_s": wall}
+                row.update({k: metrics.get(k) for k in KEYS})
+                rows.append(row)
+                print(
+                    f"| {controller} | {clip} | "
+                    + " | ".join(_fmt(row[k]) for k in KEYS)
+                    + f" | {wall:.0f} |",
+                    flush=True,
+                )
+    if args.json:
+        args.json.write_text(dumps(rows, indent=2))
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
