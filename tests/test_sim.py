@@ -145,3 +145,26 @@ def test_q_from_qpos_of_a_stack_equals_one_by_one(g1):
     batch = plant.map.q_from_qpos(qposes)
     for qpos, q in zip(qposes, batch, strict=True):
         np.testing.assert_array_equal(q, plant.map.q_from_qpos(qpos))
+
+
+def _mesh_boxes(plant: Plant) -> np.ndarray:
+    """World bounding boxes (min corner, max corner) of each mesh geom's vertices at the initial pose."""
+    m, d = plant.model, plant.data
+    mujoco.mj_kinematics(m, d)
+    out = []
+    for g in np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
+        k = m.geom_dataid[g]
+        v = m.mesh_vert[m.mesh_vertadr[k] : m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+        w = v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
+        out.append(np.r_[w.min(axis=0), w.max(axis=0)])
+    return np.array(out)
+
+
+def test_video_meshes_are_decimated_in_place(g1):
+    """The render-only scene's meshes keep about a tenth of their faces, where they were: each mesh's world
+    bounding box within 2 cm of the full mesh's (decimation trims thin parts by up to 1.4 cm; a misplaced or
+    mis-scaled mesh is off by far more)."""
+    full, light = Plant(g1, visual=True), Plant(g1, visual=True, mesh_fraction=0.1)
+    assert light.model.nmeshface < 0.2 * full.model.nmeshface
+    a, b = _mesh_boxes(full), _mesh_boxes(light)
+    assert len(a) > 20 and np.abs(a - b).max() < 0.02

@@ -87,6 +87,8 @@ class ImitationConfig:
     video_fps: int = 25
     video_size: tuple[int, int] = (1280, 720)
     video_overlays: bool = True  # the ZMP, the support polygon, the human skeleton and the text
+    # the robot's meshes in the video, decimated to this fraction of their faces (software OpenGL's cost)
+    video_mesh_fraction: float = 0.1
     qp: QPConfig | None = None
     analytic: AnalyticConfig | None = None
     pelvis_upright: bool = True

@@ -54,7 +54,7 @@ def run_imitation(
 ) -> tuple[dict, RunLog]:
     """Run one imitation; returns (metrics, log). `recorder_factory(plant)` may return a callable
     `frame(plant, t, runlog)`, called at the video rate after the tick's record is logged."""
-    plant = Plant(robot, visual=cfg.video, timestep=cfg.physics_dt)
+    plant = Plant(robot, visual=cfg.video, timestep=cfg.physics_dt, mesh_fraction=cfg.video_mesh_fraction)
     frame_callback = recorder_factory(plant) if recorder_factory is not None else None
     dt = 1.0 / cfg.rate
     link = InProcessRobot(plant, dt)

@@ -82,13 +82,57 @@ def urdf_for_mujoco(robot: RobotModel, visual: bool) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def build_spec(robot: RobotModel, visual: bool = False, timestep: float = 0.002) -> mujoco.MjSpec:
+def read_stl(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and triangles (F, 3) of a binary or ASCII STL file, shared corners merged."""
+    data = Path(path).read_bytes()
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if n >= 0 and len(data) == 84 + 50 * n:  # binary: normal, 3 corners, attribute per triangle
+        rec = np.frombuffer(
+            data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n, offset=84
+        )
+        corners = rec["v"].reshape(-1, 3).astype(np.float64)
+    else:
+        text = data.decode("ascii", errors="replace").split()
+        values = [text[i + 1 : i + 4] for i, w in enumerate(text) if w == "vertex"]
+        corners = np.asarray(values, dtype=np.float64).reshape(-1, 3)
+    verts, inverse = np.unique(corners, axis=0, return_inverse=True)
+    return verts, inverse.reshape(-1, 3).astype(np.int32)
+
+
+def simplify_meshes(spec: mujoco.MjSpec, fraction: float) -> int:
+    """Replace the spec's STL meshes by decimated copies keeping about `fraction` of their triangles (the
+    `fast-simplification` package, quadric edge collapse), in their own frames and scales. For rendering only:
+    software OpenGL spends its time on the faces (the G1's 290k). Returns the triangles kept in all."""
+    try:
+        import fast_simplification
+    except ImportError:  # (a dependency; without it the full meshes are rendered)
+        log.info("fast-simplification is not installed: the video renders the full meshes")
+        return -1
+    kept = 0
+    for mesh in spec.meshes:
+        if not mesh.file.lower().endswith(".stl") or not Path(mesh.file).is_file():
+            continue
+        verts, faces = read_stl(mesh.file)
+        if len(faces) > 200:
+            verts, faces = fast_simplification.simplify(verts, faces, target_reduction=1.0 - fraction)
+        mesh.file = ""
+        mesh.uservert = np.asarray(verts, dtype=np.float64).ravel().tolist()
+        mesh.userface = np.asarray(faces, dtype=np.int32).ravel().tolist()
+        kept += len(faces)
+    return kept
+
+
+def build_spec(
+    robot: RobotModel, visual: bool = False, timestep: float = 0.002, mesh_fraction: float = 1.0
+) -> mujoco.MjSpec:
     """The MuJoCo scene (floor, free joint, servos, sole contact spheres and pressure sensors) as an MjSpec."""
     cfg = robot.config
     try:
         spec = mujoco.MjSpec.from_string(urdf_for_mujoco(robot, visual))
     except ValueError as exc:
         raise ModelError(f"{cfg.urdf_path}: MuJoCo could not load the URDF: {exc}") from exc
+    if visual and mesh_fraction < 1.0:
+        simplify_meshes(spec, mesh_fraction)
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -213,9 +257,12 @@ class StateMap:
 class Plant:
     """MuJoCo simulation of one robot, stepped at `timestep` [s], commanded with joint position targets."""
 
-    def __init__(self, robot: RobotModel, visual: bool = False, timestep: float = 0.002):
+    def __init__(
+        self, robot: RobotModel, visual: bool = False, timestep: float = 0.002, mesh_fraction: float = 1.0
+    ):
+        """`visual`: with the URDF's visual meshes (for video), decimated to `mesh_fraction` of their faces."""
         self.robot = robot
-        self.spec = build_spec(robot, visual=visual, timestep=timestep)
+        self.spec = build_spec(robot, visual=visual, timestep=timestep, mesh_fraction=mesh_fraction)
         try:
             self.model = self.spec.compile()
         except ValueError as exc:
