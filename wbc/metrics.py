@@ -174,7 +174,7 @@ def balance_margin_metrics(runlog: RunLog) -> dict:
     (``_double``, ``_single``; null without such ticks); ``zmp_margin_p05_m``: the 5th percentile of the margin
     over the ticks with a ZMP [m]."""
     margin = np.asarray(runlog.margin, dtype=float)
-    phase = np.asarray(runlog.phase)
+    phase = np.asarray(getattr(runlog, "phase", ()))
     edge = ~(margin >= EDGE_MARGIN)  # (-inf, no ZMP: at the edge)
     has = np.isfinite(margin)
 
@@ -193,7 +193,8 @@ def balance_margin_metrics(runlog: RunLog) -> dict:
 def tempo_ratio(runlog: RunLog) -> float | None:
     """The run clock's length of the motion (waits included) over the motion time it played; 1.0 is the
     human's pace (the played length is the recording's `(stop - start) / time_scale` when the run ends it)."""
-    t, tm = np.asarray(runlog.t, dtype=float), np.asarray(runlog.t_motion, dtype=float)
+    # (other run records, e.g. a learning rollout's, have no motion clock)
+    t, tm = np.asarray(runlog.t, dtype=float), np.asarray(getattr(runlog, "t_motion", ()), dtype=float)
     if len(t) < 2 or len(tm) != len(t) or tm[-1] <= tm[0]:
         return None
     return float((t[-1] - t[0]) / (tm[-1] - tm[0]))
@@ -216,7 +217,7 @@ def swing_apex_metrics(robot, motion, runlog: RunLog) -> dict:
     sensor centres, world heights) over the same in the retargeted reference (forward kinematics of θ_K over
     the planned single support, in the stance sole's frame); null without a lifted step."""
     steps = [st for st in getattr(runlog, "steps", []) if st.get("lifted") and "lift_tick" in st]
-    pts = runlog.sole_points
+    pts = getattr(runlog, "sole_points", [])
     theta = np.asarray(getattr(motion, "theta", ()))
     times = np.asarray(getattr(motion, "t", ()))
     if not steps or not pts or not len(theta):
@@ -224,7 +225,7 @@ def swing_apex_metrics(robot, motion, runlog: RunLog) -> dict:
     import pinocchio as pin
 
     centre = np.asarray(pts).mean(axis=2)[..., 2]  # (N, 2) sole centre heights [m]
-    phase = np.asarray(runlog.phase)
+    phase = np.asarray(getattr(runlog, "phase", ()))
     data = robot.model.createData()
     q = pin.neutral(robot.model)
     ratios = []
