@@ -34,6 +34,7 @@ import wbc  # noqa: E402,F401  (before mujoco)
 from wbc.closed_loop import ImitationConfig, with_options  # noqa: E402
 from wbc.jsonio import dumps  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
+from wbc.outputs import format_cell  # noqa: E402
 from wbc.pipeline import load_reference, run_imitation  # noqa: E402
 
 DEFAULT_DIR = Path(os.environ.get("WBC_MOCAP_DIR", REPO.parent / "shared" / "mocap"))
@@ -62,13 +63,7 @@ KEYS = (
 
 
 def _fmt(v) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
+    return format_cell(v, 3)
 
 
 def main() -> int:

@@ -68,6 +68,17 @@ def write_manifest(out: Path, before: set[str]) -> None:
     (Path(out) / MANIFEST).write_text(json.dumps({"files": files}, indent=1))
 
 
+def format_cell(v: Any, digits: int = 4) -> str:
+    """A metric in a Markdown table: – for None, yes/no, floats to `digits` significant digits."""
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
 def config_dict(cfg: Any) -> dict:
     """A run config as JSON-ready data (the controllers' own option objects left out)."""
     return {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}

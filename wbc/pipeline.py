@@ -27,7 +27,7 @@ from wbc.live.inproc import InProcessRobot
 from wbc.metrics import METRIC_KEYS, RunLog, compute_metrics
 from wbc.mocap.prepare import MotionLike, cog_heights, load_reference
 from wbc.model import RobotModel
-from wbc.outputs import save_run
+from wbc.outputs import format_cell, save_run
 from wbc.realtime import QuietGc
 from wbc.sim import Plant
 
@@ -300,15 +300,6 @@ def compare(
         "real_time_factor",
     ]
 
-    def fmt(v):
-        if v is None:
-            return "–"
-        if isinstance(v, bool):
-            return "yes" if v else "no"
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
-
     lines = [
         f"# Controller comparison: {robot.config.name}, {source}",
         "",
@@ -316,7 +307,7 @@ def compare(
         "|---|" + "---:|" * len(cols),
     ]
     for c, m in rows.items():
-        lines.append(f"| {c} | " + " | ".join(fmt(m.get(k)) for k in cols) + " |")
+        lines.append(f"| {c} | " + " | ".join(format_cell(m.get(k)) for k in cols) + " |")
     out.mkdir(parents=True, exist_ok=True)
     from wbc.plots import plot_compare
 

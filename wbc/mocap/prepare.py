@@ -128,28 +128,13 @@ def robot_support(robot: RobotModel, motion, q: np.ndarray | None = None):
 def robot_reference(robot: RobotModel, motion, rate: float, time_scale: float = 1.0):
     """The motion reference of a robot-space motion: its joint angles at the control rate, support phases
     from its own soles (`robot_support`, on the motion's own clock), no retargeting."""
-    from wbc.mocap.resample import resample, resample_labels
-    from wbc.mocap.retarget import MotionReference
+    from wbc.mocap.retarget import reference_from_samples
 
     times = np.asarray(motion.times, dtype=float)
-    if times.size < 2:
-        raise ConfigError(f"{motion.source}: a motion reference needs at least 2 frames, got {times.size}")
     theta = motion.in_robot_order(robot.joint_names)
     support = robot_support(robot, motion)
     t = (times - times[0]) * time_scale
-    rs = resample(t, theta, rate=rate, method="pchip")
-    return MotionReference(
-        t=rs.times,
-        theta=rs.values,
-        theta_dot=rs.derivatives,
-        phase=resample_labels(t, support.phase, rs.times, "previous").astype(np.int8),
-        main_foot=resample_labels(t, support.support_foot, rs.times, "previous").astype(np.int8),
-        t_mocap=t.copy(),
-        theta_mocap=theta.copy(),
-        joint_names=tuple(robot.joint_names),
-        source=motion.source,
-        rate=float(rate),
-    )
+    return reference_from_samples(t, theta, support, robot.joint_names, motion.source, rate)
 
 
 def load_reference(

@@ -1485,9 +1485,23 @@ def make_reference(
             f"{result.source}: the support phases ({support.phase.shape[0]} frames) are not on the "
             f"retargeted clip's times ({t.shape[0]} frames); infer them from the same Skeleton"
         )
+    return reference_from_samples(t, result.theta, support, result.joint_names, result.source, rate, method)
+
+
+def reference_from_samples(
+    t: np.ndarray,
+    theta: np.ndarray,
+    support: SupportPhases,
+    joint_names: tuple[str, ...] | list[str],
+    source: str = "",
+    rate: float = 500.0,
+    method: str = "pchip",
+) -> MotionReference:
+    """The motion reference of joint angles θ (T, nj) [rad] at times t (T,) [s] and their support phases
+    (on the same times): θ resampled to `rate` [Hz] with θ̇, the phases and main foot by previous sample."""
     if t.size < 2:
-        raise RetargetError(f"{result.source}: a motion reference needs at least 2 frames, got {t.size}")
-    rs = resample(t, result.theta, rate=rate, method=method)
+        raise RetargetError(f"{source}: a motion reference needs at least 2 frames, got {t.size}")
+    rs = resample(t, theta, rate=rate, method=method)
     return MotionReference(
         t=rs.times,
         theta=rs.values,
@@ -1495,8 +1509,8 @@ def make_reference(
         phase=resample_labels(t, support.phase, rs.times, "previous").astype(np.int8),
         main_foot=resample_labels(t, support.support_foot, rs.times, "previous").astype(np.int8),
         t_mocap=t.copy(),
-        theta_mocap=result.theta.copy(),
-        joint_names=tuple(result.joint_names),
-        source=result.source,
+        theta_mocap=np.array(theta, copy=True),
+        joint_names=tuple(joint_names),
+        source=source,
         rate=float(rate),
     )

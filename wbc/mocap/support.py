@@ -119,38 +119,15 @@ def _smooth(x: np.ndarray, times: np.ndarray, window: float) -> np.ndarray:
     return (c[n:] - c[:-n]) / n
 
 
-def infer_support(
-    skeleton: Skeleton,
-    *,
-    height_on: float = 0.08,
-    height_off: float = 0.12,
-    speed_on: float = 1.5,
-    speed_off: float = 1.8,
-    min_duration: float = 0.1,
-    min_phase: float = 0.03,
-    smooth: float = 0.05,
-    baseline_percentile: float = 5.0,
-    max_flight: float = 0.5,
-) -> SupportPhases:
-    """Per-frame support phase and main support foot from foot heights and speeds (see module doc)."""
+def infer_support(skeleton: Skeleton, **thresholds: float) -> SupportPhases:
+    """Per-frame support phase and main support foot from foot heights and speeds (see module doc), of the
+    skeleton's ankles and toes; `thresholds` (height_on, height_off, speed_on, speed_off, min_duration,
+    min_phase, smooth, baseline_percentile, max_flight) as `support_from_points` takes them."""
     kinds = ["ankle"] + (
         ["toe"] if "left_toe" in skeleton.joint_names and "right_toe" in skeleton.joint_names else []
     )
     points = {side: {kind: skeleton.joint(f"{side}_{kind}") for kind in kinds} for side in ("left", "right")}
-    return support_from_points(
-        skeleton.times,
-        points,
-        skeleton.source,
-        height_on=height_on,
-        height_off=height_off,
-        speed_on=speed_on,
-        speed_off=speed_off,
-        min_duration=min_duration,
-        min_phase=min_phase,
-        smooth=smooth,
-        baseline_percentile=baseline_percentile,
-        max_flight=max_flight,
-    )
+    return support_from_points(skeleton.times, points, skeleton.source, **thresholds)
 
 
 def support_from_points(
