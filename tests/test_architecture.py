@@ -60,6 +60,11 @@ def _module_name(path: Path) -> str:
 def _joint_patterns(name: str) -> list[re.Pattern]:
     """The joint's name, and where it has a side word, the name with the side formatted in (f"{s}_knee")."""
     pats = [re.compile(re.escape(name))]
+    # its stem without the side and the "_joint" suffix, when that still names one robot's joint (two words or
+    # more, no index: "shoulder_pitch" of G1's "left_shoulder_pitch_joint", not TALOS's "leg_4")
+    words = [w for w in name.removesuffix("_joint").split("_") if w not in SIDE_WORDS]
+    if len(words) >= 2 and not any(w.isdigit() for w in words):
+        pats.append(re.compile(r"(?<![A-Za-z0-9])" + re.escape("_".join(words)) + r"(?![A-Za-z0-9])"))
     for side in SIDE_WORDS:
         if side in name:
             head, _, tail = name.partition(side)
@@ -88,9 +93,9 @@ def test_no_joint_name_of_a_robot_in_the_code():
 def test_the_joint_name_check_finds_a_formatted_name(tmp_path):
     """The check sees a joint named through its side (the ankle damping did: f"{s}_ankle_pitch_joint")."""
     g1 = load_config("g1")
-    pat = _joint_patterns(g1.role("left", "ankle_pitch"))
+    pat = _joint_patterns(g1.role("left", "ankle_flexion"))
     assert any(p.search('robot.indices((f"{s}_ankle_pitch_joint",))') for p in pat)
-    assert not any(p.search('cfg.role(s, "ankle_pitch")') for p in pat)
+    assert not any(p.search('cfg.role(s, "ankle_flexion")') for p in pat)
 
 
 def import_graph(roots=("wbc", "tasks", "robots")) -> dict[str, set[str]]:
@@ -213,5 +218,5 @@ def test_the_cycle_check_finds_a_cycle():
 def test_every_robot_names_its_joint_roles(robot):
     cfg = load_config(robot)
     for side in ("left", "right"):
-        for role in ("hip_pitch", "hip_roll", "knee", "ankle_pitch", "ankle_roll"):
+        for role in ("hip_flexion", "hip_abduction", "knee", "ankle_flexion", "ankle_inversion"):
             assert cfg.role(side, role) in cfg.groups[f"{side}_leg"]

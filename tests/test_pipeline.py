@@ -23,9 +23,9 @@ def _wave(robot, seconds=2.0, rate=500.0):
     th[:, chain_joint(robot, "right_elbow")] = 0.3 + 0.4 * np.sin(2 * np.pi * 0.8 * t)
     squat = 0.1 * (1 - np.cos(2 * np.pi * 0.25 * t))
     for s in ("left", "right"):
-        th[:, role_joint(robot, s, "hip_pitch")] -= squat
+        th[:, role_joint(robot, s, "hip_flexion")] -= squat
         th[:, role_joint(robot, s, "knee")] += 2 * squat
-        th[:, role_joint(robot, s, "ankle_pitch")] -= squat
+        th[:, role_joint(robot, s, "ankle_flexion")] -= squat
     return _motion(t, th)
 
 
@@ -101,7 +101,7 @@ def test_a_fall_after_the_clip_ends_is_a_fall(robot):
     t = np.arange(0.0, 1.0, 1 / rate)
     th = np.tile(robot.q_nominal[7:], (len(t), 1))
     for side in ("left", "right"):
-        th[t > 0.9, role_joint(robot, side, "ankle_pitch")] += 0.4
+        th[t > 0.9, role_joint(robot, side, "ankle_flexion")] += 0.4
     motion = _motion(t, th)
     cut, _ = run_imitation(robot, motion, ImitationConfig(controller="direct", end_hold_seconds=0.0))
     assert not cut["fell"] and cut["simulated_seconds"] == pytest.approx(1.5, abs=0.003)
@@ -119,7 +119,7 @@ def _lean(robot, seconds=2.0, rate=500.0):
     th[:, part_joint(robot, "torso", "y")] = 0.5 * s
     for side in ("left", "right"):
         th[:, chain_joint(robot, f"{side}_shoulder")] = -1.5 * s
-        th[:, role_joint(robot, side, "hip_pitch")] -= 0.6 * s
+        th[:, role_joint(robot, side, "hip_flexion")] -= 0.6 * s
     return _motion(t, th)
 
 

@@ -23,7 +23,7 @@ from wbc.errors import ConfigError, ModelError, UnknownRobotError
 SIDES = ("left", "right")
 #: Joint roles a config names per side in [roles.left] / [roles.right]: the joints the stabilizers (servo
 #: deflection, foot damping) and the stepper act on.
-ROLES = ("hip_pitch", "hip_roll", "knee", "ankle_pitch", "ankle_roll")
+ROLES = ("hip_flexion", "hip_abduction", "knee", "ankle_flexion", "ankle_inversion")
 
 
 @dataclass(frozen=True)

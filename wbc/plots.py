@@ -14,28 +14,19 @@ PHASE_COLOURS = {0: "tab:green", 1: "tab:blue", 2: "tab:red"}
 PHASE_NAMES = {0: "double support", 1: "left support", 2: "right support"}
 
 
-def _default_joints(joint_names: tuple[str, ...], n: int = 4) -> list[int]:
-    prefer = [
-        "right_shoulder_pitch",
-        "right_elbow",
-        "left_knee",
-        "left_hip_pitch",
-        "arm_right_1",
-        "arm_right_4",
-        "leg_left_4",
-        "leg_left_3",
-        "waist_pitch",
-        "torso_2",
+def _default_joints(robot, n: int = 4) -> list[int]:
+    """The joints `joints.png` shows by default: the right shoulder's and elbow's, the left knee and hip
+    flexion, then the torso's (by retarget chain and joint role from the robot's config)."""
+    cfg = robot.config
+    names: list[str] = []
+    for c in cfg.raw.get("retarget", {}).get("chains", []):
+        if c["name"] in ("right_shoulder", "right_elbow"):
+            names.append(c["joints"][0])
+    names += [
+        cfg.roles[side][r] for side, r in (("left", "knee"), ("left", "hip_flexion")) if side in cfg.roles
     ]
-    out = []
-    for p in prefer:
-        for i, name in enumerate(joint_names):
-            if name.startswith(p) and i not in out:
-                out.append(i)
-                break
-        if len(out) == n:
-            break
-    return out or list(range(min(n, len(joint_names))))
+    out = [robot.joint_index[j] for j in names if j in robot.joint_index][:n]
+    return out or list(range(min(n, robot.nj)))
 
 
 def plot_run(out: Path, robot, runlog, joints: list[int] | None = None) -> dict[str, Path]:
@@ -79,7 +70,7 @@ def plot_run(out: Path, robot, runlog, joints: list[int] | None = None) -> dict[
     plt.close(fig)
 
     # Fig. 4: human (θ_K) vs robot joint trajectories
-    joints = joints or _default_joints(robot.joint_names)
+    joints = joints or _default_joints(robot)
     q = np.asarray(runlog.q)
     th = np.asarray(runlog.theta_K)
     fig, axes = plt.subplots(len(joints), 1, figsize=(9, 2.0 * len(joints)), sharex=True, squeeze=False)

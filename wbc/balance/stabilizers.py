@@ -36,7 +36,7 @@ class StabilizerConfig:
     dcm_when: str = "stepping"
     ankle_damping: float = 5.0
     ankle_deadband: float = 0.5
-    deflection_roles: tuple[str, ...] = ("hip_roll",)
+    deflection_roles: tuple[str, ...] = ("hip_abduction",)
 
     def __post_init__(self) -> None:
         from wbc.config import ROLES
@@ -284,7 +284,9 @@ class AnkleDamping:
         self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
         self.max_offset = max_offset
         cfg = robot.config
-        self.joints = [robot.indices((cfg.role(s, "ankle_pitch"), cfg.role(s, "ankle_roll"))) for s in SIDES]
+        self.joints = [
+            robot.indices((cfg.role(s, "ankle_flexion"), cfg.role(s, "ankle_inversion"))) for s in SIDES
+        ]
         self.signs = [_sole_axis_signs(robot, s, idx) for s, idx in zip(SIDES, self.joints, strict=True)]
         # on Python floats (a handful of numbers per sole, where numpy's per-call cost dominates)
         self.points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
