@@ -61,6 +61,7 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         video_overlays=not args.no_overlays,
         qp_stack=args.qp_stack,
         stepping=SteppingConfig(min_single_support=args.min_single_support),
+        zmp_source=args.zmp_source,
     )
 
 
@@ -225,6 +226,13 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         metavar="S",
         help="the shortest human single support [s, played] the robot steps (default 0.5; shorter ones stay "
         "double support). 0.25 takes every step of the walking clips at their recorded speed",
+    )
+    p.add_argument(
+        "--zmp-source",
+        choices=("sensors", "torques"),
+        default="sensors",
+        help="the measured ZMP from the sole pressure sensors (default) or from the joint torques and the "
+        "model (what a robot without sole sensors, like the G1, can measure)",
     )
     p.add_argument(
         "--qp-stack",

@@ -39,6 +39,7 @@ from wbc.balance import (
     Stepper,
     SteppingConfig,
 )
+from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.config import SIDES
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
@@ -53,6 +54,7 @@ CONTROLLERS = ("qp", "qp-strict", "analytic", "analytic-eq19", "direct")
 GRAVITY = 9.81
 _NAN2 = np.full(2, np.nan)
 _NAN3 = np.full(3, np.nan)
+ZMP_SOURCES = ("sensors", "torques")
 _ZERO3 = np.zeros(3)
 
 
@@ -71,7 +73,9 @@ class ImitationConfig:
     `swing_leg_weight`: the QP's swing-leg imitation weight, below the upright pelvis.
     `min_cog_height`: the CoG height target's floor, a fraction of the nominal pose's.
     `end_hold_seconds`: after the motion the controller holds its last frame this long (not logged), and a
-    fall then is a fall of the run.
+    fall then is a fall of the run. `zmp_source`: the measured ZMP from the sole pressure sensors
+    ("sensors") or from the joint torques and the model ("torques", `wbc.balance.contact_wrench`, for a
+    robot without sole sensors: the state must carry `tau`).
     """
 
     controller: str = "qp"
@@ -99,6 +103,7 @@ class ImitationConfig:
     min_cog_height: float = 0.7
     stepping: SteppingConfig = field(default_factory=SteppingConfig)
     stabilizer: StabilizerConfig = field(default_factory=StabilizerConfig)
+    zmp_source: str = "sensors"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -108,6 +113,8 @@ class ImitationConfig:
             raise ConfigError(
                 f"seconds must be a finite number > 0 (or None for the whole motion), got {self.seconds}"
             )
+        if self.zmp_source not in ZMP_SOURCES:
+            raise ConfigError(f"unknown zmp_source {self.zmp_source!r}; valid: {', '.join(ZMP_SOURCES)}")
         if self.qp_stack not in ("eq19", "eq13"):
             raise ConfigError(f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13")
         steps = round(1.0 / (self.rate * self.physics_dt))
@@ -308,6 +315,7 @@ class ClosedLoop:
         )
         self.balance = getattr(controller, "balance", None)
         self.measured = MeasuredPolygon()
+        self.wrench = TorqueWrenchEstimator(robot) if cfg.zmp_source == "torques" else None
         self.min_force = 0.02 * robot.mass * GRAVITY
         self.runlog = RunLog()
         if self.stepper is not None:
@@ -323,6 +331,7 @@ class ClosedLoop:
         self._unlogged: tuple | None = None  # the last tick's record, until `log_tick` writes it
         self._zero = np.zeros(robot.nj)
         self._cog_cmd = _NAN3
+        self._zmp_sensors: np.ndarray | None = None  # zmp_source "torques" on a simulator
 
     # -- set-up ------------------------------------------------------------------------------------
 
@@ -351,7 +360,28 @@ class ClosedLoop:
             points = rs.sensor_points
         else:
             points = np.stack([self.kin.sole_sensors_world(s) for s in SIDES])
-        forces = rs.forces.reshape(8)
+        if self.wrench is not None:
+            if rs.tau is None:
+                raise ConfigError(
+                    "zmp_source 'torques': the robot state carries no joint torques (tau); this robot link "
+                    "reports none, use zmp_source 'sensors'"
+                )
+            forces = self.wrench.estimate(
+                rs.theta,
+                rs.quat_wxyz,
+                rs.tau,
+                theta_dot=rs.theta_dot,
+                gyro=rs.gyro,
+                theta_ddot=rs.theta_ddot,
+                accel=rs.accel,
+                t=rs.t,
+            ).reshape(8)
+            if rs.sensor_points is not None:  # a simulator's sensors: their ZMP is logged beside the estimate
+                f_s = rs.forces.reshape(8)
+                total_s = float(f_s.sum())
+                self._zmp_sensors = _NAN2 if total_s <= 1e-6 else f_s @ points.reshape(8, 3)[:, :2] / total_s
+        else:
+            forces = rs.forces.reshape(8)
         pts = points.reshape(8, 3)
         f = forces.tolist()
         loads = (f[0] + f[1] + f[2] + f[3], f[4] + f[5] + f[6] + f[7])
@@ -484,6 +514,8 @@ class ClosedLoop:
         log_.theta_K.append(np.array(sample.theta_K, dtype=float))
         log_.theta_dot_K.append(np.array(sample.theta_dot_K, dtype=float))
         log_.zmp.append(_NAN2 if zmp is None else zmp)
+        if self._zmp_sensors is not None:
+            log_.zmp_sensors.append(self._zmp_sensors)
         # (no copies: the balance reference and the stabilizer make new arrays when these change)
         log_.cog_ref.append(balance.p if balance is not None else _NAN3)
         log_.cog_offset.append(stab.offset if stab is not None else _ZERO3)
@@ -511,6 +543,8 @@ class ClosedLoop:
         log_.theta_dot_K.append(self._zero)
         for name in ("zmp", "cog_ref", "cog_offset", "cog_error", "lam", "phase", "margin", "centre"):
             getattr(log_, name).append(getattr(log_, name)[-1])
+        if log_.zmp_sensors:
+            log_.zmp_sensors.append(log_.zmp_sensors[-1])
         log_.polygon.append(log_.polygon[-1])
         log_.sole_points.append(log_.sole_points[-1])
         log_.tick_us.append(0.0)
@@ -528,6 +562,8 @@ class ClosedLoop:
                 "cog_error", "lam", "phase", "margin", "centre", "polygon", "sole_points", "tick_us",
             ):  # fmt: skip
                 getattr(self.runlog, name).pop()
+            if len(self.runlog.zmp_sensors) > len(self.runlog.t):
+                self.runlog.zmp_sensors.pop()
             self._pending = False
         self.runlog.finish(self.cfg.rate)
         return self.runlog

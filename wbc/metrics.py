@@ -20,6 +20,8 @@ class RunLog:
     theta_K: list = field(default_factory=list)
     theta_dot_K: list = field(default_factory=list)
     zmp: list = field(default_factory=list)  # measured (NaN in flight)
+    # with zmp_source "torques" on a simulator: the sole sensors' ZMP beside the estimate (else empty)
+    zmp_sensors: list = field(default_factory=list)
     cog: list = field(default_factory=list)  # measured
     cog_ref: list = field(default_factory=list)  # the balance reference's CoG (before a stabilizer's offset)
     cog_offset: list = field(default_factory=list)  # the stabilizer's offset (`CoGStabilizer`) [m]

@@ -120,7 +120,11 @@ class RobotState:
     it arrived [s]. theta, theta_dot: (nj,) joint positions [rad] and velocities [rad/s] (robot joint
     order). quat_wxyz: (4,) base orientation, world from base. gyro: (3,) base angular velocity in the
     base frame [rad/s]. forces: (2, 4) sole pressure-sensor forces [N], left then right, in the order of the
-    robot config's ``sensors``. lost: samples skipped since the previous read (0 normally).
+    robot config's ``sensors`` (zeros from a robot without sole sensors). lost: samples skipped since the
+    previous read (0 normally). tau: (nj,) measured joint torques [N·m] where the robot reports them (the
+    ``torques`` ZMP source, `wbc.balance.contact_wrench`), else None; theta_ddot (nj,) [rad/s²] and
+    accel (3,) [m/s²] (the IMU's specific force in the base frame, −g at rest) where reported, which the
+    torque ZMP uses for the dynamics of the legs.
     What only a simulator knows, else None: p_world_base (3,) [m] the base position (logging and fall
     detection); sensor_points (2, 4, 3) [m] the sensors' world positions (without them the loop places the
     forces at the sensor points of the commanded configuration's kinematics); p_world_com (3,) [m] the CoG.
@@ -138,6 +142,9 @@ class RobotState:
     p_world_base: np.ndarray | None = None
     sensor_points: np.ndarray | None = None
     p_world_com: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    theta_ddot: np.ndarray | None = None
+    accel: np.ndarray | None = None
 
     def tilt_deg(self) -> float:
         """Angle between the base z axis and the world z axis [deg]."""

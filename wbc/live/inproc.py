@@ -10,7 +10,7 @@ import numpy as np
 from wbc.config import SIDES
 from wbc.errors import ConfigError
 from wbc.live.interface import RobotInterface, RobotState
-from wbc.sim import Plant
+from wbc.sim import GRAVITY, Plant
 
 
 class InProcessRobot(RobotInterface):
@@ -20,7 +20,7 @@ class InProcessRobot(RobotInterface):
     feed-forward) and advances the physics by one control period `control_dt` [s] (a whole number of
     plant steps); `read_state` returns the sample taken after that step, with the simulator's base
     position as `p_world_base`, the sensor points' world positions and the CoG (what only a simulator
-    knows), stamped with the time of the read (the plant is never behind: the state
+    knows) and the actuators' torques as `tau`, stamped with the time of the read (the plant is never behind: the state
     watchdog of the loop cannot trip on it).
     """
 
@@ -42,6 +42,9 @@ class InProcessRobot(RobotInterface):
         self._sensordata, self._site_xpos, self._subtree_com = d.sensordata, d.site_xpos, d.subtree_com
         self._qpos_index, self._qvel_index = plant.map.qpos_index, plant.map.qvel_index
         self._root = plant.root_body
+        self._actuator_force, self._ctrl_index, self._xmat = d.actuator_force, plant.map.ctrl_index, d.xmat
+        self.control_dt = n * plant.dt
+        self._qvel_prev: np.ndarray | None = None
         self._seq = 0
         self._commands = 0
         self._state = self._sample()
@@ -62,7 +65,19 @@ class InProcessRobot(RobotInterface):
             p_world_base=qpos[:3].copy(),
             sensor_points=self._site_xpos.take(self._sites, axis=0),
             p_world_com=self._subtree_com[self._root].copy(),
+            tau=self._actuator_force.take(self._ctrl_index),
         )
+        # accelerations as a robot's encoders and IMU give them: the change of the rates over the period
+        # (MuJoCo's qacc is the acceleration before the implicit integrator's damping correction, which the
+        # velocities do not follow)
+        qvel_now = qvel.copy()
+        if self._qvel_prev is not None:
+            acc = (qvel_now - self._qvel_prev) / self.control_dt
+            state.theta_ddot = acc.take(self._qvel_index)
+            R = self._xmat[self._root].reshape(3, 3)
+            acc[2] += GRAVITY
+            state.accel = R.T @ acc[:3]
+        self._qvel_prev = qvel_now
         self._seq += 1
         return state
 

@@ -167,6 +167,7 @@ class LiveConfig:
     fall_tilt_deg: float = 45.0
     stop_on_fall: bool = True
     unloaded_fall_seconds: float = 0.5  # without base height: both feet unloaded this long = fell
+    zmp_source: str = "sensors"  # or "torques" (`ImitationConfig.zmp_source`)
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -212,6 +213,7 @@ class LiveConfig:
             fall_height_fraction=self.fall_height_fraction,
             fall_tilt_deg=self.fall_tilt_deg,
             stop_on_fall=self.stop_on_fall,
+            zmp_source=self.zmp_source,
             extra={"live": asdict(self)},
         )
 
