@@ -317,6 +317,7 @@ class ClosedLoop:
         self.measured = MeasuredPolygon()
         self.wrench = TorqueWrenchEstimator(robot) if cfg.zmp_source == "torques" else None
         self.min_force = 0.02 * robot.mass * GRAVITY
+        self.total_force = robot.mass * GRAVITY  # the last tick's measured load on both soles [N]
         self.runlog = RunLog()
         if self.stepper is not None:
             self.runlog.steps = self.stepper.steps
@@ -386,6 +387,7 @@ class ClosedLoop:
         f = forces.tolist()
         loads = (f[0] + f[1] + f[2] + f[3], f[4] + f[5] + f[6] + f[7])
         total = loads[0] + loads[1]
+        self.total_force = total
         zmp = None if total <= 1e-6 else forces @ pts[:, :2] / total
         loaded = [s for s, load in zip(SIDES, loads, strict=True) if load > self.min_force]
         feet = [FootReading(forces[:4], pts[:4]), FootReading(forces[4:], pts[4:])]

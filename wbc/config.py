@@ -48,6 +48,28 @@ class ServoConfig:
 
 
 @dataclass(frozen=True)
+class UnitreeConfig:
+    """The ``[unitree]`` table: the robot behind the unitree_hg low-level messages (`wbc.live.unitree`).
+
+    `motors`: the joint of each motor slot (slot i drives motors[i]; slots past them are unused).
+    `kp` [N·m/rad], `kd` [N·m·s/rad], `effort` [N·m]: per motor slot, the gains sent in every command and
+    the torque limit of the feed-forward (default: the URDF's, which the simulator clamps every torque to). `damping_kd`: the kd of the damping stop (kp 0).
+    `mode_pr`: the ankle/waist mode sent (0: pitch/roll). `feedforward`: "static" (the joint torques that hold
+    the commanded posture on both feet, `wbc.balance.contact_wrench.StaticTorques`) or "none".
+    `sim_mode_machine`: the `mode_machine` the simulator reports.
+    """
+
+    motors: tuple[str, ...]
+    kp: np.ndarray
+    kd: np.ndarray
+    effort: np.ndarray
+    damping_kd: float = 2.0
+    mode_pr: int = 0
+    feedforward: str = "static"
+    sim_mode_machine: int = 5
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     name: str
     description: str
@@ -63,6 +85,7 @@ class RobotConfig:
     raw: dict[str, Any] = field(repr=False)
     # [roles]: per side, the joint that plays each role the stabilizers and the stepper use
     roles: dict[str, dict[str, str]] = field(default_factory=dict)
+    unitree: UnitreeConfig | None = None  # [unitree]: the unitree_hg low-level link, if the robot has one
 
     def role(self, side: str, name: str) -> str:
         """The joint of `side` ("left"/"right") with role `name` (one of `ROLES`)."""
@@ -114,6 +137,50 @@ def _vec(value: Any, shape: tuple[int, ...], source: Path, where: str) -> np.nda
     if arr.shape != shape or not np.all(np.isfinite(arr)):
         raise ConfigError(f"{source}: {where} must be finite numbers of shape {shape}, got {value!r}")
     return arr
+
+
+#: Motor slots of the unitree_hg messages.
+UNITREE_SLOTS = 35
+
+
+def _unitree(t: dict[str, Any], joints: tuple[str, ...], path: Path) -> UnitreeConfig:
+    """The [unitree] table (see `UnitreeConfig`); gains by [[unitree.gain]] rules (first `match` glob wins)."""
+    motors = tuple(str(m) for m in _require(t, "motors", path, "unitree"))
+    unknown = [m for m in motors if m not in joints]
+    if unknown:
+        raise ConfigError(f"{path}: [unitree] motors {unknown} are not in `joints`")
+    if len(set(motors)) != len(motors) or len(motors) > UNITREE_SLOTS:
+        raise ConfigError(f"{path}: [unitree] motors must be distinct joints, at most {UNITREE_SLOTS}")
+    missing = [j for j in joints if j not in motors]
+    if missing:
+        raise ConfigError(f"{path}: [unitree] motors lacks joints {missing} (every joint needs a motor slot)")
+    rules = _require(t, "gain", path, "unitree")
+    kp, kd, effort = (np.zeros(len(motors)) for _ in range(3))
+    for i, m in enumerate(motors):
+        for rule in rules:
+            if fnmatch.fnmatchcase(m, rule["match"]):
+                kp[i], kd[i] = float(rule["kp"]), float(rule["kd"])
+                effort[i] = float(rule.get("effort", np.inf))
+                break
+        else:
+            raise ConfigError(
+                f'{path}: no [[unitree.gain]] rule matches motor {m!r}; add one with match = "*"'
+            )
+    if not (np.all(kp >= 0) and np.all(kd >= 0) and np.all(effort > 0)):
+        raise ConfigError(f"{path}: [[unitree.gain]] kp, kd must be >= 0 and effort > 0")
+    feedforward = str(t.get("feedforward", "static"))
+    if feedforward not in ("static", "none"):
+        raise ConfigError(f"{path}: [unitree] feedforward = {feedforward!r}; valid: static, none")
+    return UnitreeConfig(
+        motors=motors,
+        kp=kp,
+        kd=kd,
+        effort=effort,
+        damping_kd=float(t.get("damping_kd", 2.0)),
+        mode_pr=int(t.get("mode_pr", 0)),
+        feedforward=feedforward,
+        sim_mode_machine=int(t.get("sim_mode_machine", 5)),
+    )
 
 
 def load_config(robot: str | Path) -> RobotConfig:
@@ -215,6 +282,7 @@ def load_config(robot: str | Path) -> RobotConfig:
             raise ConfigError(f'{path}: no [[servo]] rule matches joint {j!r}; add one with match = "*"')
 
     return RobotConfig(
+        unitree=_unitree(raw["unitree"], joints, path) if "unitree" in raw else None,
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),
         source=path,

@@ -31,6 +31,10 @@ class StreamError(WbcError):
     """A live source or robot link failed (bind error, dead peer, sequence gap)."""
 
 
+class SafetyError(WbcError):
+    """A robot is not in a state to be commanded (a joint outside its limits, the base tilted)."""
+
+
 class SolverError(WbcError):
     """A QP could not be built or solved (unknown backend, infeasible problem, non-finite output)."""
 

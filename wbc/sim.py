@@ -123,9 +123,16 @@ def simplify_meshes(spec: mujoco.MjSpec, fraction: float) -> int:
 
 
 def build_spec(
-    robot: RobotModel, visual: bool = False, timestep: float = 0.002, mesh_fraction: float = 1.0
+    robot: RobotModel,
+    visual: bool = False,
+    timestep: float = 0.002,
+    mesh_fraction: float = 1.0,
+    motor_law: bool = False,
 ) -> mujoco.MjSpec:
-    """The MuJoCo scene (floor, free joint, servos, sole contact spheres and pressure sensors) as an MjSpec."""
+    """The MuJoCo scene (floor, free joint, servos, sole contact spheres and pressure sensors) as an MjSpec.
+
+    `motor_law`: the actuators apply a motor's PD law with per-command gains (`Plant.set_motor_commands`)
+    instead of position servos with the config's fixed gains."""
     cfg = robot.config
     try:
         spec = mujoco.MjSpec.from_string(urdf_for_mujoco(robot, visual))
@@ -192,10 +199,19 @@ def build_spec(
         joint.armature = servo.armature
         joint.damping = [servo.damping, 0.0, 0.0]  # MuJoCo 4: linear coefficient first
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=servo.kp, kv=servo.kd)
         i = robot.joint_index[name]
-        act.ctrlrange = [robot.q_lower[i], robot.q_upper[i]]
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        if (
+            motor_law
+        ):  # force = ctrl − kp q − kd q̇, ctrl = kp q_cmd + kd q̇_cmd + τ_ff (the velocity term implicit)
+            act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            act.gainprm = [1.0] + [0.0] * 9
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.biasprm = [0.0, -servo.kp, -servo.kd] + [0.0] * 7
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        else:
+            act.set_to_position(kp=servo.kp, kv=servo.kd)
+            act.ctrlrange = [robot.q_lower[i], robot.q_upper[i]]
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         if robot.tau_max[i] > 0:
             act.forcerange = [-robot.tau_max[i], robot.tau_max[i]]
             act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
@@ -258,11 +274,20 @@ class Plant:
     """MuJoCo simulation of one robot, stepped at `timestep` [s], commanded with joint position targets."""
 
     def __init__(
-        self, robot: RobotModel, visual: bool = False, timestep: float = 0.002, mesh_fraction: float = 1.0
+        self,
+        robot: RobotModel,
+        visual: bool = False,
+        timestep: float = 0.002,
+        mesh_fraction: float = 1.0,
+        motor_law: bool = False,
     ):
-        """`visual`: with the URDF's visual meshes (for video), decimated to `mesh_fraction` of their faces."""
+        """`visual`: with the URDF's visual meshes (for video), decimated to `mesh_fraction` of their faces.
+        `motor_law`: actuators as motors with per-command gains (`set_motor_commands`), see `build_spec`."""
         self.robot = robot
-        self.spec = build_spec(robot, visual=visual, timestep=timestep, mesh_fraction=mesh_fraction)
+        self.motor_law = motor_law
+        self.spec = build_spec(
+            robot, visual=visual, timestep=timestep, mesh_fraction=mesh_fraction, motor_law=motor_law
+        )
         try:
             self.model = self.spec.compile()
         except ValueError as exc:
@@ -295,8 +320,28 @@ class Plant:
         mujoco.mj_forward(self.model, self.data)
 
     def set_targets(self, theta: np.ndarray) -> None:
-        """Servo position targets (nj,) [rad] in the robot's joint order."""
+        """Servo position targets (nj,) [rad] in the robot's joint order (with `motor_law`: the config's
+        servo gains, no velocity target)."""
+        if self.motor_law:
+            servos = [self.robot.config.servos[n] for n in self.robot.joint_names]
+            kp = np.array([s.kp for s in servos])
+            kd = np.array([s.kd for s in servos])
+            zero = np.zeros(self.robot.nj)
+            self.set_motor_commands(theta, zero, zero, kp, kd)
+            return
         self.data.ctrl[self.map.ctrl_index] = theta
+
+    def set_motor_commands(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, kp: np.ndarray, kd: np.ndarray
+    ) -> None:
+        """The motor law τ = kp (q − θ) + kd (dq − θ̇) + tau per joint (nj,) [rad, rad/s, N·m, N·m/rad,
+        N·m·s/rad], clamped to the URDF effort limits (a `motor_law` plant only)."""
+        if not self.motor_law:
+            raise ModelError("set_motor_commands needs a Plant built with motor_law=True")
+        idx = self.map.ctrl_index
+        self.model.actuator_biasprm[idx, 1] = -kp
+        self.model.actuator_biasprm[idx, 2] = -kd
+        self.data.ctrl[idx] = kp * q + kd * dq + tau
 
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)

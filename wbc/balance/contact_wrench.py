@@ -156,3 +156,38 @@ class TorqueWrenchEstimator:
             cop = np.array([-W[4] / f_z, W[3] / f_z])
             forces[k] = spread_force(self.sensors[side], f_z, cop)
         return forces
+
+
+class StaticTorques:
+    """Joint torques that hold a configuration on both feet against gravity (a soft motor law's feed-forward).
+
+    The ground wrenches W = (W_left, W_right) (sole frames) closest to an even split of the weight at the
+    sole centres that satisfy the base rows of the static dynamics, g_base(q) = Σ J_foot,baseᵀ W_foot
+    (a minimum-norm correction); then τ = g_joints(q) − Σ J_foot,jointsᵀ W_foot.
+    """
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.q = robot.q_nominal.copy()
+        weight = robot.mass * float(np.linalg.norm(self.model.gravity.linear))
+        self.W0 = np.zeros(12)
+        self.W0[2] = self.W0[8] = 0.5 * weight
+
+    def __call__(self, theta: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+        """τ (nj,) [N·m] for joint angles (nj,) [rad] and the base orientation (w, x, y, z)."""
+        q = self.q
+        q[3:6] = quat_wxyz[1:4]
+        q[6] = quat_wxyz[0]
+        q[7:] = theta
+        model, data = self.model, self.data
+        g = pin.computeGeneralizedGravity(model, data, q).copy()
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        J = np.vstack(
+            [pin.getFrameJacobian(model, data, self.robot.sole_frame_id[s], LOCAL) for s in SIDES]
+        )  # (12, nv)
+        A = J[:, :6].T  # (6, 12): the wrenches' generalized force on the base
+        W = self.W0 + A.T @ np.linalg.solve(A @ A.T, g[:6] - A @ self.W0)
+        return g[6:] - J[:, 6:].T @ W

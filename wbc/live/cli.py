@@ -13,6 +13,7 @@ The logs are written in every case once the loop has started.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -23,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from wbc import argtypes
-from wbc.errors import WbcError
+from wbc.errors import ConfigError, WbcError
 from wbc.jsonio import dumps
 
 log = logging.getLogger(__name__)
@@ -101,7 +102,9 @@ def _cmd_live(args: argparse.Namespace) -> int:
         blend_seconds=args.blend_seconds,
         stop_seconds=args.stop_seconds,
         state_timeout_periods=args.state_timeout_periods,
-        state_lost_seconds=args.state_lost_seconds,
+        state_lost_seconds=args.state_lost_seconds
+        if args.state_lost_seconds is not None
+        else (0.2 if args.robot_link.startswith("dds:") else 0.25),
         max_lost_states=args.max_lost_states,
         max_extrapolation=args.max_extrapolation,
         calibrate_seconds=args.calibrate_seconds,
@@ -111,14 +114,24 @@ def _cmd_live(args: argparse.Namespace) -> int:
         connect_timeout=args.connect_timeout,
     )
     link_url = args.robot_link
-    if link_url != "inproc":
+    dds_link = None
+    if link_url.startswith("dds:"):
+        dds_link = _dds_link(link_url)
+    elif link_url != "inproc":
         link_host, link_port = parse_udp_url(link_url, "--robot-link")
+    if args.dry_run and dds_link is None:
+        raise ConfigError(
+            "--dry-run reads a robot over --robot-link dds://IFACE?domain=N; other links have no bring-up"
+        )
     out = Path(args.out)
     robot = RobotModel(args.robot)
+    if dds_link is not None and args.dry_run:
+        return _dry_run(robot, dds_link, cfg.connect_timeout)
     mocap = MocapInput(robot, cfg, fifo=10 if args.realtime else None)
     mocap.launch()
     link: Any = None
     priority = "normal"
+    start: dict[str, Any] = {}
     try:
         if link_url == "inproc":
             from wbc.live.inproc import InProcessRobot
@@ -126,26 +139,55 @@ def _cmd_live(args: argparse.Namespace) -> int:
             from wbc.sim import Plant
 
             link = InProcessRobot(Plant(robot, timestep=plant_timestep(cfg.rate)), cfg.dt)
+        elif dds_link is not None:
+            from wbc.live.unitree import UnitreeG1
+
+            link = UnitreeG1(robot, dds_link)
         else:
             from wbc.live.udp_robot import UdpRobot
 
             link = UdpRobot(link_host, link_port, robot.joint_names, local_port=args.local_port)
+        zmp_source = args.zmp_source or ("sensors" if getattr(link, "has_sole_sensors", True) else "torques")
+        if zmp_source == "torques" and not getattr(link, "reports_torques", False):
+            raise ConfigError(
+                f"--zmp-source torques: the robot link {link_url} reports no joint torques; use sensors"
+            )
+        cfg = dataclasses.replace(cfg, zmp_source=zmp_source)
         mocap.wait_ready(cfg.source_timeout)
         priority = raise_priority() if args.realtime else "normal"  # after the worker started: not inherited
         local = getattr(link, "local_address", None)
         print(
             f"wbc live: {robot.config.name} at {cfg.rate:g} Hz; mocap source {mocap.url}; robot link "
-            f"{link_url}" + (f" (local udp://{local[0]}:{local[1]})" if local else "") + f"; logs to {out}",
+            f"{link_url}"
+            + (f" (local udp://{local[0]}:{local[1]})" if local else "")
+            + f"; ZMP from {zmp_source}; logs to {out}",
             flush=True,
         )
         with _Signals() as sig:
-            result = run_live(robot, link, cfg, mocap, interrupt=sig.first, abort=sig.again)
+            if dds_link is not None:
+                start = _start_up(robot, link, cfg, args, sig.first)
+            if start.get("started", True):
+                result = run_live(robot, link, cfg, mocap, interrupt=sig.first, abort=sig.again)
+            else:
+                result = None
+            if dds_link is not None:  # whatever ended the loop: damping, then exit
+                start["robot_clock_at_stop_s"] = link.read_state().t
+                t0 = time.monotonic()
+                start["damping_commands"] = link.damp(args.damp_seconds, cfg.rate)
+                start["damping_seconds"] = time.monotonic() - t0
     finally:
         if priority != "normal":
             normal_priority()
         mocap.stop()
         if link is not None:
             link.close()
+    if result is None:
+        print(
+            "wbc live: interrupted during the start-up ramp; damped and stopped", file=sys.stderr, flush=True
+        )
+        return 0
+    if start:
+        result.metrics["start_up"] = start
     result.metrics["mocap"] = mocap.stats()
     result.metrics["priority"] = priority
     if mocap.calibration is not None:
@@ -158,6 +200,50 @@ def _cmd_live(args: argparse.Namespace) -> int:
     if result.exit_code != 0:
         print(f"wbc live: error: {result.message}; logs written to {out}", file=sys.stderr, flush=True)
     return result.exit_code
+
+
+def _dds_link(url: str) -> Any:
+    try:
+        from wbc.live.dds import DdsLink
+    except ImportError as exc:
+        raise ConfigError(str(exc)) from None
+    return DdsLink.parse(url)
+
+
+def _dry_run(robot: Any, link: Any, timeout: float) -> int:
+    """`wbc live --dry-run`: connect, print the robot's state, send nothing."""
+    from wbc.live.unitree import UnitreeG1
+
+    g1 = UnitreeG1(robot, link)
+    try:
+        state = g1.connect(timeout)
+        print(g1.describe(state), flush=True)
+        try:
+            g1.check_start(state)
+            print(
+                "start-up checks: passed (joints inside their limits, base upright); nothing was sent",
+                flush=True,
+            )
+        except WbcError as exc:
+            print(f"start-up checks: {exc}; nothing was sent", flush=True)
+    finally:
+        g1.close()
+    return 0
+
+
+def _start_up(
+    robot: Any, link: Any, cfg: Any, args: argparse.Namespace, stop: threading.Event
+) -> dict[str, Any]:
+    """Connect, check, ramp to the nominal pose (a DDS robot); what happened, for metrics.json."""
+    state = link.connect(cfg.connect_timeout)
+    link.check_start(state, max_tilt_deg=args.max_start_tilt)
+    print(
+        f"wbc live: ramping from the measured pose to the nominal pose over {args.ramp_seconds:g} s",
+        flush=True,
+    )
+    t0 = time.monotonic()
+    done = link.ramp(robot.q_nominal[7:], args.ramp_seconds, cfg.rate, stop, cfg.state_lost_seconds)
+    return {"started": done, "ramp_seconds": time.monotonic() - t0, "mode_machine": link.mode_machine}
 
 
 # ------------------------------------------------------------------------------------ wbc stream-replay
@@ -192,7 +278,12 @@ def _cmd_stream_replay(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"stream-replay: --pause-at must be >= 0 and --pause-for > 0 s, got {args.pause_at}, {args.pause_for}"
         )
-    sk = load_motion(args.file, format=args.format, scale=args.scale)
+    if args.file == "default":
+        from wbc.mocap.default_motion import default_motion
+
+        sk = default_motion()
+    else:
+        sk = load_motion(args.file, format=args.format, scale=args.scale)
     print(
         f"wbc stream-replay: {args.file} ({sk.n_frames} frames, {sk.rate:.4g} Hz, {sk.duration:.2f} s) "
         f"to udp://{args.host}:{args.port}" + (" looping" if args.loop else ""),
@@ -219,7 +310,16 @@ def _cmd_sim_robot(args: argparse.Namespace) -> int:
     from wbc.model import RobotModel
 
     robot = RobotModel(args.robot)
-    server = SimRobotServer(robot, port=args.port, host=args.host, rate=args.rate, timestep=args.timestep)
+    server: Any
+    if args.link == "dds":
+        link = _dds_link(f"dds://{args.interface}?domain={args.domain}")
+        from wbc.live.unitree_sim import DdsSimRobotServer
+
+        server = DdsSimRobotServer(robot, link, rate=args.rate, timestep=args.timestep)
+    else:
+        if args.port is None:
+            raise ConfigError("sim-robot: --port is required with --link udp")
+        server = SimRobotServer(robot, port=args.port, host=args.host, rate=args.rate, timestep=args.timestep)
     priority = raise_priority() if args.realtime else "normal"
     print(
         f"wbc sim-robot: {robot.config.name} listening on {server.url} at {server.rate:g} Hz "
@@ -263,7 +363,40 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument(
         "--robot-link",
         default="inproc",
-        help="`inproc` (MuJoCo in this process) or udp://HOST:PORT of a robot process (default inproc)",
+        help="`inproc` (MuJoCo in this process), udp://HOST:PORT of a robot process (`wbc sim-robot`), or "
+        "dds://IFACE?domain=N: a Unitree G1 over its low-level DDS messages (the robot: its wired interface, "
+        "domain 0; `wbc sim-robot --link dds`: lo, domain 1) (default inproc)",
+    )
+    p.add_argument(
+        "--zmp-source",
+        choices=("sensors", "torques"),
+        default=None,
+        help="the measured ZMP from the sole sensors or from the joint torques and the model (default: "
+        "sensors where the link reports sole forces, else torques)",
+    )
+    p.add_argument(
+        "--ramp-seconds",
+        type=argtypes.non_negative,
+        default=3.0,
+        help="dds link: ramp from the measured pose to the nominal pose over this long before imitating "
+        "(default 3)",
+    )
+    p.add_argument(
+        "--damp-seconds",
+        type=argtypes.non_negative,
+        default=1.0,
+        help="dds link: after the loop ends (any reason), send damping commands (kp 0) this long (default 1)",
+    )
+    p.add_argument(
+        "--max-start-tilt",
+        type=argtypes.positive,
+        default=15.0,
+        help="dds link: refuse to start with the base tilted more than this [deg] (default 15)",
+    )
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="dds link: connect, print the robot's state and the start-up checks, send nothing (bring-up)",
     )
     p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
     p.add_argument(
@@ -288,8 +421,9 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument(
         "--state-lost-seconds",
         type=float,
-        default=0.25,
-        help="no robot state for this long [s]: the link is down, stop commanding and exit 3 (default 0.25)",
+        default=None,
+        help="no robot state for this long [s]: the link is down, stop commanding and exit 3 (default 0.25; "
+        "0.2 on a dds link, so that its damping starts within 0.25 s of the robot's last state)",
     )
     p.add_argument(
         "--max-lost-states",
@@ -336,7 +470,9 @@ def add_parsers(subparsers: Any) -> None:
         description="Replay any mocap file (BVH, NTU, UTKinect, MSR, NPZ) as a live UDP skeleton stream at its "
         "own rate (x --rate-scale), optionally looping and pausing once (a dropout).",
     )
-    p.add_argument("file", help="mocap file")
+    p.add_argument(
+        "file", help="mocap file, or `default` for the built-in default motion (waving while squatting)"
+    )
     p.add_argument("--port", type=argtypes.port, required=True, help="destination UDP port (1-65535)")
     p.add_argument("--host", default="127.0.0.1", help="destination host (default 127.0.0.1)")
     p.add_argument("--loop", action="store_true", help="repeat the clip")
@@ -362,8 +498,17 @@ def add_parsers(subparsers: Any) -> None:
         "STATE messages at --rate to the last client that said HELLO, COMMAND messages applied each period.",
     )
     p.add_argument("--robot", required=True, help="robot name (see `wbc robots`) or path to a .toml config")
-    p.add_argument("--port", type=int, required=True, help="UDP port to listen on (0: any; printed)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument(
+        "--link",
+        choices=("udp", "dds"),
+        default="udp",
+        help="udp: the wbc UDP protocol (default); dds: a Unitree G1's low-level DDS topics and types, with the "
+        "robot's motor law (the config's [unitree] table)",
+    )
+    p.add_argument("--port", type=int, default=None, help="udp: port to listen on (0: any; printed)")
+    p.add_argument("--host", default="127.0.0.1", help="udp: address to bind (default 127.0.0.1)")
+    p.add_argument("--domain", type=int, default=1, help="dds: DDS domain (default 1, as unitree_mujoco)")
+    p.add_argument("--interface", default="lo", help="dds: network interface (default lo)")
     p.add_argument(
         "--rate", type=argtypes.positive, default=500.0, help="state/command rate [Hz] (default 500)"
     )

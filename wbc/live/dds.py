@@ -17,7 +17,7 @@ from wbc.errors import ConfigError, StreamError
 
 try:
     from cyclonedds._clayer import ddspy_take, ddspy_write
-    from cyclonedds.core import DDSException, InstanceState, SampleState, ViewState
+    from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
     from cyclonedds.domain import Domain, DomainParticipant
     from cyclonedds.idl import IdlStruct
     from cyclonedds.idl.annotations import final
@@ -179,6 +179,15 @@ class RawTopic:
         self.writer = DataWriter(participant, self.topic, qos=qos) if write else None
         self.reader = DataReader(participant, self.topic, qos=qos) if read else None
         self.depth = depth
+        self._waitset = None
+        if self.reader is not None:
+            self._waitset = WaitSet(participant)
+            self._condition = ReadCondition(self.reader, _TAKE_MASK)
+            self._waitset.attach(self._condition)
+
+    def wait(self, timeout: float) -> bool:
+        """Block up to `timeout` [s] until a sample is there to take; True if one is."""
+        return self._waitset.wait(max(0, int(timeout * 1e9))) > 0  # type: ignore[union-attr]
 
     def write(self, data: bytes) -> None:
         ret = ddspy_write(self.writer._ref, data)  # type: ignore[union-attr]

@@ -813,7 +813,8 @@ def run_live(  # noqa: C901
             for s in new:
                 ref.add(s)
                 samples.append(s)
-            pending.extend(new)
+            # (latency counts frames that came after the loop started: not those queued during a start-up ramp)
+            pending.extend(s for s in new if s.recv_time >= t0)
             if mocap is not None and not worker_dead_logged and k % 100 == 0 and not mocap.alive():
                 worker_dead_logged = True
                 log.error("live: the mocap worker process died; holding the posture")
@@ -821,7 +822,6 @@ def run_live(  # noqa: C901
                 stopping = True
                 log.info("live: interrupt: ramping to hold over %.2f s", cfg.stop_seconds)
             mocap_age = ref.age(t_start)
-            total = float(state.forces.sum())
             if stale:
                 # -- hold for the robot: nothing is computed from a stale state; the last position targets
                 # again, with zero velocity targets (see the module docstring)
@@ -895,7 +895,7 @@ def run_live(  # noqa: C901
             quiet.tick()
             # -- fall
             tilt = state.tilt_deg()
-            if total < loop.min_force:
+            if loop.total_force < loop.min_force:  # (the sole sensors', or the torque estimate's, load)
                 unloaded_since = t_start if unloaded_since is None else unloaded_since
             else:
                 unloaded_since = None

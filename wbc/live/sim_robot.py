@@ -69,6 +69,44 @@ class SimRobotServer:
         spin: float = 200e-6,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        self._setup(robot, rate, timestep, fall_height_fraction, fall_tilt_deg, spin, clock)
+        try:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise StreamError(f"sim-robot: cannot create a UDP socket: {exc}") from exc
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
+            sock.bind((host, int(port)))
+        except (OSError, OverflowError) as exc:
+            sock.close()
+            raise StreamError(f"sim-robot: cannot bind UDP {host}:{port}: {exc}") from exc
+        sock.setblocking(False)
+        self._sock = sock
+        self.host, self.port = sock.getsockname()[:2]
+        self.layout = StateLayout(self.nj)
+        self._buf = bytearray(max(message_size(MessageType.COMMAND, self.nj) + 1, 2048))
+        self._view = memoryview(self._buf)
+        self._accept = (MessageType.HELLO, MessageType.COMMAND, MessageType.BYE)
+        self.client: tuple[str, int] | None = None
+        self._last_cmd_seq: int | None = None
+        self._seq = 0
+        self._payload = np.full(self.layout.size, np.nan)
+        self.stats.update({"received": 0, "commands": 0, "hellos": 0, "byes": 0, "states_sent": 0})
+        self.stats.update({r: 0 for r in DROP_REASONS})
+        self._last_ack = 0
+
+    def _setup(
+        self,
+        robot: RobotModel,
+        rate: float,
+        timestep: float | None,
+        fall_height_fraction: float,
+        fall_tilt_deg: float,
+        spin: float,
+        clock: Callable[[], float],
+        motor_law: bool = False,
+    ) -> None:
+        """The physics, the schedule and the truth of any transport."""
         if not (math.isfinite(rate) and 1.0 <= rate <= 10000.0):
             raise ConfigError(f"sim-robot: rate must be in 1..10000 Hz, got {rate}")
         dt = 1.0 / rate
@@ -84,48 +122,15 @@ class SimRobotServer:
         self.n_sub = n
         self.spin = spin
         self.clock = clock
-        self.plant = Plant(robot, timestep=timestep)
+        self.plant = Plant(robot, timestep=timestep, motor_law=motor_law)
         self.nj = robot.nj
-        self.layout = StateLayout(self.nj)
         self.fall_height_fraction = fall_height_fraction
         self.fall_tilt_deg = fall_tilt_deg
-        try:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        except OSError as exc:
-            raise StreamError(f"sim-robot: cannot create a UDP socket: {exc}") from exc
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
-            sock.bind((host, int(port)))
-        except (OSError, OverflowError) as exc:
-            sock.close()
-            raise StreamError(f"sim-robot: cannot bind UDP {host}:{port}: {exc}") from exc
-        sock.setblocking(False)
-        self._sock = sock
-        self.host, self.port = sock.getsockname()[:2]
-        self._buf = bytearray(max(message_size(MessageType.COMMAND, self.nj) + 1, 2048))
-        self._view = memoryview(self._buf)
-        self._accept = (MessageType.HELLO, MessageType.COMMAND, MessageType.BYE)
-        self.client: tuple[str, int] | None = None
-        self._last_cmd_seq: int | None = None
-        self._seq = 0
-        self._payload = np.full(self.layout.size, np.nan)
-        self.stats: dict[str, int] = {
-            "received": 0,
-            "commands": 0,
-            "hellos": 0,
-            "byes": 0,
-            "states_sent": 0,
-            "send_errors": 0,
-            "periods": 0,
-            "late_periods": 0,
-            "skipped_periods": 0,
-        }
-        self.stats.update({r: 0 for r in DROP_REASONS})
+        self.stats: dict[str, int] = {"send_errors": 0, "periods": 0, "late_periods": 0, "skipped_periods": 0}
         self.z0 = self.plant.base_height()
         self.min_height = self.z0
         self.max_tilt = 0.0
         self.fall_time: float | None = None
-        self._last_ack = 0
         self.max_period_gap = 0.0  # longest time between two period starts [s]
 
     @property

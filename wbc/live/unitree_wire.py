@@ -169,5 +169,23 @@ class Layout:
         return c.view(self.dtype)[0]
 
 
+def received(layout: Layout, samples: list[bytes], stats: dict[str, int]) -> list[np.ndarray]:
+    """The records of `samples` (wire bytes) that decode and carry a valid CRC; the others are counted in
+    `stats` under ``malformed`` and ``bad_crc``, every sample under ``received``."""
+    good = []
+    for data in samples:
+        stats["received"] += 1
+        try:
+            rec = layout.from_cdr(data)
+        except ValueError:
+            stats["malformed"] += 1
+            continue
+        if message_crc(rec) != int(rec["crc"]):
+            stats["bad_crc"] += 1
+            continue
+        good.append(rec)
+    return good
+
+
 LOW_CMD_LAYOUT = Layout(LOW_CMD)
 LOW_STATE_LAYOUT = Layout(LOW_STATE)
