@@ -3,9 +3,9 @@ messages or the CRC): its own unitree_hg IDL structs, cyclonedds' own serializer
 
     python tests/live/unitree_peer.py --domain N --report OUT.json [--good-seconds S] [--bad-seconds S]
 
-It publishes ``LowState_`` on ``rt/lowstate`` at 250 Hz: a robot standing still in the nominal pose of
-`robots/g1.toml` (angles and the torques `--torques` gives, JSON of 29 numbers), with a correct CRC for
-`--good-seconds`, then with a wrong CRC for `--bad-seconds`. It takes every ``LowCmd_`` on ``rt/lowcmd``,
+It publishes ``LowState_`` on ``rt/lowstate`` at 250 Hz: a robot standing still (the angles and torques of
+`--angles` and `--torques`, JSON lists per motor slot), with a correct CRC until it has taken
+`--good-commands` commands (at most `--max-seconds`), then with a wrong CRC for `--bad-seconds`. It takes every ``LowCmd_`` on ``rt/lowcmd``,
 checks its CRC with its own code, and writes a report: commands received, CRC failures, and per command
 its arrival time (relative to the switch to bad CRCs), whether all kp are 0 (damping), and its targets.
 """
@@ -136,7 +136,8 @@ def main() -> None:
     ap.add_argument("--report", required=True)
     ap.add_argument("--angles", required=True, help="JSON list: the joint angle of each motor slot [rad]")
     ap.add_argument("--torques", required=True, help="JSON list: tau_est of each motor slot [N·m]")
-    ap.add_argument("--good-seconds", type=float, default=3.0)
+    ap.add_argument("--good-commands", type=int, default=300)
+    ap.add_argument("--max-seconds", type=float, default=60.0)
     ap.add_argument("--bad-seconds", type=float, default=2.0)
     args = ap.parse_args()
     angles, torques = json.loads(args.angles), json.loads(args.torques)
@@ -156,12 +157,13 @@ def main() -> None:
     commands, crc_failures, states = [], 0, {"good": 0, "bad": 0}
     print("peer: publishing", flush=True)
     t0 = time.monotonic()
-    t_switch = t0 + args.good_seconds
-    t_end = t_switch + args.bad_seconds
+    t_switch = t0 + args.max_seconds
     period = 1.0 / 250.0
     k = 0
-    while time.monotonic() < t_end:
+    while time.monotonic() < t_switch + args.bad_seconds:
         now = time.monotonic()
+        if len(commands) >= args.good_commands and t_switch > now:
+            t_switch = now
         bad = now >= t_switch
         state.tick = int((now - t0) * 1000) & 0xFFFFFFFF
         state.crc = 0
