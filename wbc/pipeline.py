@@ -57,7 +57,7 @@ def run_imitation(
     plant = Plant(robot, visual=cfg.video, timestep=cfg.physics_dt, mesh_fraction=cfg.video_mesh_fraction)
     frame_callback = recorder_factory(plant) if recorder_factory is not None else None
     dt = 1.0 / cfg.rate
-    link = InProcessRobot(plant, dt)
+    link = InProcessRobot(plant, dt, accelerations=cfg.zmp_source == "torques")
     n_motion = len(motion.t)
     if cfg.seconds is not None:
         n_motion = min(n_motion, int(round(cfg.seconds * cfg.rate)) + 1)

@@ -138,7 +138,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
             from wbc.live.loop import plant_timestep
             from wbc.sim import Plant
 
-            link = InProcessRobot(Plant(robot, timestep=plant_timestep(cfg.rate)), cfg.dt)
+            plant = Plant(robot, timestep=plant_timestep(cfg.rate))
+            link = InProcessRobot(plant, cfg.dt, accelerations=args.zmp_source == "torques")
         elif dds_link is not None:
             from wbc.live.unitree import UnitreeG1
 

@@ -24,7 +24,14 @@ class InProcessRobot(RobotInterface):
     watchdog of the loop cannot trip on it).
     """
 
-    def __init__(self, plant: Plant, control_dt: float, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        control_dt: float,
+        clock: Callable[[], float] = time.monotonic,
+        accelerations: bool = True,
+    ) -> None:
+        """`accelerations`: report `theta_ddot` and `accel` (what the torque ZMP needs; a few µs a tick)."""
         n = round(control_dt / plant.dt)
         if n < 1 or abs(n * plant.dt - control_dt) > 1e-9:
             raise ConfigError(
@@ -45,6 +52,7 @@ class InProcessRobot(RobotInterface):
         self._actuator_force, self._ctrl_index, self._xmat = d.actuator_force, plant.map.ctrl_index, d.xmat
         self.control_dt = n * plant.dt
         self._qvel_prev: np.ndarray | None = None
+        self.accelerations = accelerations
         self._seq = 0
         self._commands = 0
         self._state = self._sample()
@@ -70,6 +78,9 @@ class InProcessRobot(RobotInterface):
         # accelerations as a robot's encoders and IMU give them: the change of the rates over the period
         # (MuJoCo's qacc is the acceleration before the implicit integrator's damping correction, which the
         # velocities do not follow)
+        if not self.accelerations:
+            self._seq += 1
+            return state
         qvel_now = qvel.copy()
         if self._qvel_prev is not None:
             acc = (qvel_now - self._qvel_prev) / self.control_dt
