@@ -112,6 +112,10 @@ def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys, n
         main([*args, "6.9", "--min-single-support", "0", "--no-video", "--out", str(tmp_path / "x")])
     assert exc.value.code == 2
     assert "argument --min-single-support: expected a finite number > 0, got '0'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "6.9", "--balance-plan", "dcm", "--no-video", "--out", str(tmp_path / "y")])
+    assert exc.value.code == 2
+    assert "argument --balance-plan: invalid choice: 'dcm' (choose from" in capsys.readouterr().err
 
 
 def _strict_json(text: str):

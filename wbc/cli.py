@@ -60,7 +60,7 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         video_size=args.video_size,
         video_overlays=not args.no_overlays,
         qp_stack=args.qp_stack,
-        stepping=SteppingConfig(min_single_support=args.min_single_support),
+        stepping=SteppingConfig(min_single_support=args.min_single_support, balance_plan=args.balance_plan),
         zmp_source=args.zmp_source,
     )
 
@@ -226,6 +226,14 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         metavar="S",
         help="the shortest human single support [s, played] the robot steps (default 0.5; shorter ones stay "
         "double support). 0.25 takes every step of the walking clips at their recorded speed",
+    )
+    p.add_argument(
+        "--balance-plan",
+        choices=("reactive", "preview"),
+        default="reactive",
+        help="how the CoG moves for a step: 'reactive' (default) shifts the weight when the plan asks and the "
+        "motion waits for it; 'preview' plans it over the coming supports by ZMP preview control (Kajita "
+        "2003), the swing sole to the human's step, at the human's pace (experimental: see the CHANGELOG)",
     )
     p.add_argument(
         "--zmp-source",

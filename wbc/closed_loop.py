@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from wbc.balance import (
     PHASES,
@@ -38,6 +39,7 @@ from wbc.balance import (
     StabilizerConfig,
     Stepper,
     SteppingConfig,
+    SupportPreview,
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.config import SIDES
@@ -259,7 +261,9 @@ class ClosedLoop:
     `phase`, `times` (N,): the human's support phases at the control rate and their times [s] (None: a
     motion without a plan, e.g. a live stream: double support throughout). `limiter`: the live loop's
     `CommandLimiter` (step and velocity limits too); without it θ is clamped to the position limits.
-    Built once; `reset(q_cmd)` starts it from a commanded configuration.
+    `theta` (N, nj): the motion's θ_K at the same samples, for the preview of where the soles will land
+    (`SteppingConfig.balance_plan` "preview"; without it the swing soles are assumed to land where they
+    lifted). Built once; `reset(q_cmd)` starts it from a commanded configuration.
     """
 
     def __init__(
@@ -269,6 +273,7 @@ class ClosedLoop:
         phase: np.ndarray | None = None,
         times: np.ndarray | None = None,
         limiter: CommandLimiter | None = None,
+        theta: np.ndarray | None = None,
     ) -> None:
         self.robot, self.cfg = robot, cfg
         self.dt = 1.0 / cfg.rate
@@ -290,6 +295,21 @@ class ClosedLoop:
             if np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
                 self.stepper = stepper
         stepping = self.stepper is not None
+        self.preview: SupportPreview | None = None
+        balance = getattr(controller, "balance", None)
+        if self.stepper is not None and cfg.stepping.balance_plan == "preview" and balance is not None:
+            self.preview = SupportPreview(
+                robot,
+                self.stepper.planned,
+                np.zeros((0, robot.nj)) if theta is None else np.asarray(theta),
+                cfg.rate,
+                max(1, int(round(balance.config.preview_seconds * cfg.rate))),
+                cfg.stepping.zmp_transition_seconds,
+                cfg.stepping.max_step_length,
+                cfg.stepping.max_step_out,
+            )
+        self._anchored = False
+        self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
         self.deflection = (
             ServoDeflection(robot, st.deflection_roles)
@@ -461,6 +481,34 @@ class ClosedLoop:
                         dt,
                         engaged,
                     )
+            zwin, swing_target = None, None
+            pv = self.preview
+            if pv is not None and sample.index is not None and not sample.settling:
+                if not self._anchored or stepper.touched:  # type: ignore[union-attr]
+                    pv.anchor(sample.index, {s: kin.T_world_sole(s) for s in SIDES})
+                    self._anchored = True
+                # the swing sole not down at the end of its single support: the plan waits with the motion
+                zwin = (
+                    pv.p_ref[sample.index : sample.index + 1]
+                    if hold and code != 0
+                    else pv.window(sample.index)
+                )
+                if code != 0 and swing_height is not None:
+                    stance, swing = PHASES[code], SIDES[2 - code]
+                    if self._swing_lift is None or self._swing_lift[0] != swing:
+                        self._swing_lift = (swing, kin.T_world_sole(swing).copy())
+                    swing_target = pv.swing_target(
+                        sample.index,
+                        controller.contact_targets()[stance],
+                        self._swing_lift[1],
+                        stepper.swing_progress,  # type: ignore[union-attr]
+                    )
+                    if swing_target is not None and hold:  # (not down at the end: it descends, see Stepper)
+                        p_down = swing_target.translation.copy()
+                        p_down[2] = swing_height
+                        swing_target = pin.SE3(swing_target.rotation, p_down)
+                else:
+                    self._swing_lift = None
             # 5. controller
             ref = Reference(
                 theta_K=th_K,
@@ -474,6 +522,8 @@ class ClosedLoop:
                 cog_offset=offset,
                 cog_offset_rate=rate,
                 contact_target=contact,
+                zmp_preview=zwin,
+                swing_target=swing_target,
             )
             v = controller.step(kin, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)

@@ -71,6 +71,9 @@ class QPConfig:
     cog_margin: float = 0.01
     w_swing: float = 100.0
     w_swing_foot: float = 300.0
+    # a planned swing's height above the clearance yields to balance as imitation does (Eq. 16), by 1 − λⁿ
+    # low-passed over this time [s] (λ changes tick by tick: a goal that followed it would shake the leg); 0: never
+    swing_yield_seconds: float = 0.15
     w_balance: float = 100.0
     w_upper: float = 10.0
     w_posture: float = 1.0
@@ -150,6 +153,7 @@ class QPController(ControllerBase):
             self.e_swing_foot_clear[side] = self.stack.add(task, level=1, weight=0.0)
         self._swing_lift: dict[str, pin.SE3] = {}
         self._swing_lateral: tuple[str, float] | None = None  # (swing side, offset from the stance sole [m])
+        self._swing_share = 0.0  # the planned swing's share of the human's (1 − λⁿ, low-passed)
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         if self.pelvis is not None:
             self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)
@@ -234,9 +238,25 @@ class QPController(ControllerBase):
                     lateral = float((T.translation - S.translation) @ y_s)
                     if self._swing_lateral is None or self._swing_lateral[0] != side:
                         self._swing_lateral = (side, lateral)
+                        self._swing_share = 0.0
                         self._swing_lift[side] = pin.SE3(R, T.translation.copy())
                     p = T.translation + (self._swing_lateral[1] - lateral) * y_s
                     p[2] = ref.swing_height
+                    if ref.swing_target is not None:  # a planned swing (stepping with the ZMP preview)
+                        # the swing's height yields to balance as imitation does (Eq. 16): the human's far from
+                        # the polygon's edge (λ = 0), the clearance at the edge (λ = 1); the step itself (x, y,
+                        # yaw) does not, the CoG being already on its way to where the sole is planned to land
+                        goal = ref.swing_target
+                        share = 1.0
+                        if cfg.swing_yield_seconds > 0.0:
+                            a = min(cfg.dt / cfg.swing_yield_seconds, 1.0)
+                            self._swing_share += a * (1.0 - lam**cfg.n - self._swing_share)
+                            share = self._swing_share
+                        z = ref.swing_height + share * max(float(goal.translation[2]) - ref.swing_height, 0.0)
+                        goal = pin.SE3(goal.rotation, np.r_[goal.translation[:2], z])
+                        self.swing_foot_clear[side].set_target(goal)
+                        self.e_swing_foot_clear[side].weight = cfg.w_swing_foot
+                        continue
                     hold = float(ref.swing_clear) if side in self._swing_lift else 0.0
                     if hold > 0.0:  # x and yaw held where the sole was at the lift (rising only), blended
                         lift = self._swing_lift[side]

@@ -68,7 +68,9 @@ def run_imitation(
     # the robot crouches with the human, but not to the floor (Boxing_Toes goes down to the canvas)
     z_nominal = float(pin.centerOfMass(robot.model, robot.model.createData(), robot.q_nominal)[2])
     heights = np.clip(heights, cfg.min_cog_height * z_nominal, 1.05 * z_nominal)
-    loop = ClosedLoop(robot, cfg, np.asarray(motion.phase[:n_motion]), np.asarray(motion.t))
+    loop = ClosedLoop(
+        robot, cfg, np.asarray(motion.phase[:n_motion]), np.asarray(motion.t), theta=motion.theta[:n_motion]
+    )
     rs = link.read_state()
     loop.reset(plant.q())
     fall_time = None

@@ -148,6 +148,13 @@ class Reference:
     cog_offset_rate: np.ndarray | None = None
     # (side, pose): a new target for that sole's contact task (the stepper levelling a landed sole); None: none
     contact_target: tuple[str, pin.SE3] | None = None
+    # (·, 2) [m]: the planned reference ZMP at this sample and the next ones (`wbc.balance.SupportPreview`):
+    # the balance reference previews it (`BalanceReference.step_preview`) instead of the weight shifts of
+    # `shift_to`; None: the reactive reference of Eqs. 3-7
+    zmp_preview: np.ndarray | None = None
+    # in single support with a swing height: the swing sole's pose this tick along its planned swing
+    # (`wbc.balance.SupportPreview.swing_target`; its height at least `swing_height`); None: x and yaw follow θ_K
+    swing_target: pin.SE3 | None = None
 
 
 @dataclass
@@ -269,7 +276,9 @@ class ControllerBase:
                 )
         if ref.height is not None:
             self.balance.height_target = ref.height
-        if ref.p_com_des is None:
+        if ref.p_com_des is None and ref.zmp_preview is not None:
+            p_des, v_des = self.balance.step_preview(self.config.dt, ref.zmp_preview, zmp)
+        elif ref.p_com_des is None:
             p_des, v_des = self.balance.step(self.config.dt, polygon, zmp, self._target_polygon)
         else:
             p_des = np.asarray(ref.p_com_des, dtype=float)

@@ -6,7 +6,7 @@ closed loop (`wbc.closed_loop`) passes on; none reads a controller's internals.
 """
 
 from wbc.balance.polygon import MeasuredPolygon, SupportPolygon, blend_lambda, convex_hull
-from wbc.balance.preview import ZMPPreview
+from wbc.balance.preview import SupportPreview, ZMPPreview
 from wbc.balance.reference import BalanceConfig, BalanceReference, zmp_from_model
 from wbc.balance.stabilizers import (
     AnkleDamping,
@@ -30,6 +30,7 @@ __all__ = [
     "Stepper",
     "SteppingConfig",
     "SupportPolygon",
+    "SupportPreview",
     "ZMPPreview",
     "blend_lambda",
     "convex_hull",

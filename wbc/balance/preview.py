@@ -19,7 +19,10 @@ the preview window lets it; the gains G_p decay within ~2/ω of look-ahead.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pinocchio as pin
 from scipy.linalg import solve_discrete_are
 
 from wbc.errors import ConfigError
@@ -98,3 +101,159 @@ class ZMPPreview:
         u = -self.G_I * self.e_sum - self.G_x @ self.x - self.G_p @ ref[1 : self.n + 1]
         self.x = self.A @ self.x + np.outer(self.B, u)
         return self.x[0].copy(), self.x[1].copy(), self.x[2].copy(), self.zmp()
+
+
+def _planar(T: pin.SE3) -> tuple[float, float, float]:
+    """(x, y, yaw) of a pose [m, m, rad]."""
+    R = T.rotation
+    return float(T.translation[0]), float(T.translation[1]), float(math.atan2(R[1, 0], R[0, 0]))
+
+
+class SupportPreview:
+    """The reference ZMP over the coming support phases, for `ZMPPreview` (Kajita et al. 2003).
+
+    `planned` (N,): the robot's support plan (`plan_support` codes) at the control `rate` [Hz]; `theta_K`
+    (N, nj): the motion, for where each swing sole will land (forward kinematics of θ_K at the end of its
+    single support, in the stance sole's frame: the human's step, x, y and yaw). The reference ZMP is the
+    stance sole's centre (its pressure sensors' centre, the point deepest inside it) in single support and the
+    middle of both soles in double support, reached by cosine transitions of `transition_seconds` (shorter
+    double supports: one transition from one stance centre to the next). A swing sole lands the human's step
+    ahead (at most `max_step` [m] forwards or backwards) and as far to the side of the stance sole as it was
+    (the human's sideways motion outwards added, at most `max_out` [m])
+    (`swing_target`, the swing task's goal along the human's swing). `anchor(i, soles)` builds it from
+    sample i on, from where the soles are held now (at the start and at each touch-down); `window(i)` is
+    the reference at samples i … i + n.
+    """
+
+    def __init__(
+        self,
+        robot,
+        planned: np.ndarray,
+        theta_K: np.ndarray,
+        rate: float,
+        n: int,
+        transition_seconds: float = 0.3,
+        max_step: float = 0.3,
+        max_out: float = 0.1,
+    ) -> None:
+        from wbc.balance.support import runs_bounds
+
+        self.robot, self.rate, self.n = robot, rate, n
+        self.planned = np.asarray(planned, dtype=int)
+        self.first, self.last = runs_bounds(self.planned)
+        self.n_trans = max(1, int(round(transition_seconds * rate)))
+        self.max_step, self.max_out = max_step, max_out
+        self.centre_local = {s: robot.config.soles[s].sensors.mean(axis=0) for s in ("left", "right")}
+        model = robot.model
+        data = model.createData()
+        q = pin.neutral(model)
+        # the human's swing: the swing sole in the stance sole's frame, (x, y, z, yaw) [m, rad] per sample of a
+        # single support (NaN elsewhere), forward kinematics of θ_K
+        self.swing_rel = np.full((len(self.planned), 4), np.nan)
+        theta = np.asarray(theta_K, dtype=float)
+        for i in np.flatnonzero(self.planned != 0) if len(theta) else ():
+            stance = "left" if self.planned[i] == 1 else "right"
+            swing = "right" if stance == "left" else "left"
+            q[7:] = theta[min(int(i), len(theta) - 1)]
+            pin.framesForwardKinematics(model, data, q)
+            rel = data.oMf[robot.sole_frame_id[stance]].actInv(data.oMf[robot.sole_frame_id[swing]])
+            x, y, yaw = _planar(rel)
+            self.swing_rel[i] = (x, y, float(rel.translation[2]), yaw)
+        self.p_ref = np.zeros((len(self.planned), 2))
+
+    def _centre(self, side: str, pose: tuple[float, float, float]) -> np.ndarray:
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        lx, ly = float(self.centre_local[side][0]), float(self.centre_local[side][1])
+        return np.array((x + c * lx - s * ly, y + s * lx + c * ly))
+
+    def anchor(self, i0: int, soles: dict[str, pin.SE3]) -> None:
+        """Build the reference from sample `i0` on, the soles held at `soles` ({side: pose}) now."""
+        N = len(self.planned)
+        if N == 0:
+            return
+        now = min(max(int(i0), 0), N - 1)
+        i0 = int(self.first[now])  # (the run of samples i0 is in, from its start)
+        pose = {s: _planar(T) for s, T in soles.items()}
+        # the soles' centres over the samples from i0 (a swing sole's from its predicted landing on)
+        cen = {s: np.empty((N - i0, 2)) for s in ("left", "right")}
+        stance_c = np.empty((N - i0, 2))
+        i = i0
+        while i < N:
+            a, b = i, int(self.last[i])
+            for s in ("left", "right"):
+                cen[s][a - i0 : b + 1 - i0] = self._centre(s, pose[s])
+            code = int(self.planned[a])
+            if code != 0:
+                stance = "left" if code == 1 else "right"
+                swing = "right" if code == 1 else "left"
+                stance_c[a - i0 : b + 1 - i0] = cen[stance][a - i0]
+                # where the swing sole lands: the human's step from the stance sole (not for the single support
+                # in progress: its sole has landed where it did)
+                if a != i0 and np.isfinite(self.swing_rel[a, 0]):
+                    x, y, yaw = pose[stance]
+                    c, s_ = math.cos(yaw), math.sin(yaw)
+                    lateral = -s_ * (pose[swing][0] - x) + c * (pose[swing][1] - y)
+                    dx, dy, dyaw = self._relative(a, b, lateral)
+                    pose[swing] = (x + c * dx - s_ * dy, y + s_ * dx + c * dy, yaw + dyaw)
+            i = b + 1
+        mid = 0.5 * (cen["left"] + cen["right"])
+        p = mid.copy()
+        single = self.planned[i0:] != 0
+        p[single] = stance_c[single]
+        i = i0
+        while i < N:  # double supports: transitions from the previous stance centre and to the next one
+            a, b = i, int(self.last[i])
+            if self.planned[a] == 0:
+                length = b - a + 1
+                ramp = min(self.n_trans, length // 2) if length > 1 else 0
+                if a > 0 and self.planned[a - 1] != 0 and ramp > 0:
+                    start = stance_c[a - 1 - i0] if a > i0 else self.p_ref[a - 1]
+                    s = 0.5 - 0.5 * np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1))
+                    seg = slice(a - i0, a - i0 + ramp)
+                    p[seg] = start + s[:, None] * (mid[seg] - start)
+                if b + 1 < N and self.planned[b + 1] != 0 and ramp > 0:
+                    goal = stance_c[b + 1 - i0]
+                    s = 0.5 - 0.5 * np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1))
+                    seg = slice(b + 1 - ramp - i0, b + 1 - i0)
+                    p[seg] = mid[seg] + s[:, None] * (goal - mid[seg])
+            i = b + 1
+        self.p_ref[i0:] = p
+
+    def _relative(self, a: int, i: int, lateral: float) -> tuple[float, float, float]:
+        """The swing sole's planned (x, y, yaw) in the stance sole's frame at sample i of the single support
+        starting at a, its lift `lateral` offset [m] kept: the human's x (at most `max_step`) and yaw, and of
+        the human's sideways motion since the lift only what goes outwards (a side kick): the copied hip angles
+        of a robot with wider hips swing its sole under the body (to 1 cm from the stance sole's line on
+        walk1_subject1, measured)."""
+        r, r0 = self.swing_rel[i], self.swing_rel[a]
+        out = math.copysign(1.0, lateral) * (float(r[1]) - float(r0[1]))
+        dx = min(max(float(r[0]), -self.max_step), self.max_step)
+        out = min(max(out, 0.0), self.max_out)
+        return dx, lateral + math.copysign(out, lateral), float(r[3])
+
+    def swing_target(self, i: int, T_stance: pin.SE3, T_lift: pin.SE3, progress: float) -> pin.SE3 | None:
+        """The swing sole's pose at sample i of a single support: the human's swing in the stance sole's frame
+        (`_relative`; z the human's sole height above the stance sole), x and yaw blended from the pose
+        `T_lift` it lifted at (`progress` 0) to the human's (1); flat. None outside a planned single support."""
+        i = min(max(int(i), 0), len(self.planned) - 1)
+        a = int(self.first[i])
+        if self.planned[i] == 0 or not np.isfinite(self.swing_rel[i, 0]):
+            return None
+        xs, ys, yaws = _planar(T_stance)
+        c, s_ = math.cos(yaws), math.sin(yaws)
+        lx = c * (T_lift.translation[0] - xs) + s_ * (T_lift.translation[1] - ys)
+        ly = -s_ * (T_lift.translation[0] - xs) + c * (T_lift.translation[1] - ys)
+        lyaw = _planar(T_lift)[2] - yaws
+        x, y, yaw = self._relative(a, i, ly)
+        u = min(max(progress, 0.0), 1.0)
+        x = lx + u * (x - lx)
+        yaw = lyaw + u * math.remainder(yaw - lyaw, 2.0 * math.pi)
+        z = float(T_stance.translation[2]) + max(float(self.swing_rel[i, 2]), 0.0)
+        p = np.array((xs + c * x - s_ * y, ys + s_ * x + c * y, z))
+        return pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaws + yaw), p)
+
+    def window(self, i: int) -> np.ndarray:
+        """The reference ZMP at samples i … i + n (fewer at the end: `ZMPPreview.step` holds the last) (·, 2)."""
+        i = min(max(int(i), 0), len(self.p_ref) - 1)
+        return self.p_ref[i : i + self.n + 1]

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wbc.balance.polygon import SupportPolygon
+from wbc.balance.preview import ZMPPreview
 
 
 def zmp_from_model(
@@ -34,6 +35,11 @@ class BalanceConfig:
     # With the stepping stabilizer (wbc.balance.CoGStabilizer) the real CoG follows the target (0.06 m/s before it: a shift across the
     # G1's 22-cm stance took longer than the lift timeout on 131_01 x2, measured)
     shift_speed: float = 0.1
+    # the preview's correction from the measured ZMP (Eqs. 6-7 around the planned ZMP) is bounded by this [m]
+    max_preview_correction: float = 0.03
+    # [s] the ZMP preview's look-ahead over the support plan (Kajita et al. 2003: 1.6 s; its gains have decayed
+    # to ~0 after ~2/ω, 0.55 s for the G1's CoG height)
+    preview_seconds: float = 1.6
     g: float = 9.81
 
 
@@ -60,6 +66,10 @@ class BalanceReference:
         self.z_cmd = np.zeros(2)
         self.height_target = 0.0
         self.initialized = False
+        self.preview: ZMPPreview | None = None  # set by `step_preview`, restarted after a plain `step`
+        self._previewing = False
+        self.correction = np.zeros(2)  # [m] the feedback of the measured ZMP on the preview's CoG
+        self.zmp_planned = np.zeros(2)  # [m] the preview model's ZMP of this tick
 
     def reset(
         self, p_com: np.ndarray, zmp: np.ndarray | None = None, v_com: np.ndarray | None = None
@@ -84,6 +94,7 @@ class BalanceReference:
         should go (a weight shift onto one foot: x_P is that foot's centre), else `polygon`.
         """
         cfg = self.config
+        self._previewing = False
         # on Python floats: 2- and 3-vectors, where numpy's per-call cost dominates
         tx, ty = self.target.tolist()
         if target_polygon is None:
@@ -123,4 +134,40 @@ class BalanceReference:
         vx, vy, vz = vx + w2 * (px - zcx) * dt, vy + w2 * (py - zcy) * dt, vz + a_z * dt  # Eqs. 3-4
         self.v = np.array((vx, vy, vz))
         self.p = np.array((px + vx * dt, py + vy * dt, pz + vz * dt))
+        return self.p.copy(), self.v.copy()
+
+    def step_preview(
+        self, dt: float, zmp_window: np.ndarray, zmp_measured: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt [s] along the planned reference ZMP `zmp_window` (·, 2) [m] (this sample and the
+        next ones, `SupportPreview.window`): the horizontal CoG from ZMP preview control (`ZMPPreview`,
+        Kajita et al. 2003, the paper's ref. [4], on Eqs. 3-5), plus the ZMP P-controller of Eqs. 6-7 as
+        feedback on the measured ZMP, around the planned one: the correction moves at γ (p_plan − x_ZMP),
+        bounded by `max_preview_correction`. The height follows the height regulator. Returns the desired
+        CoG position and velocity, each (3,) [m, m/s]."""
+        cfg = self.config
+        if self.preview is None or self.preview.dt != dt:
+            self.preview = ZMPPreview(dt, max(float(self.p[2]), 0.1), cfg.preview_seconds, g=cfg.g)
+            self._previewing = False
+        pv = self.preview
+        if not self._previewing:  # (re)start from the reference's own CoG: no jump of the target
+            pv.reset(self.p[:2] - self.correction, self.v[:2])
+            self._previewing = True
+        c, cd, _, p_plan = pv.step(zmp_window)
+        self.zmp_planned = p_plan
+        zx, zy = float(zmp_measured[0]), float(zmp_measured[1])
+        k = cfg.gamma * dt
+        cx = self.correction[0] + k * (float(p_plan[0]) - zx)
+        cy = self.correction[1] + k * (float(p_plan[1]) - zy)
+        norm, lim = math.hypot(cx, cy), cfg.max_preview_correction
+        if norm > lim:
+            cx, cy = cx * lim / norm, cy * lim / norm
+        self.correction = np.array((cx, cy))
+        pz, vz = float(self.p[2]), float(self.v[2])
+        a_z = cfg.k_height * (self.height_target - pz) - cfg.d_height * vz
+        vz += a_z * dt
+        self.v = np.array((float(cd[0]), float(cd[1]), vz))
+        self.p = np.array((float(c[0]) + cx, float(c[1]) + cy, pz + vz * dt))
+        self.target = self.p[:2].copy()
+        self.z_cmd = p_plan
         return self.p.copy(), self.v.copy()

@@ -19,6 +19,8 @@ from wbc.state import KinematicState, sole_tilts_deg
 
 log = logging.getLogger(__name__)
 
+BALANCE_PLANS = ("preview", "reactive")
+
 
 @dataclass
 class SteppingConfig:
@@ -35,6 +37,13 @@ class SteppingConfig:
     than `land_max_tilt` [deg]; not down at the end, it descends at `land_speed` for at most `land_timeout`.
     After it the weight goes back between the feet over `recentre_seconds`, and the landed sole's hold moves
     to the floor at `level_speed` once it carries 50 % ± `level_share` of the weight.
+
+    `balance_plan`: "preview" moves the CoG by ZMP preview control over the plan (`wbc.balance.SupportPreview`,
+    the reference ZMP's transitions `zmp_transition_seconds` long), ahead of each support change; "reactive"
+    shifts the weight tick by tick when the plan asks (the weight shifts and recentring above, Eqs. 6-7).
+    With "preview" the swing sole goes to its planned landing (the human's step, at most `max_step_length`
+    forwards or backwards and `max_step_out` [m] further out to the side than it lifted) once it has cleared the floor, over the landing by
+    `swing_reach` of the single support (`Stepper.swing_progress`).
     """
 
     min_single_support: float = 0.5
@@ -52,10 +61,21 @@ class SteppingConfig:
     recentre_seconds: float = 1.5
     level_speed: float = 0.02
     level_share: float = 0.2
+    balance_plan: str = "reactive"
+    zmp_transition_seconds: float = 0.3
+    swing_reach: float = 0.8
+    max_step_length: float = 0.3
+    max_step_out: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.min_single_support > 0.0:
             raise ConfigError(f"min_single_support must be > 0 [s], got {self.min_single_support}")
+        if self.balance_plan not in BALANCE_PLANS:
+            raise ConfigError(
+                f"unknown balance_plan {self.balance_plan!r}; valid: {', '.join(BALANCE_PLANS)}"
+            )
+        if not self.zmp_transition_seconds > 0.0:
+            raise ConfigError(f"zmp_transition_seconds must be > 0 [s], got {self.zmp_transition_seconds}")
 
 
 class Stepper:
@@ -63,7 +83,7 @@ class Stepper:
 
     - Before a planned single support the weight shifts over the stance sole (`weight_shift_seconds`). The
       lift waits until the measured ZMP, CoG and capture point ξ = c + ċ/ω (Eqs. 3-5) are `lift_margin`
-      inside the stance sole; the motion is held at its lift sample meanwhile (at most `lift_timeout`, then
+      inside the stance sole (with `balance_plan` "preview", the ZMP alone: the previewed CoG is on its way); the motion is held at its lift sample meanwhile (at most `lift_timeout`, then
       the step is not taken), so the swing leg follows the human's whole swing rather than joining it late.
     - The swing sole rises from where it is and comes down flat: z = z₀ (1 − s) + h sin(π s), s from 0 to 1
       over the planned single support (the QP's swing-sole task). Until its lowest sensor is
@@ -100,6 +120,7 @@ class Stepper:
         self.first, self.last = runs_bounds(self.planned)
         self.waits_lift = waits_lift
         self.swing_task = swing_task
+        self.previewed = cfg.balance_plan == "preview" and waits_lift
         self.land_force = cfg.land_force * robot.mass * 9.81  # [N]
         self.dt = 1.0 / rate
         self.current = 0  # the phase the robot is in
@@ -113,6 +134,7 @@ class Stepper:
         self.prev_code = 0
         self.touched = False
         self.clearing = 0.0  # 1: the swing sole has not cleared the floor yet (see `swing_clear_height`)
+        self.swing_progress = 0.0  # the swing sole's way to its planned landing, 0 to 1 (`swing_reach`)
         self.active = False  # stepping: a weight shift onto one sole, a single support, or the recentring
 
     def _record(self, i: int, want: int, margin: float) -> dict[str, Any]:
@@ -130,6 +152,7 @@ class Stepper:
         stabilizer (`CoGStabilizer`); the lift is then decided on them and the commanded stance sole."""
         cfg = self.cfg
         self.clearing = 0.0
+        self.swing_progress = 0.0
         shift_to: str | None = None
         hold = False
         swing_height = None
@@ -143,11 +166,14 @@ class Stepper:
             else:
                 stance = SupportPolygon.from_points(feet[want - 1].points[:, :2])
                 xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
-            margin = (
-                min(stance.distance(zmp), stance.distance(xi), stance.distance(com[:2]))
-                if zmp is not None
-                else -np.inf
-            )
+            if zmp is None:
+                margin = -np.inf
+            elif self.previewed:  # the CoG sways towards the stance sole without reaching it (as in walking):
+                margin = stance.distance(
+                    zmp
+                )  # the ZMP on it, i.e. the swing sole unloaded, is what a lift needs
+            else:
+                margin = min(stance.distance(zmp), stance.distance(xi), stance.distance(com[:2]))
             if margin >= cfg.lift_margin or not self.waits_lift:
                 self.current = want
                 z0 = float(state.T_world_sole(SIDES[2 - want]).translation[2]) if self.swing_task else 0.0
@@ -192,6 +218,9 @@ class Stepper:
                 if step.get("cleared"):
                     step["release"] += self.dt
                     self.clearing = max(0.0, 1.0 - step["release"] / max(cfg.swing_release_seconds, 1e-9))
+                    s0 = float(step["clear_s"])
+                    u = min(max((s - s0) / max(cfg.swing_reach - s0, 1e-3), 0.0), 1.0)
+                    self.swing_progress = 0.5 - 0.5 * math.cos(math.pi * u)
             sw_foot = feet[2 - self.current]
             if (  # touch-down on measured contact, the sole flat (a scuff on an edge is no landing)
                 s >= 0.5
