@@ -1,12 +1,14 @@
 """The closed loop's real-time factor (issue #6): `wbc imitate`'s loop on the G1, one core, repeated.
 
     PYTHONPATH=. python benchmarks/closed_loop.py [--motion cmu-13_26.bvh] [--seconds 10] [--controller qp]
-        [--repeat 5] [--breakdown] [--json OUT.json]
+        [--repeat 5] [--breakdown] [--json OUT.json] [--set FIELD=VALUE ...]
 
 Each repeat is one `run_imitation` (the loop `wbc imitate` runs: sole sensors, measured polygon, controller,
 servo targets, MuJoCo, fall check, log) in this process, after one warm-up run. Printed per repeat and
 summarised (median, min, max): `real_time_factor` (simulated seconds over the loop's wall time) and
-the controller tick's median [µs]. The VM this runs on drifts by ±10 % between runs: compare two trees by
+the controller tick's median [µs]; `loop_us_per_tick` (the loop's wall time per control tick, median over the
+repeats) and `physics_us_per_tick` (the MuJoCo steps of one control tick, timed in the same runs by a wrapper
+of `Plant.step` that costs ~0.2 µs a tick), and the glue between them, `loop − physics`, in physics steps. The VM this runs on drifts by ±10 % between runs: compare two trees by
 interleaving them, not by one run each.
 
 `--breakdown` times the loop's stages in one extra run by wrapping them (each wrapper adds ~0.3 µs per call,
@@ -35,6 +37,7 @@ sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
 from wbc import balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc.closed_loop import with_options  # noqa: E402
 from wbc.live import inproc  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
 from wbc.pipeline import ImitationConfig, load_reference, run_imitation  # noqa: E402
@@ -94,6 +97,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--breakdown", action="store_true")
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="ImitationConfig option (JSON value)",
+    )
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     path = Path(args.motion)
@@ -101,17 +111,33 @@ def main() -> None:
         path = DEFAULT_DIR / args.motion
     robot = RobotModel(args.robot)
     cfg = ImitationConfig(controller=args.controller, seconds=args.seconds)
+    cfg = with_options(cfg, {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.set)})
     ref = load_reference(robot, str(path), cfg.rate)
     run_imitation(robot, ref, cfg)  # warm-up (caches, compiled code)
     runs = []
     for k in range(args.repeat):
-        metrics, _ = run_imitation(robot, ref, cfg)
-        runs.append(
-            {key: metrics[key] for key in ("real_time_factor", "tick_us_median", "tick_us_p99", "fell")}
-        )
+        physics = [0.0]
+        step = sim.Plant.step
+
+        def timed(self, n=1, _step=step, _acc=physics):
+            t0 = time.perf_counter()
+            _step(self, n)
+            _acc[0] += time.perf_counter() - t0
+
+        sim.Plant.step = timed  # type: ignore[method-assign]
+        try:
+            metrics, _ = run_imitation(robot, ref, cfg)
+        finally:
+            sim.Plant.step = step  # type: ignore[method-assign]
+        ticks = round(metrics["simulated_seconds"] * cfg.rate)
+        run = {key: metrics[key] for key in ("real_time_factor", "tick_us_median", "tick_us_p99", "fell")}
+        run["loop_us_per_tick"] = 1e6 * metrics["simulated_seconds"] / metrics["real_time_factor"] / ticks
+        run["physics_us_per_tick"] = 1e6 * physics[0] / ticks
+        runs.append(run)
         print(
             f"run {k + 1}/{args.repeat}: real-time factor {metrics['real_time_factor']:.2f}, "
-            f"controller tick median {metrics['tick_us_median']:.1f} µs, p99 {metrics['tick_us_p99']:.1f} µs"
+            f"controller tick median {metrics['tick_us_median']:.1f} µs, p99 {metrics['tick_us_p99']:.1f} µs, "
+            f"loop {run['loop_us_per_tick']:.1f} µs/tick of which physics {run['physics_us_per_tick']:.1f}"
         )
     rtf = [r["real_time_factor"] for r in runs]
     summary = {
@@ -123,11 +149,19 @@ def main() -> None:
         "real_time_factor_min": min(rtf),
         "real_time_factor_max": max(rtf),
         "tick_us_median": statistics.median(r["tick_us_median"] for r in runs),
+        "loop_us_per_tick": statistics.median(r["loop_us_per_tick"] for r in runs),
+        "physics_us_per_tick": statistics.median(r["physics_us_per_tick"] for r in runs),
         "runs": runs,
     }
+    loop_us, phys_us = summary["loop_us_per_tick"], summary["physics_us_per_tick"]
+    summary["glue_over_physics"] = (loop_us - phys_us) / phys_us
     print(
         f"{path.name}, {args.seconds:g} s, {args.controller}: real-time factor median "
         f"{summary['real_time_factor_median']:.2f} (min {min(rtf):.2f}, max {max(rtf):.2f}) over {len(rtf)} runs"
+    )
+    print(
+        f"loop {loop_us:.1f} µs per control tick, physics {phys_us:.1f}: the rest is "
+        f"{summary['glue_over_physics']:.2f}x the physics (target ≤ 1)"
     )
     if args.breakdown:
         summary["breakdown_us_per_tick"] = parts = _breakdown(robot, ref, cfg)

@@ -27,9 +27,7 @@ def references(robot):
 
 
 TALOS_FALLS = {  # measured with this test: fall time on the run clock [s]
-    ("cmu-13_26.bvh", "qp"): "falls at 2.58 s (Δ_KIN 1.41)",
     ("cmu-13_26.bvh", "analytic"): "falls at 3.24 s",
-    ("Boxing_Toes.bvh", "qp"): "falls at 7.83 s",
     ("Boxing_Toes.bvh", "analytic"): "falls at 7.62 s",
 }
 
@@ -61,7 +59,6 @@ def test_embedded_default_motion(robot):
 def test_direct_falls_on_boxing_while_qp_does_not(request, robot):
     """Full Boxing_Toes (the boxer goes down to the canvas and gets up): θ_K copied to the servos is not
     dynamically stable; the QP controller stays up."""
-    xfail_on_talos(request, robot, "qp falls at 7.83 s on the full clip")
     ref = load_reference(robot, mocap_file("Boxing_Toes.bvh"), 500.0)
     direct, _ = run_imitation(robot, ref, ImitationConfig(controller="direct"))
     assert direct["fell"] or direct["zmp_inside_fraction"] < 1.0
@@ -71,7 +68,6 @@ def test_direct_falls_on_boxing_while_qp_does_not(request, robot):
 
 
 def test_strict_section_ii_stack_stands_on_the_waving_clip(request, robot, references):
-    xfail_on_talos(request, robot, "qp-strict eq13 falls at 7.29 s on the waving clip's 10 s")
     """qp-strict with the paper's Section II stack (`qp_stack="eq13"`: imitation in the null space of
     balance, no λ level) on the first 10 s of cmu-13_26: no fall, the ZMP inside. (With the default λ level,
     "eq19", the strict hierarchy fell there at 9.38 s, measured; see `ImitationConfig.qp_stack`.)"""
@@ -128,3 +124,13 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
 
     saved = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=refuse)
     assert saved["zmp_missing_ticks"] == metrics["zmp_missing_ticks"]
+
+
+def test_bend_stands_with_the_soles_flat(robot):
+    """The MSR bend (a13, whole clip, qp, default options): no fall in double support (it fell at 2.69 s on
+    the G1 before the CoG stabilizer was engaged on both feet), the measured ZMP < 5 mm from the polygon's
+    edge on 13.3 % of the ticks on G1, 6.5 % on TALOS (49.9 % and 49.4 % before)."""
+    ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
+    metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
+    assert not metrics["fell"], metrics["fall_time_s"]
+    assert metrics["zmp_edge_fraction"] < 0.2

@@ -311,6 +311,7 @@ class ClosedLoop:
         self._anchored = False
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
+        self._dcm_always = st.dcm_always(cfg.controller)
         self.deflection = (
             ServoDeflection(robot, st.deflection_roles)
             if st.deflection_roles and controller is not None
@@ -325,7 +326,7 @@ class ClosedLoop:
                 st.dcm_leak,
                 zmp_cutoff=st.dcm_zmp_cutoff,
             )
-            if st.zmp_admittance > 0.0 and controller is not None and (stepping or st.dcm_when == "always")
+            if st.zmp_admittance > 0.0 and controller is not None and (stepping or self._dcm_always)
             else None
         )
         self.ankle = (
@@ -426,7 +427,7 @@ class ClosedLoop:
         """One control tick on the robot state `rs` for the motion sample (see the module docstring)."""
         q_meas = self.measured_q(rs)
         self._complete(rs, q_meas)
-        cfg, robot, controller, stepper = self.cfg, self.robot, self.controller, self.stepper
+        robot, controller, stepper = self.robot, self.controller, self.stepper
         dt = self.dt
         kin = self.kin
         t0 = time.perf_counter()
@@ -470,7 +471,7 @@ class ClosedLoop:
             offset = rate = None
             stab = self.stabilizer
             if stab is not None:
-                engaged = not sample.settling and (cfg.stabilizer.dcm_when == "always" or active)
+                engaged = not sample.settling and (self._dcm_always or active)
                 if engaged or stab.running:  # (idle: no cost)
                     offset, rate = stab.update(
                         q_meas,

@@ -2,8 +2,8 @@
 run of the shared waving clip (cmu-13_26, QP controller, commanded targets of the 17 upper-body DoFs)
 reproduces it to < 1e-2 rad RMS per DoF, converges to g and rescales with tau.
 
-Two runs: the segment the learning tests use (the stable prefix of `stable_prefix_run`, 0.75 s) and the first
-2 s of the clip. With M = 30 the paper's LWR meets 1e-2 on the first only; the least-squares fit of the
+Two runs: the stable prefix of `stable_prefix_run(longest=0.75)` (0.65 s; the learning tests take up to 2.5 s of it, 2.4 s since
+the CoG stabilizer is engaged on both feet) and the first 2 s of the clip. With M = 30 the paper's LWR meets 1e-2 on the first only; the least-squares fit of the
 integrated output (``regression="trajectory"``, the default of :func:`fit_initial_dmp`) meets it on both.
 
 The whole clip (25.2 s, imitated once per module, about 20 s of wall time): one M = 30 DMP cannot follow it
@@ -38,7 +38,7 @@ def waving_runs(g1: RobotModel, tmp_path_factory: pytest.TempPathFactory) -> dic
     from wbc.pipeline import ImitationConfig, imitate, load_reference
 
     base: Path = tmp_path_factory.mktemp("waving_dmp")
-    stable_prefix_run(g1, CLIP, base / "segment")
+    stable_prefix_run(g1, CLIP, base / "segment", longest=0.75)
     motion = load_reference(g1, mocap_file(CLIP), 500.0)
     metrics = imitate(
         g1, motion, ImitationConfig(controller="qp", seconds=2.0, video=False), base / "2s", progress=False

@@ -31,7 +31,10 @@ CLIP = "cmu-13_26.bvh"
 RT = ("--realtime",)
 
 
-TALOS_FALL = "falls at 4.7-5.3 s of the cmu-13_26 live stream (measured in each of these tests; the offline qp run falls at 2.58 s), before what the test checks"
+TALOS_FALL = (
+    "may fall on the cmu-13_26 live stream: at 4.7-5.3 s in each of these tests before the CoG stabilizer was "
+    "engaged on both feet; since, 4 of these 5 tests passed in one run (the dropout test fell), the offline qp run stands"
+)
 
 
 def _xfail_on_talos(request, procs) -> None:

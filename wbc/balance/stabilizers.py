@@ -16,6 +16,8 @@ from wbc.config import SIDES
 from wbc.model import RobotModel
 from wbc.state import KinematicState
 
+DCM_WHEN = ("auto", "stepping", "always")
+
 
 @dataclass
 class StabilizerConfig:
@@ -23,7 +25,13 @@ class StabilizerConfig:
 
     `zmp_admittance` A [1/s] (0: no `CoGStabilizer`), `dcm_gain` k_ξ [1/s], the offset's bound [m], its decay
     [1/s] once disengaged, the measured ZMP's filter [s], and when it is engaged: "stepping" (a weight shift,
-    a single support, the recentring) or "always". `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
+    a single support, the recentring), "always", or "auto" (default: "always" under the QP controllers,
+    "stepping" under the analytic ones). Engaged on both feet too, it keeps the soles flat on upper-body motion:
+    `python benchmarks/stepping.py` (whole clips, qp) on `cmu-13_26.bvh` took the share of ticks with the
+    measured ZMP < 5 mm from the polygon's edge from 18.9 to 0.5 % (G1) and TALOS from a fall at 2.6 s to
+    none (6.0 %); `Boxing_Toes.bvh` 14.3 → 1.1 % (G1), a fall at 7.8 s → none (0.8 %, TALOS); the MSR bend
+    `a13` from a fall at 2.7 s to none on the G1. Under the analytic controller it made two G1 runs that stood
+    fall (cmu-13_26 at 7.2 s, Boxing_Toes at 30.2 s). `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
     its dead band (a fraction of the sole's half length/width). `deflection_roles`: the joint roles
     (`wbc.config.ROLES`) whose servo load deflection is compensated while stepping (empty: none).
     """
@@ -33,7 +41,7 @@ class StabilizerConfig:
     dcm_max_offset: float = 0.05
     dcm_leak: float = 0.5
     dcm_zmp_cutoff: float = 0.01
-    dcm_when: str = "stepping"
+    dcm_when: str = "auto"
     ankle_damping: float = 5.0
     ankle_deadband: float = 0.5
     deflection_roles: tuple[str, ...] = ("hip_abduction",)
@@ -42,11 +50,16 @@ class StabilizerConfig:
         from wbc.config import ROLES
         from wbc.errors import ConfigError
 
-        if self.dcm_when not in ("stepping", "always"):
-            raise ConfigError(f"dcm_when must be 'stepping' or 'always', got {self.dcm_when!r}")
+        if self.dcm_when not in DCM_WHEN:
+            raise ConfigError(f"dcm_when must be one of {', '.join(DCM_WHEN)}; got {self.dcm_when!r}")
         unknown = [r for r in self.deflection_roles if r not in ROLES]
         if unknown:
             raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
+
+    def dcm_always(self, controller: str) -> bool:
+        """Whether the CoG stabilizer is engaged on both feet too, under `controller` (an `ImitationConfig
+        .controller`: "auto" engages it under "qp" and "qp-strict")."""
+        return self.dcm_when == "always" or (self.dcm_when == "auto" and controller in ("qp", "qp-strict"))
 
 
 def _sole_axis_signs(robot: RobotModel, side: str, idx: np.ndarray) -> tuple[float, float]:
