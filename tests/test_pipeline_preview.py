@@ -1,5 +1,5 @@
 """Stepping with the ZMP preview over the support plan (`stepping.balance_plan = "preview"`), closed loop in
-MuJoCo, both robots: a walk and a kick at the human's pace, a 4-s one-leg stance."""
+MuJoCo, both robots: a walk and a kick at the human's pace; a 4-s one-leg stance under either plan."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _preview() -> ImitationConfig:
 
 def test_preview_walk_takes_its_steps_at_the_humans_pace(robot):
     """walk1_subject1 at time scale 1: every step the plan keeps is lifted and lands, no fall, and the motion
-    is not held for the weight shifts (tempo_ratio 1.01 on G1, 1.03 on TALOS; the reactive plan: 1.39)."""
+    is not held for the weight shifts (tempo_ratio 1.01 on G1, 1.03 on TALOS; the reactive plan: 1.39, 1.13)."""
     ref = load_reference(robot, mocap_file("walk1_subject1.bvh"), 500.0)
     metrics, log = run_imitation(robot, ref, _preview())
     assert not metrics["fell"], metrics["fall_time_s"]
@@ -32,7 +32,7 @@ def test_preview_walk_takes_its_steps_at_the_humans_pace(robot):
 
 def test_preview_forward_kick_lifts_the_foot(robot):
     """a14 (MSR forward kick): no fall, the kicking sole rises well above the stepping clearance (apex ratio
-    0.36 on G1, 0.69 on TALOS: the swing's height yields to balance by λ, Eq. 16, and the G1's sole is small)."""
+    0.38 on G1, 0.66 on TALOS: the swing's height yields to balance by λ, Eq. 16, and the G1's sole is small)."""
     ref = load_reference(robot, mocap_file("a14_s01_e01_skeleton3D.txt"), 500.0)
     metrics, log = run_imitation(robot, ref, _preview())
     assert not metrics["fell"], metrics["fall_time_s"]
@@ -53,15 +53,18 @@ def _one_leg(robot, stance_code: int) -> SimpleNamespace:
     )
 
 
+@pytest.mark.parametrize("plan", ["reactive", "preview"])
 @pytest.mark.parametrize("stance_code", [1, 2])
-def test_preview_holds_a_four_second_one_leg_stance(robot, stance_code):
-    """4 s on either leg: no fall, the other sole lifted once, no hold of the motion, the measured ZMP never
-    within 5 mm of the stance sole's edge (min margin 7.3 mm on G1, 39 mm on TALOS, left stance)."""
-    metrics, log = run_imitation(robot, _one_leg(robot, stance_code), _preview())
+def test_four_second_one_leg_stance_is_held(robot, stance_code, plan):
+    """4 s on either leg, under either balance plan: no fall, the other sole lifted once, the measured ZMP never
+    within 5 mm of the stance sole's edge (min margin 8.2-10.1 mm on G1, 34-42 mm on TALOS), the motion held
+    only for the reactive weight shift (tempo_ratio 1.00 with the preview; 1.17 G1, 1.04 TALOS reactive)."""
+    cfg = with_options(ImitationConfig(controller="qp"), {"stepping.balance_plan": plan})
+    metrics, log = run_imitation(robot, _one_leg(robot, stance_code), cfg)
     assert not metrics["fell"], metrics["fall_time_s"]
     lifts = [0, 1] if stance_code == 1 else [1, 0]
     assert metrics["foot_lifts"] == lifts
-    assert metrics["tempo_ratio"] <= 1.05
+    assert metrics["tempo_ratio"] <= (1.05 if plan == "preview" else 1.2)
     phase, margin = np.asarray(log.phase), np.asarray(log.margin)
     single = phase != 0
     assert single.sum() > 0.45 * 500 * 4.0
