@@ -30,14 +30,17 @@ def test_preview_walk_takes_its_steps_at_the_humans_pace(robot):
     assert metrics["tempo_ratio"] <= 1.15
 
 
-def test_preview_forward_kick_lifts_the_foot(robot):
-    """a14 (MSR forward kick): no fall, the kicking sole rises well above the stepping clearance (apex ratio
-    0.38 on G1, 0.66 on TALOS: the swing's height yields to balance by λ, Eq. 16, and the G1's sole is small)."""
-    ref = load_reference(robot, mocap_file("a14_s01_e01_skeleton3D.txt"), 500.0)
+@pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])
+def test_preview_kicks_lift_the_foot(robot, clip):
+    """The MSR forward (a14) and side (a15) kicks: no fall, at the human's pace, the kicking sole well above the
+    stepping clearance (apex ratio 0.51 / 0.54 on G1, 0.71 / 0.82 on TALOS: the swing's height yields to balance
+    by λ, Eq. 16, and the G1's sole is small)."""
+    ref = load_reference(robot, mocap_file(clip), 500.0)
     metrics, log = run_imitation(robot, ref, _preview())
     assert not metrics["fell"], metrics["fall_time_s"]
     assert metrics["steps_lifted"] == metrics["steps_planned"] == 1
-    assert metrics["swing_apex_ratio"] >= 0.3
+    assert metrics["tempo_ratio"] <= 1.15
+    assert metrics["swing_apex_ratio"] >= 0.45
     assert log.steps[0]["max_swing_clearance_m"] > 0.07  # above the stepping swing height
 
 

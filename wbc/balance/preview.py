@@ -103,6 +103,9 @@ class ZMPPreview:
         return self.x[0].copy(), self.x[1].copy(), self.x[2].copy(), self.zmp()
 
 
+LANDING_SETTLE_SECONDS = 0.2
+
+
 def _planar(T: pin.SE3) -> tuple[float, float, float]:
     """(x, y, yaw) of a pose [m, m, rad]."""
     R = T.rotation
@@ -151,14 +154,26 @@ class SupportPreview:
         # single support (NaN elsewhere), forward kinematics of θ_K
         self.swing_rel = np.full((len(self.planned), 4), np.nan)
         theta = np.asarray(theta_K, dtype=float)
-        for i in np.flatnonzero(self.planned != 0) if len(theta) else ():
-            stance = "left" if self.planned[i] == 1 else "right"
-            swing = "right" if stance == "left" else "left"
+        # where each swing sole lands: the human's sole `settle` after the single support's end (MSR kicks end
+        # their single supports with the foot still moving back; planted by then), per single support's start
+        self.landing_rel = np.full((len(self.planned), 4), np.nan)
+        settle = int(round(LANDING_SETTLE_SECONDS * rate))
+
+        def relative(i: int, stance: str, swing: str) -> tuple[float, float, float, float]:
             q[7:] = theta[min(int(i), len(theta) - 1)]
             pin.framesForwardKinematics(model, data, q)
             rel = data.oMf[robot.sole_frame_id[stance]].actInv(data.oMf[robot.sole_frame_id[swing]])
             x, y, yaw = _planar(rel)
-            self.swing_rel[i] = (x, y, float(rel.translation[2]), yaw)
+            return (x, y, float(rel.translation[2]), yaw)
+
+        for i in np.flatnonzero(self.planned != 0) if len(theta) else ():
+            stance = "left" if self.planned[i] == 1 else "right"
+            swing = "right" if stance == "left" else "left"
+            self.swing_rel[i] = relative(int(i), stance, swing)
+            if i == self.first[i]:
+                self.landing_rel[i] = relative(
+                    min(int(self.last[i]) + settle, len(self.planned) - 1), stance, swing
+                )
         self.p_ref = np.zeros((len(self.planned), 2))
 
     def _centre(self, side: str, pose: tuple[float, float, float]) -> np.ndarray:
@@ -194,7 +209,7 @@ class SupportPreview:
                     x, y, yaw = pose[stance]
                     c, s_ = math.cos(yaw), math.sin(yaw)
                     lateral = -s_ * (pose[swing][0] - x) + c * (pose[swing][1] - y)
-                    dx, dy, dyaw = self._relative(a, b, lateral)
+                    dx, dy, dyaw = self._landing(a, lateral)
                     pose[swing] = (x + c * dx - s_ * dy, y + s_ * dx + c * dy, yaw + dyaw)
             i = b + 1
         mid = 0.5 * (cen["left"] + cen["right"])
@@ -232,6 +247,18 @@ class SupportPreview:
         out = min(max(out, 0.0), self.max_out)
         return dx, lateral + math.copysign(out, lateral), float(r[3])
 
+    def _landing(self, a: int, lateral: float) -> tuple[float, float, float]:
+        """The swing sole's planned landing (x, y, yaw) in the stance sole's frame for the single support
+        starting at a: the human's (`landing_rel`) x at most `max_step`, its lift `lateral` offset kept plus
+        the human's outward displacement (at most `max_out`)."""
+        r, r0 = self.landing_rel[a], self.swing_rel[a]
+        if not np.isfinite(r[0]):
+            return self._relative(a, a, lateral)
+        out = math.copysign(1.0, lateral) * (float(r[1]) - float(r0[1]))
+        out = min(max(out, 0.0), self.max_out)
+        dx = min(max(float(r[0]), -self.max_step), self.max_step)
+        return dx, lateral + math.copysign(out, lateral), float(r[3])
+
     def swing_target(self, i: int, T_stance: pin.SE3, T_lift: pin.SE3, progress: float) -> pin.SE3 | None:
         """The swing sole's pose at sample i of a single support: the human's swing in the stance sole's frame
         (`_relative`; z the human's sole height above the stance sole), x and yaw blended from the pose
@@ -245,9 +272,10 @@ class SupportPreview:
         lx = c * (T_lift.translation[0] - xs) + s_ * (T_lift.translation[1] - ys)
         ly = -s_ * (T_lift.translation[0] - xs) + c * (T_lift.translation[1] - ys)
         lyaw = _planar(T_lift)[2] - yaws
-        x, y, yaw = self._relative(a, i, ly)
+        x, y, yaw = self._landing(a, ly)
         u = min(max(progress, 0.0), 1.0)
         x = lx + u * (x - lx)
+        y = ly + u * (y - ly)
         yaw = lyaw + u * math.remainder(yaw - lyaw, 2.0 * math.pi)
         z = float(T_stance.translation[2]) + max(float(self.swing_rel[i, 2]), 0.0)
         p = np.array((xs + c * x - s_ * y, ys + s_ * x + c * y, z))
