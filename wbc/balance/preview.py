@@ -116,14 +116,15 @@ class SupportPreview:
     """The reference ZMP over the coming support phases, for `ZMPPreview` (Kajita et al. 2003).
 
     `planned` (N,): the robot's support plan (`plan_support` codes) at the control `rate` [Hz]; `theta_K`
-    (N, nj): the motion, for where each swing sole will land (forward kinematics of θ_K at the end of its
-    single support, in the stance sole's frame: the human's step, x, y and yaw). The reference ZMP is the
+    (N, nj): the motion, for where each swing sole will land (forward kinematics of θ_K
+    `LANDING_SETTLE_SECONDS` after the end of its single support, in the stance sole's frame: the human's
+    step, x, y and yaw) and how high it swings. The reference ZMP is the
     stance sole's centre (its pressure sensors' centre, the point deepest inside it) in single support and the
     middle of both soles in double support, reached by cosine transitions of `transition_seconds` (shorter
     double supports: one transition from one stance centre to the next). A swing sole lands the human's step
     ahead (at most `max_step` [m] forwards or backwards) and as far to the side of the stance sole as it was
-    (the human's sideways motion outwards added, at most `max_out` [m])
-    (`swing_target`, the swing task's goal along the human's swing). `anchor(i, soles)` builds it from
+    (the human's sideways motion outwards added, at most `max_out` [m]; `_landing`); `swing_target` is the
+    swing task's goal on the way there. `anchor(i, soles)` builds the reference from
     sample i on, from where the soles are held now (at the start and at each touch-down); `window(i)` is
     the reference at samples i … i + n.
     """
@@ -235,34 +236,22 @@ class SupportPreview:
             i = b + 1
         self.p_ref[i0:] = p
 
-    def _relative(self, a: int, i: int, lateral: float) -> tuple[float, float, float]:
-        """The swing sole's planned (x, y, yaw) in the stance sole's frame at sample i of the single support
-        starting at a, its lift `lateral` offset [m] kept: the human's x (at most `max_step`) and yaw, and of
-        the human's sideways motion since the lift only what goes outwards (a side kick): the copied hip angles
-        of a robot with wider hips swing its sole under the body (to 1 cm from the stance sole's line on
-        walk1_subject1, measured)."""
-        r, r0 = self.swing_rel[i], self.swing_rel[a]
-        out = math.copysign(1.0, lateral) * (float(r[1]) - float(r0[1]))
-        dx = min(max(float(r[0]), -self.max_step), self.max_step)
-        out = min(max(out, 0.0), self.max_out)
-        return dx, lateral + math.copysign(out, lateral), float(r[3])
-
     def _landing(self, a: int, lateral: float) -> tuple[float, float, float]:
         """The swing sole's planned landing (x, y, yaw) in the stance sole's frame for the single support
-        starting at a: the human's (`landing_rel`) x at most `max_step`, its lift `lateral` offset kept plus
-        the human's outward displacement (at most `max_out`)."""
+        starting at a: the human's (`landing_rel`) x, at most `max_step`, and yaw; its lift `lateral` offset
+        [m] kept, plus of the human's sideways displacement since the lift only what goes outwards, at most
+        `max_out` (the copied hip angles of a robot with wider hips swing its sole under the body: to 1 cm from
+        the stance sole's line on walk1_subject1, measured)."""
         r, r0 = self.landing_rel[a], self.swing_rel[a]
-        if not np.isfinite(r[0]):
-            return self._relative(a, a, lateral)
         out = math.copysign(1.0, lateral) * (float(r[1]) - float(r0[1]))
         out = min(max(out, 0.0), self.max_out)
         dx = min(max(float(r[0]), -self.max_step), self.max_step)
         return dx, lateral + math.copysign(out, lateral), float(r[3])
 
     def swing_target(self, i: int, T_stance: pin.SE3, T_lift: pin.SE3, progress: float) -> pin.SE3 | None:
-        """The swing sole's pose at sample i of a single support: the human's swing in the stance sole's frame
-        (`_relative`; z the human's sole height above the stance sole), x and yaw blended from the pose
-        `T_lift` it lifted at (`progress` 0) to the human's (1); flat. None outside a planned single support."""
+        """The swing sole's pose at sample i of a single support: x, y and yaw in the stance sole's frame
+        blended from the pose `T_lift` it lifted at (`progress` 0) to its planned landing (`_landing`, 1), z
+        the human's sole height above the stance sole at i; flat. None outside a planned single support."""
         i = min(max(int(i), 0), len(self.planned) - 1)
         a = int(self.first[i])
         if self.planned[i] == 0 or not np.isfinite(self.swing_rel[i, 0]):
