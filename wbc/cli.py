@@ -233,7 +233,8 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         default="reactive",
         help="how the CoG moves for a step: 'reactive' (default) shifts the weight when the plan asks and the "
         "motion waits for it; 'preview' plans it over the coming supports by ZMP preview control (Kajita "
-        "2003), the swing sole to the human's step, at the human's pace (falls on walks with more steps or slowed down where reactive stands: CHANGELOG)",
+        "2003), the swing sole to the human's step, at the human's pace (it falls on walks with more steps "
+        "or slowed down where reactive stands: see the CHANGELOG)",
     )
     p.add_argument(
         "--zmp-source",

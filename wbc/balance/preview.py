@@ -25,6 +25,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import solve_discrete_are
 
+from wbc.balance.support import PHASES, runs_bounds
+from wbc.config import SIDES
 from wbc.errors import ConfigError
 
 
@@ -140,14 +142,12 @@ class SupportPreview:
         max_step: float = 0.3,
         max_out: float = 0.1,
     ) -> None:
-        from wbc.balance.support import runs_bounds
-
         self.robot, self.rate, self.n = robot, rate, n
         self.planned = np.asarray(planned, dtype=int)
         self.first, self.last = runs_bounds(self.planned)
         self.n_trans = max(1, int(round(transition_seconds * rate)))
         self.max_step, self.max_out = max_step, max_out
-        self.centre_local = {s: robot.config.soles[s].sensors.mean(axis=0) for s in ("left", "right")}
+        self.centre_local = {s: robot.config.soles[s].sensors.mean(axis=0) for s in SIDES}
         model = robot.model
         data = model.createData()
         q = pin.neutral(model)
@@ -168,8 +168,7 @@ class SupportPreview:
             return (x, y, float(rel.translation[2]), yaw)
 
         for i in np.flatnonzero(self.planned != 0) if len(theta) else ():
-            stance = "left" if self.planned[i] == 1 else "right"
-            swing = "right" if stance == "left" else "left"
+            stance, swing = PHASES[int(self.planned[i])], SIDES[2 - int(self.planned[i])]
             self.swing_rel[i] = relative(int(i), stance, swing)
             if i == self.first[i]:
                 self.landing_rel[i] = relative(
@@ -192,17 +191,16 @@ class SupportPreview:
         i0 = int(self.first[now])  # (the run of samples i0 is in, from its start)
         pose = {s: _planar(T) for s, T in soles.items()}
         # the soles' centres over the samples from i0 (a swing sole's from its predicted landing on)
-        cen = {s: np.empty((N - i0, 2)) for s in ("left", "right")}
+        cen = {s: np.empty((N - i0, 2)) for s in SIDES}
         stance_c = np.empty((N - i0, 2))
         i = i0
         while i < N:
             a, b = i, int(self.last[i])
-            for s in ("left", "right"):
+            for s in SIDES:
                 cen[s][a - i0 : b + 1 - i0] = self._centre(s, pose[s])
             code = int(self.planned[a])
             if code != 0:
-                stance = "left" if code == 1 else "right"
-                swing = "right" if code == 1 else "left"
+                stance, swing = PHASES[code], SIDES[2 - code]
                 stance_c[a - i0 : b + 1 - i0] = cen[stance][a - i0]
                 # where the swing sole lands: the human's step from the stance sole (not for the single support
                 # in progress: its sole has landed where it did)
@@ -223,14 +221,13 @@ class SupportPreview:
             if self.planned[a] == 0:
                 length = b - a + 1
                 ramp = min(self.n_trans, length // 2) if length > 1 else 0
+                s = 0.5 - 0.5 * np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1))  # (cosine, 0 to 1)
                 if a > 0 and self.planned[a - 1] != 0 and ramp > 0:
                     start = stance_c[a - 1 - i0] if a > i0 else self.p_ref[a - 1]
-                    s = 0.5 - 0.5 * np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1))
                     seg = slice(a - i0, a - i0 + ramp)
                     p[seg] = start + s[:, None] * (mid[seg] - start)
                 if b + 1 < N and self.planned[b + 1] != 0 and ramp > 0:
                     goal = stance_c[b + 1 - i0]
-                    s = 0.5 - 0.5 * np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1))
                     seg = slice(b + 1 - ramp - i0, b + 1 - i0)
                     p[seg] = mid[seg] + s[:, None] * (goal - mid[seg])
             i = b + 1

@@ -42,8 +42,8 @@ class SteppingConfig:
     the reference ZMP's transitions `zmp_transition_seconds` long), ahead of each support change; "reactive"
     shifts the weight tick by tick when the plan asks (the weight shifts and recentring above, Eqs. 6-7).
     With "preview" the swing sole goes to its planned landing (the human's step, at most `max_step_length`
-    forwards or backwards and `max_step_out` [m] further out to the side than it lifted) once it has cleared the floor, over the landing by
-    `swing_reach` of the single support (`Stepper.swing_progress`).
+    forwards or backwards and `max_step_out` [m] further out to the side than it lifted) once it has cleared
+    the floor, over the landing by `swing_reach` of the single support (`Stepper.swing_progress`).
     """
 
     min_single_support: float = 0.5
@@ -83,8 +83,8 @@ class Stepper:
 
     - Before a planned single support the weight shifts over the stance sole (`weight_shift_seconds`). The
       lift waits until the measured ZMP, CoG and capture point ξ = c + ċ/ω (Eqs. 3-5) are `lift_margin`
-      inside the stance sole (with `balance_plan` "preview", the ZMP alone: the previewed CoG is on its way); the motion is held at its lift sample meanwhile (at most `lift_timeout`, then
-      the step is not taken), so the swing leg follows the human's whole swing rather than joining it late.
+      inside the stance sole (with `balance_plan` "preview", the ZMP alone: the previewed CoG is on its way);
+      the motion is held at its lift sample meanwhile (at most `lift_timeout`, then the step is not taken), so the swing leg follows the human's whole swing rather than joining it late.
     - The swing sole rises from where it is and comes down flat: z = z₀ (1 − s) + h sin(π s), s from 0 to 1
       over the planned single support (the QP's swing-sole task). Until its lowest sensor is
       `swing_clear_height` above the stance sole's (at most half the single support) it keeps its lift
@@ -168,10 +168,10 @@ class Stepper:
                 xi = com[:2] + com_vel[:2] / math.sqrt(9.81 / max(float(com[2]), 1e-3))
             if zmp is None:
                 margin = -np.inf
-            elif self.previewed:  # the CoG sways towards the stance sole without reaching it (as in walking):
-                margin = stance.distance(
-                    zmp
-                )  # the ZMP on it, i.e. the swing sole unloaded, is what a lift needs
+            elif self.previewed:
+                # the previewed CoG sways towards the stance sole without reaching it (as in walking): the ZMP
+                # on it, i.e. the swing sole unloaded, is what a lift needs
+                margin = stance.distance(zmp)
             else:
                 margin = min(stance.distance(zmp), stance.distance(xi), stance.distance(com[:2]))
             if margin >= cfg.lift_margin or not self.waits_lift:
