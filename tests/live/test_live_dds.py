@@ -238,3 +238,40 @@ def test_unitree_link_errors(robot, tmp_path) -> None:
         ConfigError, match=r"has no \[unitree\] table in .*robot.toml: the unitree_hg DDS link needs"
     ):
         UnitreeG1(no_table_model, link)
+
+
+_PRIORITY_PROBE = """
+import json, os
+from wbc.live.dds import DdsLink
+from wbc.realtime import raise_priority, thread_ids
+
+def policy(tid):
+    return os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_getparam(tid).sched_priority, os.getpriority(os.PRIO_PROCESS, tid)
+
+before = thread_ids()
+DdsLink(DOMAIN_A, "lo").participant()
+early = thread_ids() - before
+got = raise_priority()
+before = thread_ids()
+DdsLink(DOMAIN_B, "lo").participant()
+late = thread_ids() - before
+print(json.dumps({"got": got, "main": policy(0), "threads": [policy(t) for t in sorted(early | late)],
+                  "early": len(early), "late": len(late)}))
+"""
+
+
+def test_dds_threads_run_at_the_loop_priority() -> None:
+    """cyclonedds' threads (receive, delivery, events) get the scheduling `raise_priority` gives the loop, whether
+    the participant is made before or after it: at normal priority a busy real-time machine starves them and the
+    loop sees its robot go silent (benchmarks/dds_starvation.py). In a child process (pytest keeps its priority)."""
+    a, b = random.SystemRandom().sample(range(100, 231), 2)
+    script = _PRIORITY_PROBE.replace("DOMAIN_A", str(a)).replace("DOMAIN_B", str(b))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if r["got"] == "normal":
+        pytest.skip("no permission to raise the scheduling priority here")
+    assert r["early"] >= 3 and r["late"] >= 3  # (recv, dq.user, tev, ...)
+    main = r["main"] if r["got"].startswith("fifo") else [0, 0, r["main"][2]]
+    assert all(t == main for t in r["threads"]), (r["got"], main, r["threads"])

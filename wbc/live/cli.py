@@ -26,6 +26,7 @@ from typing import Any
 from wbc import argtypes
 from wbc.errors import ConfigError, WbcError
 from wbc.jsonio import dumps
+from wbc.realtime import normal_priority, raise_priority
 
 log = logging.getLogger(__name__)
 
@@ -52,35 +53,6 @@ class _Signals:
     def __exit__(self, *exc: object) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
-
-
-def raise_priority(priority: int = 20) -> str:
-    """Best effort: real-time scheduling (SCHED_FIFO at `priority`, not inherited by child processes),
-    else nice -10; returns what was obtained ("fifo:20", "nice:-10" or "normal", with a warning)."""
-    import os
-
-    try:
-        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
-        os.sched_setscheduler(0, policy, os.sched_param(priority))
-        return f"fifo:{priority}"
-    except (AttributeError, OSError, PermissionError):
-        pass
-    try:
-        os.nice(-10)
-        return "nice:-10"
-    except OSError:
-        log.warning("--realtime: no permission to raise the scheduling priority; running at normal priority")
-        return "normal"
-
-
-def normal_priority() -> None:
-    """Back to normal scheduling after `raise_priority` (best effort; nice stays)."""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
 
 
 def _print_json(obj: dict) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from wbc.errors import ConfigError, StreamError
+from wbc.realtime import register_io_threads, thread_ids
 
 try:
     from cyclonedds._clayer import ddspy_take, ddspy_write
@@ -149,6 +150,7 @@ class DdsLink:
             raise StreamError(
                 f"DDS {self.url}: domain {self.domain} is already joined by this process on another interface"
             )
+        before = thread_ids()
         try:
             if known is None:
                 known = _DOMAINS[self.domain] = (xml, Domain(self.domain, xml))
@@ -157,6 +159,8 @@ class DdsLink:
             raise StreamError(
                 f"DDS {self.url}: cannot join the domain (is the interface up?): {exc}"
             ) from exc
+        # cyclonedds' receive and delivery threads take the loop's scheduling (`wbc.realtime.raise_priority`)
+        register_io_threads(thread_ids() - before)
         return participant
 
 
