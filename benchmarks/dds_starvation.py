@@ -88,6 +88,7 @@ def run(robot: str, seconds: float, hog_seconds: float, folder: Path) -> dict:
         "robot_gap_ms_max": m.get("robot_state_gap_ms_max"),
         "sim_period_gap_ms_max": truth["max_period_gap_ms"],
         "priority": m.get("priority"),
+        "start_up_gap_ms": m.get("start_up_gap_ms"),
     }
 
 

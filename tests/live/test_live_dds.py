@@ -139,7 +139,8 @@ def test_stand_in_robot_checks_every_crc_and_wrong_crc_states_are_never_used(pro
 
 def test_sim_robot_over_dds_imitates_cmu_for_20_s(request, procs, tmp_path) -> None:
     """`wbc sim-robot --link dds` + `wbc stream-replay` + `wbc live --robot-link dds://lo?domain=N`, 20 s of
-    cmu-13_26 with the motor law and the config's gains: no fall; deadline misses and latency reported."""
+    cmu-13_26 with the motor law and the config's gains: no fall, the loop right after the ramp; deadline misses and
+    latency reported."""
     if procs.robot == "talos":
         request.node.add_marker(pytest.mark.xfail(reason=f"TALOS {TALOS_FALL}", strict=False))
     domain = _domain()
@@ -167,6 +168,9 @@ def test_sim_robot_over_dds_imitates_cmu_for_20_s(request, procs, tmp_path) -> N
     )  # (the damping after the run drops it)
     assert m["deadline_miss_fraction"] is not None and m["latency_ms_p99"] is not None
     assert m["robot_link"]["bad_crc"] == 0 and truth["stats"]["bad_crc"] == 0
+    # the loop follows the ramp at once (2-3 ms measured; the controller built after the ramp paused the commands
+    # for about 0.3 s)
+    assert m["start_up_gap_ms"] < 100.0
 
 
 def test_killed_sim_robot_gets_damping_then_exit_3(procs, tmp_path) -> None:

@@ -137,12 +137,15 @@ def _cmd_live(args: argparse.Namespace) -> int:
             flush=True,
         )
         with _Signals() as sig:
-            if dds_link is not None:
-                start = _start_up(robot, link, cfg, args, sig.first)
-            if start.get("started", True):
-                result = run_live(robot, link, cfg, mocap, interrupt=sig.first, abort=sig.again)
-            else:
-                result = None
+
+            def start_up() -> bool:  # (a DDS robot: connect, check, ramp, right before the loop)
+                start.update(_start_up(robot, link, cfg, args, sig.first))
+                return bool(start["started"])
+
+            result = run_live(
+                robot, link, cfg, mocap, interrupt=sig.first, abort=sig.again,
+                start_up=start_up if dds_link is not None else None,
+            )  # fmt: skip
             if dds_link is not None:  # whatever ended the loop: damping, then exit
                 start["robot_clock_at_stop_s"] = link.read_state().t
                 t0 = time.monotonic()
@@ -432,8 +435,8 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument(
         "--realtime",
         action="store_true",
-        help="real-time scheduling: the control loop SCHED_FIFO 20 (else nice -10), the mocap worker SCHED_FIFO 10 "
-        "(best effort)",
+        help="real-time scheduling: the control loop and its DDS threads SCHED_FIFO 20 (else nice -10), the mocap "
+        "worker SCHED_FIFO 10 (best effort)",
     )
     p.set_defaults(func=_cmd_live)
 

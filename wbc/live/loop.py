@@ -688,9 +688,12 @@ def run_live(  # noqa: C901
     interrupt: threading.Event | None = None,
     abort: threading.Event | None = None,
     clock: Callable[[], float] = time.monotonic,
-) -> LiveResult:
+    start_up: Callable[[], bool] | None = None,
+) -> LiveResult | None:
     """Run the live loop until `cfg.seconds`, `interrupt` (ramp to hold, then stop), `abort` (stop now), a
-    robot-link fault or a fall. Connects `link` first (waits for its first state; StreamError if none
+    robot-link fault or a fall. `start_up` (e.g. a robot's start-up ramp) runs once the controller is built,
+    right before the loop, so that no set-up time falls between them; if it returns False, so does nothing
+    else and the result is None. Connects `link` first (waits for its first state; StreamError if none
     comes). Once the loop runs it never raises: the result says why it stopped (`reason`, `exit_code`,
     `message`; an unexpected exception is in `error`) and holds the logs."""
     dt = cfg.dt
@@ -703,6 +706,14 @@ def run_live(  # noqa: C901
     state_timeout = cfg.state_timeout_periods * dt
     n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
 
+    t_started: float | None = None
+    if start_up is not None:
+        gc.collect()
+        gc.freeze()  # (so that QuietGc's collection before the first tick scans only what the start-up made)
+        if not start_up():
+            gc.unfreeze()
+            return None
+        t_started = clock()
     state0 = link.connect(cfg.connect_timeout)
     theta0 = np.clip(state0.theta, robot.q_lower, robot.q_upper)
     loop.reset(robot.standing(theta0))
@@ -977,6 +988,10 @@ def run_live(  # noqa: C901
             "robot_stale_ticks": stale_ticks,
             "robot_state_gap_ms_max": gap_max * 1e3,
             "robot_stalls": stalls,
+            # from the end of `start_up` to the first tick: the commands' pause between them [ms]
+            "start_up_gap_ms": (t0 + timing["start"][0] - t_started) * 1e3
+            if t_started is not None and k
+            else None,
         }
     )
     return LiveResult(metrics, runlog, timing, motion, reason, EXIT_CODES.get(reason, 2), message, error)
