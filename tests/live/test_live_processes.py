@@ -32,8 +32,9 @@ RT = ("--realtime",)
 
 
 TALOS_FALL = (
-    "may fall on the cmu-13_26 live stream: at 4.7-5.3 s in each of these tests before the CoG stabilizer was "
-    "engaged on both feet; since, 4 of these 5 tests passed in one run (the dropout test fell), the offline qp run stands"
+    "may fall on the cmu-13_26 live stream (the offline qp run stands): with the CoG stabilizer on both feet, in 3 "
+    "runs of these tests beside a busy loop the 3-process test fell in 2, the dropout test in 3, the DDS test in 2 "
+    "(at 13.7-14.2 s); the kill, stall and Ctrl-C tests, which stop early, passed in all 3"
 )
 
 
