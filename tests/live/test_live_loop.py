@@ -334,6 +334,37 @@ def test_live_reference_extrapolates_then_holds(robot) -> None:
     assert ref.age(10.5) == pytest.approx(0.5)
 
 
+def test_live_reference_blends_a_new_samples_step_out_c1(robot) -> None:
+    """A new sample off the extrapolation of the one before: with smoothing T the reference's angle and rate
+    are continuous at its arrival and equal the new sample's extrapolation from T after it on; without, it
+    steps."""
+    th = robot.q_nominal[7:].copy()
+    thd = np.zeros(robot.nj)
+    thd[3] = 1.0
+    new_th, new_thd = th.copy(), np.zeros(robot.nj)
+    new_th[3] += 0.05  # 0.04 rad ahead of where the first sample's extrapolation is at 10.01 s
+    new_thd[3] = 2.0
+    for T in (0.0, 0.02):
+        ref = LiveReference(robot, max_extrapolation=0.05, smoothing=T)
+        ref.add(MocapSample(10.0, 0.0, 10.0, 0, th, thd, 0.6))
+        before, before_rate, _ = ref.at(10.01)
+        ref.add(MocapSample(10.01, 0.01, 10.01, 1, new_th, new_thd, 0.6))
+        at, at_rate, _ = ref.at(10.01)
+        if T == 0.0:
+            assert at[3] - before[3] == pytest.approx(0.04)
+            continue
+        assert at[3] == pytest.approx(before[3]) and at_rate[3] == pytest.approx(before_rate[3])
+        ts = 10.01 + np.linspace(0.0, T, 201)
+        angles = np.array([ref.at(t)[0][3] for t in ts])
+        rates = np.array([ref.at(t)[1][3] for t in ts])
+        assert np.max(np.abs(np.diff(angles))) < 0.005  # no step on the way
+        assert np.allclose(
+            np.diff(angles) / np.diff(ts), 0.5 * (rates[1:] + rates[:-1]), atol=0.05
+        )  # rate = d/dt
+        after, after_rate, _ = ref.at(10.01 + T + 0.005)
+        assert after[3] == pytest.approx(new_th[3] + 2.0 * (T + 0.005)) and after_rate[3] == 2.0
+
+
 def test_config_and_url_errors() -> None:
     with pytest.raises(ConfigError, match=r"expected udp://HOST:PORT"):
         parse_udp_url("tcp://1.2.3.4:5", "--source")

@@ -79,6 +79,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         else (0.2 if args.robot_link.startswith("dds:") else 0.25),
         max_lost_states=args.max_lost_states,
         max_extrapolation=args.max_extrapolation,
+        reference_smoothing=args.reference_smoothing,
         calibrate_seconds=args.calibrate_seconds,
         filter=args.filter,
         mirror=args.mirror,
@@ -412,6 +413,12 @@ def add_parsers(subparsers: Any) -> None:
         type=float,
         default=0.05,
         help="extrapolate the newest mocap sample for at most this long [s], then hold (0: hold; default 0.05)",
+    )
+    p.add_argument(
+        "--reference-smoothing",
+        type=float,
+        default=0.02,
+        help="blend a new mocap sample's step in θ_K out over this long [s] (C¹; 0: switch at once; default 0.02)",
     )
     p.add_argument(
         "--calibrate-seconds",

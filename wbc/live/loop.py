@@ -19,7 +19,8 @@ Each control tick (period 1/rate, absolute deadlines, sleep then spin):
 
 1. read the robot state; the robot watchdogs (below) stop commanding, or hold;
 2. take the new mocap samples; θ_K, θ̇_K at the tick time: the newest sample extrapolated to first order
-   with its θ̇ for at most `max_extrapolation` s, then held (θ̇_K = 0);
+   with its θ̇ for at most `max_extrapolation` s, then held (θ̇_K = 0); where a new sample does not continue
+   the reference, the step is blended out over `reference_smoothing` s (C¹, `LiveReference`);
 3. mocap older than `mocap_timeout` (or none yet, or a stop request) blends smoothly (C¹ cosine ramp over
    `blend_seconds`) to holding the current commanded posture, balance still active; fresh frames blend back;
 4. support phase: live input is always double support (no causal stepping detection: the feet stay
@@ -156,6 +157,7 @@ class LiveConfig:
     state_lost_seconds: float = 0.25  # no robot state for this long → the link is down: stop commanding
     max_lost_states: int = 0  # more robot states lost in a gap → stop commanding
     max_extrapolation: float = 0.05  # first-order extrapolation of the newest sample, then hold
+    reference_smoothing: float = 0.02  # a new sample's step in θ_K blended out over this long (C¹) [s]
     velocity_cutoff: float = 10.0  # low-pass of the finite-difference θ̇ [Hz]
     calibrate_seconds: float = 1.0  # first frames used to calibrate the retargeter (0: neutral)
     filter: str | None = None  # retarget filter (default: the robot config's)
@@ -191,7 +193,7 @@ class LiveConfig:
             )
         if not (isinstance(self.max_lost_states, int) and self.max_lost_states >= 0):
             raise ConfigError(f"live: max_lost_states must be an integer >= 0, got {self.max_lost_states!r}")
-        for name in ("max_extrapolation", "calibrate_seconds", "spin_us"):
+        for name in ("max_extrapolation", "reference_smoothing", "calibrate_seconds", "spin_us"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"live: {name} must be >= 0, got {v}")
@@ -584,34 +586,67 @@ class MocapInput:
 # ---------------------------------------------------------------------------------------------- reference
 class LiveReference:
     """θ_K, θ̇_K and the height target at any time from the newest mocap sample: first-order
-    extrapolation with its θ̇ for at most `max_extrapolation` [s], then held with θ̇_K = 0."""
+    extrapolation with its θ̇ for at most `max_extrapolation` [s], then held with θ̇_K = 0.
 
-    def __init__(self, robot: RobotModel, max_extrapolation: float) -> None:
+    A new sample rarely lands where the extrapolation of the one before had got to, and switching to it at
+    once steps θ_K (the posture task then asks a jump of the joints: measured on TALOS, cmu-13_26 at 120 Hz,
+    θ_K's acceleration 1660 rad/s² RMS on the worst joint against 91 offline). With `smoothing` T > 0 [s] the
+    difference (angle and rate) between the reference as it was and the new sample's is blended out over T by
+    a cubic Hermite (C¹: the reference's angle and rate stay continuous), and the reference reaches the new
+    sample's extrapolation T after it arrived."""
+
+    def __init__(self, robot: RobotModel, max_extrapolation: float, smoothing: float = 0.0) -> None:
         self.lower, self.upper = robot.q_lower, robot.q_upper
         self.max_extrapolation = max_extrapolation
+        self.smoothing = smoothing
         self.latest: MocapSample | None = None
+        self._d: np.ndarray | None = None  # the angle difference to blend out [rad], since `_t_d`
+        self._d_rate = np.zeros(0)  # the rate difference [rad/s]
+        self._t_d = 0.0
 
     def add(self, sample: MocapSample) -> None:
         if self.latest is None or sample.recv_time >= self.latest.recv_time:
+            if self.latest is not None and self.smoothing > 0.0:
+                now = sample.recv_time
+                theta, theta_dot = self._unclipped(now)
+                theta_new, theta_dot_new = self._extrapolated(sample, now)
+                self._d, self._d_rate, self._t_d = theta - theta_new, theta_dot - theta_dot_new, now
             self.latest = sample
 
     def age(self, now: float) -> float:
         """Seconds since the newest sample arrived (inf before the first)."""
         return math.inf if self.latest is None else now - self.latest.recv_time
 
-    def at(self, now: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """(θ_K (nj,) [rad], θ̇_K (nj,) [rad/s], height [m]) at time `now` [s]; needs a sample."""
+    def _extrapolated(self, s: MocapSample, now: float) -> tuple[np.ndarray, np.ndarray]:
+        h = now - s.recv_time
+        if h <= self.max_extrapolation:
+            return s.theta + s.theta_dot * max(h, 0.0), s.theta_dot
+        return s.theta + s.theta_dot * self.max_extrapolation, np.zeros_like(s.theta_dot)
+
+    def _unclipped(self, now: float) -> tuple[np.ndarray, np.ndarray]:
         s = self.latest
         if s is None:
             raise StreamError("live reference: no mocap sample yet")
-        h = now - s.recv_time
-        if h <= self.max_extrapolation:
-            theta = s.theta + s.theta_dot * max(h, 0.0)
-            theta_dot = s.theta_dot
-        else:
-            theta = s.theta + s.theta_dot * self.max_extrapolation
-            theta_dot = np.zeros_like(s.theta_dot)
-        return np.clip(theta, self.lower, self.upper), theta_dot, s.height
+        theta, theta_dot = self._extrapolated(s, now)
+        if self._d is not None:
+            T = self.smoothing
+            u = (now - self._t_d) / T
+            if u >= 1.0:
+                self._d = None
+            elif u > 0.0:  # Hermite basis h00 = 2u³ − 3u² + 1, h10 = u³ − 2u² + u (and their rates)
+                h00, h10 = 2 * u**3 - 3 * u**2 + 1.0, u**3 - 2 * u**2 + u
+                r00, r10 = (6 * u**2 - 6 * u) / T, 3 * u**2 - 4 * u + 1.0
+                theta = theta + h00 * self._d + h10 * T * self._d_rate
+                theta_dot = theta_dot + r00 * self._d + r10 * self._d_rate
+            else:
+                theta, theta_dot = theta + self._d, theta_dot + self._d_rate
+        return theta, theta_dot
+
+    def at(self, now: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(θ_K (nj,) [rad], θ̇_K (nj,) [rad/s], height [m]) at time `now` [s]; needs a sample."""
+        theta, theta_dot = self._unclipped(now)
+        assert self.latest is not None
+        return np.clip(theta, self.lower, self.upper), theta_dot, self.latest.height
 
 
 class HoldBlend:
@@ -701,7 +736,7 @@ def run_live(  # noqa: C901
     limiter = CommandLimiter(robot, dt)
     loop = ClosedLoop(robot, icfg, limiter=limiter)
     controller = loop.controller
-    ref = LiveReference(robot, cfg.max_extrapolation)
+    ref = LiveReference(robot, cfg.max_extrapolation, cfg.reference_smoothing)
     blend = HoldBlend()
     state_timeout = cfg.state_timeout_periods * dt
     n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
