@@ -7,7 +7,8 @@ import pytest
 from conftest import mocap_file, role_joint, xfail_on_talos
 
 from wbc.balance import SteppingConfig
-from wbc.closed_loop import ImitationConfig, make_controller
+from wbc.balance.stabilizers import StabilizerConfig
+from wbc.closed_loop import ImitationConfig, make_controller, with_options
 from wbc.errors import ConfigError
 from wbc.metrics import METRIC_KEYS
 from wbc.mocap.prepare import load_reference
@@ -129,8 +130,21 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
 def test_bend_stands_with_the_soles_flat(robot):
     """The MSR bend (a13, whole clip, qp, default options): no fall in double support (it fell at 2.69 s on
     the G1 before the CoG stabilizer was engaged on both feet), the measured ZMP < 5 mm from the polygon's
-    edge on 13.3 % of the ticks on G1, 6.5 % on TALOS (49.9 % and 49.4 % before)."""
+    edge on 10.5 % of the ticks on G1, 3.8 % on TALOS (49.9 % and 49.4 % before the stabilizer, 13.3 % and
+    6.5 % before the foot damping on both feet, which lowers it: measured here with it only while stepping)."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
     metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
     assert metrics["zmp_edge_fraction"] < 0.2
+    cfg = with_options(ImitationConfig(controller="qp"), {"stabilizer.ankle_when": "stepping"})
+    stepping_only, _ = run_imitation(robot, ref, cfg)
+    assert metrics["zmp_edge_fraction"] < stepping_only["zmp_edge_fraction"]
+
+
+def test_stabilizer_when_choices() -> None:
+    """dcm_when and ankle_when: "auto" engages on both feet under the QP controllers only; a bad value is named."""
+    st = StabilizerConfig()
+    assert st.dcm_always("qp") and st.ankle_always("qp-strict") and not st.ankle_always("analytic")
+    assert StabilizerConfig(ankle_when="always").ankle_always("analytic")
+    with pytest.raises(ConfigError, match=r"ankle_when must be one of auto, stepping, always; got 'flat'"):
+        StabilizerConfig(ankle_when="flat")

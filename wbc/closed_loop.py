@@ -312,6 +312,7 @@ class ClosedLoop:
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
         self._dcm_always = st.dcm_always(cfg.controller)
+        self._ankle_always = st.ankle_always(cfg.controller)
         self.deflection = (
             ServoDeflection(robot, st.deflection_roles)
             if st.deflection_roles and controller is not None
@@ -331,7 +332,7 @@ class ClosedLoop:
         )
         self.ankle = (
             AnkleDamping(robot, st.ankle_damping, st.ankle_deadband)
-            if st.ankle_damping > 0.0 and controller is not None and stepping
+            if st.ankle_damping > 0.0 and controller is not None and (stepping or self._ankle_always)
             else None
         )
         self.balance = getattr(controller, "balance", None)
@@ -540,8 +541,10 @@ class ClosedLoop:
         target = q_cmd[7:]
         if self.deflection is not None and active:
             target = np.clip(target + self.deflection.offsets(q_meas, feet), robot.q_lower, robot.q_upper)
-        if self.ankle is not None and (active or self.ankle.active):
-            target = np.clip(target + self.ankle.offsets(feet, dt, active), robot.q_lower, robot.q_upper)
+        if self.ankle is not None:
+            engaged = active or (self._ankle_always and not sample.settling)
+            if engaged or self.ankle.active:
+                target = np.clip(target + self.ankle.offsets(feet, dt, engaged), robot.q_lower, robot.q_upper)
         if stepper is not None and not sample.settling and not sample.tail:
             stepper.wait = stepper.wait + dt if hold else 0.0
         self.info = controller.info if controller is not None else {}

@@ -32,7 +32,10 @@ class StabilizerConfig:
     none (6.0 %); `Boxing_Toes.bvh` 14.3 → 1.1 % (G1), a fall at 7.8 s → none (0.8 %, TALOS); the MSR bend
     `a13` from a fall at 2.7 s to none on the G1. Under the analytic controller it made two G1 runs that stood
     fall (cmu-13_26 at 7.2 s, Boxing_Toes at 30.2 s). `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
-    its dead band (a fraction of the sole's half length/width). `deflection_roles`: the joint roles
+    its dead band (a fraction of the sole's half length/width); `ankle_when` as `dcm_when` (default "auto":
+    on both feet too under the QP controllers; whole clips, qp, share of edge ticks "stepping" → "auto": G1
+    cmu-13_26 0.49 → 0.20 %, Boxing_Toes 1.06 → 0.68 %, a13 13.3 → 10.5 %, 131_01 6.4 → 4.2 %, a14 2.2 → 2.3 %;
+    TALOS 6.0 → 5.0 %, 0.83 → 0.09 %, 6.5 → 3.8 %, 2.2 → 2.2 %, 1.5 → 1.4 %; CHANGELOG). `deflection_roles`: the joint roles
     (`wbc.config.ROLES`) whose servo load deflection is compensated while stepping (empty: none).
     """
 
@@ -44,14 +47,16 @@ class StabilizerConfig:
     dcm_when: str = "auto"
     ankle_damping: float = 5.0
     ankle_deadband: float = 0.5
+    ankle_when: str = "auto"
     deflection_roles: tuple[str, ...] = ("hip_abduction",)
 
     def __post_init__(self) -> None:
         from wbc.config import ROLES
         from wbc.errors import ConfigError
 
-        if self.dcm_when not in DCM_WHEN:
-            raise ConfigError(f"dcm_when must be one of {', '.join(DCM_WHEN)}; got {self.dcm_when!r}")
+        for name in ("dcm_when", "ankle_when"):
+            if getattr(self, name) not in DCM_WHEN:
+                raise ConfigError(f"{name} must be one of {', '.join(DCM_WHEN)}; got {getattr(self, name)!r}")
         unknown = [r for r in self.deflection_roles if r not in ROLES]
         if unknown:
             raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
@@ -59,7 +64,15 @@ class StabilizerConfig:
     def dcm_always(self, controller: str) -> bool:
         """Whether the CoG stabilizer is engaged on both feet too, under `controller` (an `ImitationConfig
         .controller`: "auto" engages it under "qp" and "qp-strict")."""
-        return self.dcm_when == "always" or (self.dcm_when == "auto" and controller in ("qp", "qp-strict"))
+        return _always(self.dcm_when, controller)
+
+    def ankle_always(self, controller: str) -> bool:
+        """Whether the foot damping is engaged on both feet too (`ankle_when`, as `dcm_when`)."""
+        return _always(self.ankle_when, controller)
+
+
+def _always(when: str, controller: str) -> bool:
+    return when == "always" or (when == "auto" and controller in ("qp", "qp-strict"))
 
 
 def _sole_axis_signs(robot: RobotModel, side: str, idx: np.ndarray) -> tuple[float, float]:
