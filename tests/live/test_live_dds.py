@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from conftest import REPO, mocap_file
 from live_procs import procs_fixture  # noqa: F401 - the fixture
-from test_live_processes import RT, TALOS_FALL
+from test_live_processes import RT
 
 from wbc.balance.contact_wrench import StaticTorques
 from wbc.errors import ConfigError, SafetyError, StreamError
@@ -29,6 +29,10 @@ from wbc.model import RobotModel
 from wbc.state import RobotState
 
 PEER = Path(__file__).with_name("unitree_peer.py")
+TALOS_MOTOR_LAW = (
+    "TALOS over the DDS link (the motor law with its servos' gains and the static feed-forward) may fall on the "
+    "cmu-13_26 stream: 2 of 10 runs beside a busy loop fell (17.5, 19.8 s); the UDP 3-process test stood in 10 of 10"
+)
 
 
 def _domain() -> int:
@@ -142,7 +146,7 @@ def test_sim_robot_over_dds_imitates_cmu_for_20_s(request, procs, tmp_path) -> N
     cmu-13_26 with the motor law and the config's gains: no fall, the loop right after the ramp; deadline misses and
     latency reported."""
     if procs.robot == "talos":
-        request.node.add_marker(pytest.mark.xfail(reason=f"TALOS {TALOS_FALL}", strict=False))
+        request.node.add_marker(pytest.mark.xfail(reason=TALOS_MOTOR_LAW, strict=False))
     domain = _domain()
     sim = procs("sim", "sim-robot", "--robot", procs.robot, "--link", "dds", "--domain", str(domain),
                 "--summary", str(tmp_path / "sim.json"), *RT)  # fmt: skip

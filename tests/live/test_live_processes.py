@@ -31,16 +31,10 @@ CLIP = "cmu-13_26.bvh"
 RT = ("--realtime",)
 
 
-TALOS_FALL = (
-    "may fall on the cmu-13_26 live stream (the offline qp run stands): with the CoG stabilizer on both feet, in 3 "
-    "runs of these tests beside a busy loop the 3-process test fell in 2, the dropout test in 3, the DDS test in 2 "
-    "(at 13.7-14.2 s); the kill, stall and Ctrl-C tests, which stop early, passed in all 3"
+TALOS_ARMS = (
+    "TALOS: after the pause the arms follow the live reference to 0.16 rad RMS (0.160-0.162 in 10 of 10 runs beside a "
+    "busy loop; the bound, 0.12 rad, is G1's); it does not fall"
 )
-
-
-def _xfail_on_talos(request, procs) -> None:
-    if procs.robot == "talos":
-        request.node.add_marker(pytest.mark.xfail(reason=f"TALOS {TALOS_FALL}", strict=False))
 
 
 def _free_port() -> int:
@@ -160,7 +154,6 @@ def test_three_processes_track_without_falling_and_drop_garbage(request, procs, 
     together for a few hundred ms (ticks of 2-6 ms instead of ~0.3 ms every 7th period, the mocap worker
     late by 20 ms at the same time, measured in a failing run), with no log output or fallback in the loop;
     3500 ticks allow 17 misses, so one such episode fails the run (about 1 run in 6 here)."""
-    _xfail_on_talos(request, procs)
     rc, err, m, truth, counts = _three_processes(procs, tmp_path / "run1")
     print("3-process run:", _report(m))
     assert rc == 0, err
@@ -185,7 +178,8 @@ def test_three_processes_track_without_falling_and_drop_garbage(request, procs, 
 
 
 def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
-    _xfail_on_talos(request, procs)
+    if procs.robot == "talos":
+        request.node.add_marker(pytest.mark.xfail(reason=TALOS_ARMS, strict=False))
     clip = mocap_file(CLIP)
     sim, robot_port = _start_robot(procs, tmp_path)
     live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 8.5)
@@ -235,7 +229,6 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
 
 
 def test_robot_process_killed_stops_commanding(request, procs, tmp_path) -> None:
-    _xfail_on_talos(request, procs)
     sim, robot_port = _start_robot(procs, tmp_path)
     live, _ = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 20.0)
     time.sleep(3.0)  # running (holding: no mocap sender)
@@ -283,7 +276,6 @@ def _pause(p: Proc, seconds: float) -> float:
 
 
 def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(request, procs, tmp_path) -> None:
-    _xfail_on_talos(request, procs)
     clip = mocap_file(CLIP)
     sim, robot_port = _start_robot(procs, tmp_path)
     live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 20.0)
@@ -316,7 +308,6 @@ def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(request, pro
 
 
 def test_ctrl_c_ramps_to_hold_and_exits_cleanly(request, procs, tmp_path) -> None:
-    _xfail_on_talos(request, procs)
     clip = mocap_file(CLIP)
     live, mocap_port = _start_live(procs, tmp_path, "inproc", 30.0, "--stop-seconds", "0.5")
     procs("replay", "stream-replay", str(clip), "--port", str(mocap_port))
