@@ -148,7 +148,7 @@ def _three_processes(procs, tmp_path: Path) -> tuple[int, str, dict, dict, dict]
     return rc, live.stderr(), m, truth, counts
 
 
-def test_three_processes_track_without_falling_and_drop_garbage(request, procs, tmp_path) -> None:
+def test_three_processes_track_without_falling_and_drop_garbage(procs, tmp_path) -> None:
     """Every property is asserted on the first run, the deadline misses (< 0.5 %, issue #8) on the first run
     or, if only they failed, on one more run. On this VM both real-time processes are now and then slowed
     together for a few hundred ms (ticks of 2-6 ms instead of ~0.3 ms every 7th period, the mocap worker
@@ -228,7 +228,7 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
     assert moved > 0.1 and err < 0.12, (moved, err)
 
 
-def test_robot_process_killed_stops_commanding(request, procs, tmp_path) -> None:
+def test_robot_process_killed_stops_commanding(procs, tmp_path) -> None:
     sim, robot_port = _start_robot(procs, tmp_path)
     live, _ = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 20.0)
     time.sleep(3.0)  # running (holding: no mocap sender)
@@ -275,7 +275,7 @@ def _pause(p: Proc, seconds: float) -> float:
     return time.monotonic() - t
 
 
-def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(request, procs, tmp_path) -> None:
+def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(procs, tmp_path) -> None:
     clip = mocap_file(CLIP)
     sim, robot_port = _start_robot(procs, tmp_path)
     live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 20.0)
@@ -307,7 +307,7 @@ def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(request, pro
     assert resumed.sum() > 500 and stale[resumed].mean() < 0.01 and np.mean(w[resumed] == 0.0) > 0.9
 
 
-def test_ctrl_c_ramps_to_hold_and_exits_cleanly(request, procs, tmp_path) -> None:
+def test_ctrl_c_ramps_to_hold_and_exits_cleanly(procs, tmp_path) -> None:
     clip = mocap_file(CLIP)
     live, mocap_port = _start_live(procs, tmp_path, "inproc", 30.0, "--stop-seconds", "0.5")
     procs("replay", "stream-replay", str(clip), "--port", str(mocap_port))

@@ -745,7 +745,12 @@ def run_live(  # noqa: C901
     if start_up is not None:
         gc.collect()
         gc.freeze()  # (so that QuietGc's collection before the first tick scans only what the start-up made)
-        if not start_up():
+        try:
+            started = start_up()
+        except BaseException:
+            gc.unfreeze()
+            raise
+        if not started:
             gc.unfreeze()
             return None
         t_started = clock()
