@@ -1,10 +1,12 @@
-"""Constraints: joint position limits (as rate bounds over dt), joint velocity limits, CoG in support polygon."""
+"""Constraints: joint position limits (as rate bounds over dt), joint velocity limits, CoG in support polygon,
+the upper body's static joint torques within the effort limits."""
 
 from __future__ import annotations
 
 from typing import Protocol
 
 import numpy as np
+import pinocchio as pin
 
 from tasks.base import Bounds, Inequality
 from wbc.jit import AVAILABLE, njit
@@ -90,6 +92,57 @@ class CoGInPolygon(Inequality):
         G = -self.dt * self.normals @ state.J_com[:2]
         h = self.normals @ c - self.offsets - self.margin
         return G, h
+
+
+class GravityTorqueLimits(Inequality):
+    """|τ_g,j(q ⊕ v dt)| ≤ ratio · τ_max,j for every joint that carries no foot (its subtree holds no sole):
+    its static torque is the weight of what it carries, whatever the feet push, so a posture above the
+    effort limit sags on the robot and cannot be held when the controller lets go. Linearized,
+    ±(τ_g + ∂τ_g/∂q v dt) ≤ ratio · τ_max [N·m]; rows only for the joints above `watch` of the bound
+    (none while the upper body is far from its limits: the QP keeps its fast path). A joint already above
+    the bound may not go further and returns at `recovery_gain` [1/s]."""
+
+    name = "gravity_torque_limits"
+
+    def __init__(
+        self, robot: RobotModel, dt: float, ratio: float = 0.7, watch: float = 0.8, recovery_gain: float = 5.0
+    ):
+        model = robot.model
+        carries_a_foot = set()
+        for fid in robot.sole_frame_id.values():
+            j = model.frames[fid].parentJoint
+            while j > 0:
+                carries_a_foot.add(j)
+                j = model.parents[j]
+        cols = [
+            model.joints[j].idx_v
+            for j in range(2, model.njoints)  # (1: the floating base)
+            if j not in carries_a_foot and model.joints[j].nv == 1
+        ]
+        self.model, self.data = model, model.createData()
+        self.cols = np.array(sorted(cols), dtype=int)  # indices into v
+        tau_max = model.effortLimit[self.cols]
+        self.cols = self.cols[np.isfinite(tau_max) & (tau_max > 0)]
+        self.bound = ratio * model.effortLimit[self.cols]  # [N·m]
+        self.watch, self.dt, self.recovery_gain = watch, dt, recovery_gain
+        self._none = (np.zeros((0, model.nv)), np.zeros(0))
+
+    def torques(self, q: np.ndarray) -> np.ndarray:
+        """τ_g of the watched joints at q [N·m]."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q)[self.cols]
+
+    def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        tau = self.torques(state.q)
+        near = np.abs(tau) > self.watch * self.bound
+        if not near.any():
+            return self._none
+        D = pin.computeGeneralizedGravityDerivatives(self.model, self.data, state.q)[self.cols[near]]
+        tau, bound = tau[near], self.bound[near]
+        # slack to the bound on each side; a joint beyond it returns at recovery_gain (h < 0 within reach)
+        up = np.maximum(bound - tau, -self.recovery_gain * self.dt * (tau - bound))
+        down = np.maximum(bound + tau, -self.recovery_gain * self.dt * (-tau - bound))
+        G = np.vstack([D * self.dt, -D * self.dt])
+        return G, np.concatenate([up, down])
 
 
 @njit

@@ -8,6 +8,7 @@ import logging
 import numpy as np
 import pytest
 
+from tasks.limits import GravityTorqueLimits
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError, SolverError
 from wbc.qp import check_backend
@@ -467,3 +468,68 @@ def test_compiled_rate_bounds_equal_the_bounds_intersected(robot):
         np.testing.assert_array_equal(got[0], expect[0])
         np.testing.assert_array_equal(got[1], expect[1])
     assert combined_rate_bounds([vel, pos], state) is None and combined_rate_bounds([pos], state) is None
+
+
+def test_gravity_torque_rows_are_the_joints_derivative_and_carry_no_foot(robot):
+    """tasks.limits.GravityTorqueLimits: the watched joints carry no sole; G v = ±∂τ_g/∂q v dt against central
+    finite differences of pinocchio's τ_g on the manifold (the base's orientation counts: it tilts the load)."""
+    lim = GravityTorqueLimits(robot, 0.002, ratio=1.0, watch=0.0)
+    model = robot.model
+    for fid in robot.sole_frame_id.values():
+        j = model.frames[fid].parentJoint
+        while j > 0:
+            assert model.joints[j].idx_v not in lim.cols
+            j = model.parents[j]
+    assert len(lim.cols) >= 10
+    rng = np.random.default_rng(3)
+    state = KinematicState(robot)
+    for _ in range(5):
+        q = robot.random_configuration(rng, margin=0.1)
+        state.update(q)
+        G, h = lim.rows(state)
+        m = len(lim.cols)
+        assert G.shape == (2 * m, robot.nv)
+        v = rng.normal(size=robot.nv)
+        eps = 1e-6
+        fd = (lim.torques(robot.integrate(q, v, eps)) - lim.torques(robot.integrate(q, v, -eps))) / (2 * eps)
+        assert np.abs(G[:m] @ v / 0.002 - fd).max() < 1e-5 * max(1.0, np.abs(fd).max())
+        assert np.allclose(G[m:], -G[:m])
+        assert np.allclose(h[:m], lim.bound - lim.torques(q)) or np.any(np.abs(lim.torques(q)) > lim.bound)
+
+
+def test_qp_keeps_the_upper_body_torques_within_the_bound(robot):
+    """With torque_limits the commanded upper body's static torques stay within torque_ratio of the effort
+    limits (to the one-tick linearization, 0.2 %; 1.0000 and 1.0003 measured) while the same reference without
+    them goes beyond."""
+    ratio = 0.3
+    rng = np.random.default_rng(5)
+    lim = GravityTorqueLimits(robot, 0.002, ratio=ratio)
+    upper = robot.indices(robot.config.upper_body)
+    targets = []  # random upper-body postures on the standing legs: the one that loads a joint most
+    for _ in range(30):
+        q = robot.q_nominal.copy()
+        q[7 + upper] = robot.random_configuration(rng, margin=0.2)[7 + upper]
+        targets.append((float(np.max(np.abs(lim.torques(q)) / lim.bound)), q[7:]))
+    target = max(targets, key=lambda x: x[0])[1]
+    worst = {}
+    for on in (True, False):
+        ctrl = QPController(robot, QPConfig(torque_limits=on, torque_ratio=ratio))
+        state = KinematicState(robot)
+        q = robot.q_nominal.copy()
+        theta = robot.q_nominal[7:].copy()
+        worst[on] = 0.0
+        for k in range(1000):
+            state.update(q)
+            worst[on] = max(worst[on], float(np.max(np.abs(lim.torques(q)) / lim.bound)))
+            th = theta.copy()
+            th[upper] += min(1.0, k / 500) * (target[upper] - theta[upper])
+            v = ctrl.step(state, Reference(theta_K=th, support="double"))
+            assert not ctrl.info["fallback"], ctrl.info
+            q = robot.integrate(q, v, 0.002)
+    assert worst[False] > 1.2, worst
+    assert worst[True] <= 1.002, worst
+
+
+def test_torque_ratio_out_of_range_is_a_clear_error():
+    with pytest.raises(ConfigError, match=r"^torque_ratio must be in \(0, 1\], got 1.5$"):
+        QPConfig(torque_ratio=1.5)

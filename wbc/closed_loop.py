@@ -140,6 +140,10 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
             )
         if rest:
             sub = getattr(cfg, head)
+            if sub is None and head == "qp":  # (the QP options are those of the default config until set)
+                sub = QPConfig(stack=cfg.qp_stack)
+            elif sub is None and head == "analytic":
+                sub = AnalyticConfig(damping=cfg.analytic_damping)
             if not dataclasses.is_dataclass(sub) or rest not in {f.name for f in dataclasses.fields(sub)}:
                 valid = (
                     sorted(f.name for f in dataclasses.fields(sub)) if dataclasses.is_dataclass(sub) else []
@@ -149,7 +153,12 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
         else:
             top[key] = value
     for head, values in nested.items():
-        top[head] = dataclasses.replace(getattr(cfg, head), **values)
+        sub = getattr(cfg, head)
+        if sub is None:
+            sub = (
+                QPConfig(stack=cfg.qp_stack) if head == "qp" else AnalyticConfig(damping=cfg.analytic_damping)
+            )
+        top[head] = dataclasses.replace(sub, **values)
     return dataclasses.replace(cfg, **top)
 
 

@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 
 from tasks.kinematic import CoGTask
-from tasks.limits import CoGInPolygon, JointPositionLimits, JointVelocityLimits
+from tasks.limits import CoGInPolygon, GravityTorqueLimits, JointPositionLimits, JointVelocityLimits
 from wbc.balance import BalanceConfig
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
@@ -69,6 +69,10 @@ class QPConfig:
     velocity_scale: float = 1.0
     cog_in_polygon: bool = False  # CoG ground projection kept `cog_margin` inside the polygon
     cog_margin: float = 0.01
+    # the upper body's static joint torques within torque_ratio of the URDF effort limits (tasks.limits
+    # .GravityTorqueLimits); not with the placo backend, which has no general inequalities
+    torque_limits: bool = False
+    torque_ratio: float = 0.7
     w_swing: float = 100.0
     w_swing_foot: float = 300.0
     # a planned swing's height above the clearance yields to balance as imitation does (Eq. 16), by 1 − λⁿ
@@ -91,6 +95,8 @@ class QPConfig:
         if self.mode not in MODES:
             raise ConfigError(f"unknown QP mode {self.mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(self.backend)
+        if not (math.isfinite(self.torque_ratio) and 0.0 < self.torque_ratio <= 1.0):
+            raise ConfigError(f"torque_ratio must be in (0, 1], got {self.torque_ratio}")
         if self.backend == "placo" and self.mode != "weighted":
             raise ConfigError("the placo backend has no strict priorities; use mode='weighted'")
 
@@ -128,6 +134,8 @@ class QPController(ControllerBase):
             self.stack.bounds.append(JointPositionLimits(robot, cfg.dt))
         if cfg.velocity_limits:
             self.stack.bounds.append(JointVelocityLimits(robot, cfg.velocity_scale))
+        if cfg.torque_limits and cfg.backend != "placo":
+            self.stack.inequalities.append(GravityTorqueLimits(robot, cfg.dt, cfg.torque_ratio))
         self._polygon_constraint: CoGInPolygon | None = None
         self.e_swing = {s: self.stack.add(t, level=1, weight=0.0) for s, t in self.swing_posture.items()}
         # the swing sole's height and flatness (walking: it lands flat at z = 0), with the swing leg's posture

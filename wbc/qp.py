@@ -185,7 +185,13 @@ class QPSolver:
             return basis, rows[0][0], rows[0][1]
         return basis, np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
 
-    def _constraints(self, state: KinematicState, basis: SupportBasis | None, n: int):
+    def _constraints(
+        self,
+        state: KinematicState,
+        basis: SupportBasis | None,
+        n: int,
+        ineq_rows: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ):
         lb_j: np.ndarray | None
         ub_j: np.ndarray | None
         if self.stack.bounds:
@@ -205,16 +211,26 @@ class QPSolver:
         else:
             lb, ub = lb_j, ub_j
         G = h = None
-        if self.stack.inequalities:
+        if ineq_rows is None:
+            ineq_rows = self._inequality_rows(state)
+        if ineq_rows:
             Gs, hs = [], []
-            for ineq in self.stack.inequalities:
-                Gi, hi_ = ineq.rows(state)
+            for Gi, hi_ in ineq_rows:
                 if basis is not None:
                     Gi, hi_ = basis.reduce(Gi, hi_)
                 Gs.append(Gi)
                 hs.append(hi_)
             G, h = np.vstack(Gs), np.concatenate(hs)
         return lb, ub, G, h
+
+    def _inequality_rows(self, state: KinematicState) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The stack's inequality rows over v that are not empty (an inequality may have none this tick)."""
+        out = []
+        for ineq in self.stack.inequalities:
+            G, h = ineq.rows(state)
+            if G.shape[0]:
+                out.append((G, h))
+        return out
 
     # -- solving -------------------------------------------------------------------------------
 
@@ -223,19 +239,21 @@ class QPSolver:
         info.status, info.backend_calls, info.shortcut_hits, info.kkt_residual = "ok", 0, 0, None
         info.active_set_hits, info.compiled = 0, False
         info.max_eq_residual = info.max_bound_violation = 0.0
-        if self.compiled and self.shortcut and not self.stack.inequalities:
+        ineq_rows = self._inequality_rows(state)
+        if self.compiled and self.shortcut:
             try:
                 v = self._solve_compiled(state)
             except np.linalg.LinAlgError as exc:  # singular or non-finite: the Python path decides
                 log.debug("compiled QP: %s; solving on the Python path", exc)
                 v = None
-            if v is not None:
+            # an optimum without the inequalities that meets them is the optimum with them (at every level)
+            if v is not None and all(np.all(G @ v <= h + self.tol) for G, h in ineq_rows):
                 info.compiled = True
                 return v
             info.shortcut_hits = info.active_set_hits = 0
         basis, E, e = self._variables(state)
         n = state.robot.nj if basis is not None else state.robot.nv
-        lb, ub, G, h = self._constraints(state, basis, n)
+        lb, ub, G, h = self._constraints(state, basis, n, ineq_rows)
         if self.mode == "weighted":
             H, f, _ = self._objective(state, basis, n, self.stack.active(), damping=True)
             x = self._qp(H, f, E, e, lb, ub, G, h)

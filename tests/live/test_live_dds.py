@@ -31,7 +31,8 @@ from wbc.state import RobotState
 PEER = Path(__file__).with_name("unitree_peer.py")
 TALOS_MOTOR_LAW = (
     "TALOS over the DDS link (the motor law with its servos' gains and the static feed-forward) may fall on the "
-    "cmu-13_26 stream: 2 of 10 runs beside a busy loop fell (17.5, 19.8 s); the UDP 3-process test stood in 10 of 10"
+    "cmu-13_26 stream: 2 of 10 runs beside a busy loop fell (17.5, 19.8 s); the clip's arms-out posture needs the "
+    "torso's effort limit (see the 3-process test's TALOS reason)"
 )
 
 

@@ -127,7 +127,7 @@ def _link(robot, cfg, **kw) -> Recording:
 
 
 def test_tracks_holds_through_a_dropout_and_resumes(robot, tmp_path) -> None:
-    cfg = LiveConfig(seconds=5.0, blend_seconds=0.3)
+    cfg = LiveConfig(seconds=5.6, blend_seconds=0.3)  # (the last 0.6 s: the end's ramp to the start posture)
     feed = FakeFeed(robot, gaps=[(2.0, 3.5)])
     res = run_live(robot, _link(robot, cfg), cfg, feed)
     m = res.metrics
@@ -139,11 +139,16 @@ def test_tracks_holds_through_a_dropout_and_resumes(robot, tmp_path) -> None:
     q = np.asarray(res.runlog.q)[:, 7 + j]
     assert w[0] < 1.0 and np.all(w[(t > 0.4) & (t < 2.0)] == 0.0)  # tracking
     assert np.all(w[(t > 2.55) & (t < 3.5)] == 1.0)  # mocap older than 0.2 s, blended to hold in 0.3 s
-    assert np.all(w[t > 3.9] == 0.0) and m["hold_entries"] == 1  # frames back: tracking again
+    live = t < 4.99
+    assert np.all(w[(t > 3.9) & live] == 0.0) and m["hold_entries"] == 1  # frames back: tracking again
+    # the run's end: ramped over stop_seconds (0.5 s) to the start posture, held there with balance active
+    end = t > 5.01
+    assert np.all(np.diff(w[end & (t < 5.49)]) > 0) and np.all(w[t > 5.51] == 1.0)
+    assert np.abs(th_K[-1] - th_K[0]).max() < 1e-3  # (the first tick: the start posture, 1e-5 into its blend)
     assert _max_rate(res, th_K) < 10.0  # θ_K continuous through both blends [rad/s]; a jump would be >> 10
     held = (t > 2.6) & (t < 3.5)
     assert np.ptp(th_K[held, j]) < 1e-9  # holding one posture
-    for sel in ((t > 1.0) & (t < 2.0), t > 4.2):  # the joint follows the moving reference
+    for sel in ((t > 1.0) & (t < 2.0), (t > 4.2) & live):  # the joint follows the moving reference
         ref = np.array([feed.theta(x)[0][j] for x in t[sel]])
         assert np.ptp(q[sel]) > 0.2 and np.sqrt(np.mean((q[sel] - ref) ** 2)) < 0.08
     assert m["mocap_samples"] > 150 and m["latency_ms_p50"] is not None
@@ -207,7 +212,7 @@ def test_robot_stall_holds_and_resumes(robot) -> None:
     th_K = np.asarray(res.runlog.theta_K)
     assert _max_rate(res, th_K) < 10.0  # no jump in the reference
     j = chain_joint(robot, ELBOW)
-    sel = t > t[after] + 0.5
+    sel = (t > t[after] + 0.5) & (t < 3.4)  # (from 3.4 s: the end's ramp to hold)
     ref = np.array([feed.theta(x)[0][j] for x in t[sel]])
     q = np.asarray(res.runlog.q)[sel, 7 + j]
     assert np.sqrt(np.mean((q - ref) ** 2)) < 0.08

@@ -377,7 +377,11 @@ def add_parsers(subparsers: Any) -> None:
     )
     p.add_argument("--rate", type=float, default=500.0, help="control rate [Hz] (default 500)")
     p.add_argument(
-        "--seconds", type=float, default=None, help="stop after S seconds (default: run until Ctrl-C)"
+        "--seconds",
+        type=float,
+        default=None,
+        help="stop after S seconds, the last --stop-seconds + 0.1 s of them a ramp back to the start posture "
+        "(default: run until Ctrl-C)",
     )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--controller", default="qp", choices=CONTROLLERS, help="controller (default qp)")
@@ -387,7 +391,12 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument(
         "--blend-seconds", type=float, default=0.5, help="hold ↔ live blend time [s] (default 0.5)"
     )
-    p.add_argument("--stop-seconds", type=float, default=0.5, help="Ctrl-C ramp to hold [s] (default 0.5)")
+    p.add_argument(
+        "--stop-seconds",
+        type=float,
+        default=0.5,
+        help="Ctrl-C's ramp to hold, and the end of --seconds' ramp to the start posture [s] (default 0.5)",
+    )
     p.add_argument(
         "--state-timeout-periods",
         type=float,

@@ -148,11 +148,15 @@ class LiveConfig:
 
     source: str = "udp://127.0.0.1:9870"  # mocap stream (wbc.mocap.stream schema)
     rate: float = 500.0  # control rate
-    seconds: float | None = None  # stop after this long (None: until Ctrl-C)
+    seconds: float | None = (
+        None  # stop after this long, its last stop_seconds + 0.1 s a ramp to hold (None: until Ctrl-C)
+    )
     controller: str = "qp"
     mocap_timeout: float = 0.2  # older mocap → blend to hold
     blend_seconds: float = 0.5  # hold ↔ live blend duration
-    stop_seconds: float = 0.5  # Ctrl-C: ramp to hold over this long, then exit
+    stop_seconds: float = (
+        0.5  # Ctrl-C: ramp to hold over this long, then exit (the end of `seconds`: to rest)
+    )
     state_timeout_periods: float = 3.0  # robot state older than this many periods → hold
     state_lost_seconds: float = 0.25  # no robot state for this long → the link is down: stop commanding
     max_lost_states: int = 0  # more robot states lost in a gap → stop commanding
@@ -760,6 +764,7 @@ def run_live(  # noqa: C901
     h_hold = StandingHeight(robot)(theta0)
     h_current = h_hold
     theta_hold = theta0.copy()
+    theta_rest, h_rest = theta0.copy(), h_hold  # where a timed run ends (the start posture)
     z0 = float(state0.p_world_base[2]) if state0.p_world_base is not None else None
 
     tim = _Timing()
@@ -770,8 +775,15 @@ def run_live(  # noqa: C901
     error: BaseException | None = None
     fall_time: float | None = None
     fault: dict[str, Any] = {}
-    stopping = False
+    stopping = interrupted = False
+    ramp_tick: int | None = None  # the tick the stop ramp began (Ctrl-C, or the end of a timed run)
     stop_tick: int | None = None
+    # a timed run ends back at its start posture, balanced: the robot keeps the last targets after the loop
+    # exits, and a posture caught mid-motion can topple with no balance behind it (TALOS's arms held out
+    # sideways need 87 % of the torso's effort limit and all the shoulders': it sagged and fell within 0.5 s)
+    end_ramp_from = (
+        None if n_ticks is None else max(0, n_ticks - int(round((cfg.stop_seconds + 0.1) * cfg.rate)))
+    )
     hold_entries = 0
     was_live = False
     unloaded_since: float | None = None
@@ -869,9 +881,14 @@ def run_live(  # noqa: C901
             if mocap is not None and not worker_dead_logged and k % 100 == 0 and not mocap.alive():
                 worker_dead_logged = True
                 log.error("live: the mocap worker process died; holding the posture")
-            if interrupt is not None and interrupt.is_set() and not stopping:
-                stopping = True
+            if interrupt is not None and interrupt.is_set() and not interrupted:
+                stopping = interrupted = True
+                ramp_tick = k if ramp_tick is None else ramp_tick
                 log.info("live: interrupt: ramping to hold over %.2f s", cfg.stop_seconds)
+            elif end_ramp_from is not None and k >= end_ramp_from and not stopping:
+                stopping = True
+                ramp_tick = k
+                log.info("live: the run's end: ramping to the start posture over %.2f s", cfg.stop_seconds)
             mocap_age = ref.age(t_start)
             if stale:
                 # -- hold for the robot: nothing is computed from a stale state; the last position targets
@@ -900,8 +917,9 @@ def run_live(  # noqa: C901
                         resume_seconds = min(cfg.blend_seconds, 4.0 * max(stall, dt))
                 hold = stopping or mocap_age > cfg.mocap_timeout
                 if hold and blend.u == 0.0:  # leaving full tracking: hold the posture commanded now
-                    theta_hold = loop.q_cmd[7:].copy()
-                    h_hold = h_current
+                    ending = stopping and not interrupted
+                    theta_hold = theta_rest if ending else loop.q_cmd[7:].copy()
+                    h_hold = h_rest if ending else h_current
                     if was_live and not stopping:
                         hold_entries += 1
                         log.warning("live: mocap is %.0f ms old: holding the posture", mocap_age * 1e3)
@@ -962,7 +980,7 @@ def run_live(  # noqa: C901
                     reason, message = "fell", f"the robot fell at t = {fall_time:.2f} s; stopped commanding"
                     break
             # -- the end of a stop ramp: hold 0.1 s more, then exit
-            if stopping and w >= 1.0:
+            if interrupted and w >= 1.0:
                 stop_tick = k if stop_tick is None else stop_tick
                 if k - stop_tick >= int(0.1 * cfg.rate):
                     reason, message = "interrupted", "interrupted: ramped to hold and stopped"
@@ -1019,7 +1037,8 @@ def run_live(  # noqa: C901
             "fault": fault or None,
             "commands_clamped": dict(limiter.clamped),
             "hold_entries": hold_entries,
-            "hold_fraction": float(np.mean(timing["hold"] >= 1.0)) if k else None,
+            # the share of ticks held (mocap late or lost) before the stop ramp, which holds by design
+            "hold_fraction": float(np.mean(timing["hold"][: ramp_tick or k] >= 1.0)) if k else None,
             "mocap_samples": len(samples),
             "mocap_worker_died": worker_dead_logged,
             "mocap": mocap.stats() if mocap is not None else None,
