@@ -148,3 +148,16 @@ def test_stabilizer_when_choices() -> None:
     assert StabilizerConfig(ankle_when="always").ankle_always("analytic")
     with pytest.raises(ConfigError, match=r"ankle_when must be one of auto, stepping, always; got 'flat'"):
         StabilizerConfig(ankle_when="flat")
+
+
+def test_qp_and_analytic_options_apply_to_the_default_configs(robot) -> None:
+    """`qp.X` / `analytic.X` (benchmarks' --set) start from the configs the run would use, and reach the
+    controller; an unknown one lists the valid names."""
+    cfg = with_options(ImitationConfig(controller="qp"), {"qp.torque_limits": True, "qp.torque_ratio": 0.5})
+    assert cfg.qp is not None and cfg.qp.stack == ImitationConfig().qp_stack
+    ctrl = make_controller(robot, cfg)
+    assert [type(c).__name__ for c in ctrl.stack.inequalities] == ["GravityTorqueLimits"]
+    an = with_options(ImitationConfig(controller="analytic"), {"analytic.damping": 0.05})
+    assert an.analytic is not None and an.analytic.damping == 0.05
+    with pytest.raises(ConfigError, match=r"^unknown option 'qp.torque'; valid qp\.\*: .*torque_limits"):
+        with_options(ImitationConfig(), {"qp.torque": 1})
