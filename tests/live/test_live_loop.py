@@ -139,11 +139,13 @@ def test_tracks_holds_through_a_dropout_and_resumes(robot, tmp_path) -> None:
     q = np.asarray(res.runlog.q)[:, 7 + j]
     assert w[0] < 1.0 and np.all(w[(t > 0.4) & (t < 2.0)] == 0.0)  # tracking
     assert np.all(w[(t > 2.55) & (t < 3.5)] == 1.0)  # mocap older than 0.2 s, blended to hold in 0.3 s
-    live = t < 4.99
+    # (by tick, not by time: a loaded machine skips periods, and the run is a number of ticks)
+    n = len(t)
+    live = np.arange(n) < n - 300
     assert np.all(w[(t > 3.9) & live] == 0.0) and m["hold_entries"] == 1  # frames back: tracking again
-    # the run's end: ramped over stop_seconds (0.5 s) to the start posture, held there with balance active
-    end = t > 5.01
-    assert np.all(np.diff(w[end & (t < 5.49)]) > 0) and np.all(w[t > 5.51] == 1.0)
+    # the run's end, its last 300 ticks: ramped over stop_seconds (250 ticks) to the start posture, then held
+    # there with balance active
+    assert w[n - 301] == 0.0 and np.all(np.diff(w[n - 301 : n - 52]) > 0) and np.all(w[n - 48 :] == 1.0)
     assert np.abs(th_K[-1] - th_K[0]).max() < 1e-3  # (the first tick: the start posture, 1e-5 into its blend)
     assert _max_rate(res, th_K) < 10.0  # θ_K continuous through both blends [rad/s]; a jump would be >> 10
     held = (t > 2.6) & (t < 3.5)
@@ -212,7 +214,7 @@ def test_robot_stall_holds_and_resumes(robot) -> None:
     th_K = np.asarray(res.runlog.theta_K)
     assert _max_rate(res, th_K) < 10.0  # no jump in the reference
     j = chain_joint(robot, ELBOW)
-    sel = (t > t[after] + 0.5) & (t < 3.4)  # (from 3.4 s: the end's ramp to hold)
+    sel = (t > t[after] + 0.5) & (np.arange(len(t)) < len(t) - 300)  # (then the end's ramp, 300 ticks)
     ref = np.array([feed.theta(x)[0][j] for x in t[sel]])
     q = np.asarray(res.runlog.q)[sel, 7 + j]
     assert np.sqrt(np.mean((q - ref) ** 2)) < 0.08

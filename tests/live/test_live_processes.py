@@ -176,7 +176,7 @@ def test_three_processes_track_without_falling_and_drop_garbage(request, procs, 
     w, t = tim["hold"], tim["start"] - tim["start"][0]
     tracking = np.flatnonzero(w == 0.0)
     assert tracking.size and t[tracking[0]] < 5.0, m["hold_fraction"]
-    after = (t >= t[tracking[0]]) & (t < 7.0 - 0.6)  # (then the end's ramp)
+    after = (t >= t[tracking[0]]) & (np.arange(len(t)) < len(t) - 300)  # (then the end's ramp, 300 ticks)
     assert np.mean(w[after] > 0.0) < 0.1
     assert m["mocap_samples"] > 60.0 * (7.0 - t[tracking[0]])  # (the clip: 120 frames/s)
     # garbage on every port: dropped and counted, the loop undisturbed
@@ -200,7 +200,8 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
         request.node.add_marker(pytest.mark.xfail(reason=TALOS_ARMS, strict=False))
     clip = mocap_file(CLIP)
     sim, robot_port = _start_robot(procs, tmp_path)
-    live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 8.5)
+    # 8.5 s of tracking and holding, then 0.6 s of the end's ramp
+    live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 9.1)
     procs(
         "replay",
         "stream-replay",
@@ -226,7 +227,9 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
     # the 2 s pause: mocap older than 0.2 s → blended to hold in 0.5 s, held until frames came back
     assert 1.0 < np.ptp(t[gap]) < 1.4
     assert np.all(w[gap] == 1.0) and m["hold_entries"] == 1  # holding, balance active
-    live = t < 8.5 - 0.6  # (then the run's end: a ramp back to the start posture)
+    live = (
+        np.arange(len(t)) < len(t) - 300
+    )  # (then the run's end, 300 ticks: a ramp back to the start posture)
     after = (t > t[gap].max() + 0.6) & live
     # a VM stall of the robot process holds too and eases back over at most blend_seconds (0.5 s): not the
     # mocap's hold, so those ticks are left out
