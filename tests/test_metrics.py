@@ -5,11 +5,18 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from conftest import mocap_file
 
 from wbc.closed_loop import ImitationConfig
-from wbc.metrics import RunLog, balance_margin_metrics, human_single_supports, tempo_ratio
+from wbc.metrics import (
+    RunLog,
+    balance_margin_metrics,
+    human_single_supports,
+    static_effort_metrics,
+    tempo_ratio,
+)
 from wbc.mocap.prepare import load_reference
 from wbc.pipeline import run_imitation
 
@@ -45,3 +52,36 @@ def test_a_walk_reports_its_steps_apex_and_tempo(g1):
     assert 0.2 < metrics["swing_apex_ratio"] <= metrics["swing_apex_ratio_median"] < 3.0
     assert metrics["tempo_ratio"] > 1.15  # (the weight shifts are waited for: #16's target is <= 1.15)
     assert 0.0 <= metrics["zmp_edge_fraction"] <= 1.0 and metrics["zmp_margin_p05_m"] is not None
+
+
+def test_static_effort_metrics_against_pinocchio(robot) -> None:
+    """The largest gravity torque over the effort limit of the joints that carry no foot, and the share of
+    postures with one beyond, against pinocchio's generalized gravity at each posture; the nominal stance holds."""
+    rng = np.random.default_rng(7)
+    upper = robot.indices(robot.config.upper_body)
+    postures = [robot.q_nominal.copy()]
+    for _ in range(20):
+        q = robot.q_nominal.copy()
+        q[7 + upper] = robot.random_configuration(rng, margin=0.05)[7 + upper]
+        postures.append(q)
+    q = np.array(postures)
+    m = static_effort_metrics(robot, q)
+    feet = set()
+    for fid in robot.sole_frame_id.values():
+        j = robot.model.frames[fid].parentJoint
+        while j > 0:
+            feet.add(robot.model.joints[j].idx_v)
+            j = robot.model.parents[j]
+    cols = [c for c in range(6, robot.nv) if c not in feet and robot.model.effortLimit[c] > 0]
+    data = robot.model.createData()
+    tau_max = robot.model.effortLimit[cols]
+    ratio = np.array(
+        [np.max(np.abs(pin.computeGeneralizedGravity(robot.model, data, qk)[cols]) / tau_max) for qk in q]
+    )
+    assert ratio[0] < 1.0
+    assert m["static_effort_ratio_max"] == pytest.approx(ratio.max(), rel=1e-12)
+    assert m["static_effort_over_fraction"] == pytest.approx(np.mean(ratio > 1.0), abs=1e-12)
+    assert static_effort_metrics(robot, np.zeros((0, robot.nq))) == {
+        "static_effort_ratio_max": None,
+        "static_effort_over_fraction": None,
+    }

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tasks.limits import GravityTorqueLimits
 from wbc.state import base_tilt_deg, sole_tilts_deg
 
 
@@ -163,6 +164,24 @@ def compute_metrics(
         "tempo_ratio": tempo_ratio(runlog),
         "human_single_supports": human_single_supports(motion),
         **swing_apex_metrics(robot, motion, runlog),
+        **static_effort_metrics(robot, q),
+    }
+
+
+def static_effort_metrics(robot, q: np.ndarray) -> dict:
+    """``static_effort_ratio_max``: the largest static torque (gravity, `GravityTorqueLimits.torques`) over
+    the URDF effort limit of a joint that carries no foot, over the measured postures `q` (T, nq);
+    ``static_effort_over_fraction``: the share of ticks with such a joint beyond its limit. Above 1 the
+    posture cannot be held: the joint sags whatever the controller commands. Null without postures."""
+    if not len(q) or getattr(robot, "model", None) is None:
+        return {"static_effort_ratio_max": None, "static_effort_over_fraction": None}
+    lim = GravityTorqueLimits(robot, dt=1.0, ratio=1.0)
+    ratio = (
+        np.array([np.max(np.abs(lim.torques(qk)) / lim.bound) for qk in q]) if len(lim.cols) else np.zeros(1)
+    )
+    return {
+        "static_effort_ratio_max": float(ratio.max()),
+        "static_effort_over_fraction": float(np.mean(ratio > 1.0)),
     }
 
 
