@@ -8,8 +8,9 @@ stack, `--qp-stack eq13`, the one that stands), whole clips. Per run: fell and t
 margin at the edge (`zmp_edge_fraction`: the share of ticks with the measured ZMP < 5 mm from the support
 polygon's boundary), `tempo_ratio` (1.0: the human's pace), the human's single supports, the steps planned
 and lifted, `swing_apex_ratio` (minimum over the steps of the swing sole's apex over the reference's), Δ_KIN and
-Δ_ZMP (Eqs. 25-26). The clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): two walks (CMU 131_01, LAFAN1
-walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs and the UTKinect take.
+Δ_ZMP (Eqs. 25-26), and the share of ticks with the upper body beyond its effort limits
+(`static_effort_over_fraction`). The clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): two walks (CMU 131_01,
+LAFAN1 walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs and the UTKinect take.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ KEYS = (
     "swing_apex_ratio",
     "delta_kin",
     "delta_zmp",
+    "static_effort_over_fraction",
 )
 
 
