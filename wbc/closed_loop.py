@@ -139,11 +139,7 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
                 f"unknown option {key!r}; valid: {', '.join(sorted(fields))} (nested: stepping.*, stabilizer.*)"
             )
         if rest:
-            sub = getattr(cfg, head)
-            if sub is None and head == "qp":  # (the QP options are those of the default config until set)
-                sub = QPConfig(stack=cfg.qp_stack)
-            elif sub is None and head == "analytic":
-                sub = AnalyticConfig(damping=cfg.analytic_damping)
+            sub = _nested_config(cfg, head)
             if not dataclasses.is_dataclass(sub) or rest not in {f.name for f in dataclasses.fields(sub)}:
                 valid = (
                     sorted(f.name for f in dataclasses.fields(sub)) if dataclasses.is_dataclass(sub) else []
@@ -153,13 +149,18 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
         else:
             top[key] = value
     for head, values in nested.items():
-        sub = getattr(cfg, head)
-        if sub is None:
-            sub = (
-                QPConfig(stack=cfg.qp_stack) if head == "qp" else AnalyticConfig(damping=cfg.analytic_damping)
-            )
-        top[head] = dataclasses.replace(sub, **values)
+        top[head] = dataclasses.replace(_nested_config(cfg, head), **values)
     return dataclasses.replace(cfg, **top)
+
+
+def _nested_config(cfg: ImitationConfig, head: str) -> Any:
+    """`cfg.<head>`; for `qp` and `analytic` when unset, the config the run would use (`make_controller`)."""
+    sub = getattr(cfg, head)
+    if sub is None and head == "qp":
+        return QPConfig(stack=cfg.qp_stack)
+    if sub is None and head == "analytic":
+        return AnalyticConfig(damping=cfg.analytic_damping)
+    return sub
 
 
 def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | AnalyticController | None:
@@ -168,7 +169,7 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | A
     dt = 1.0 / cfg.rate
     if cfg.controller in ("qp", "qp-strict"):
         qp = dataclasses.replace(
-            cfg.qp or QPConfig(stack=cfg.qp_stack),
+            _nested_config(cfg, "qp"),
             mode="strict" if cfg.controller == "qp-strict" else "weighted",
             dt=dt,
             pelvis_upright=cfg.pelvis_upright,
@@ -178,7 +179,7 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | A
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = dataclasses.replace(
-            cfg.analytic or AnalyticConfig(damping=cfg.analytic_damping),
+            _nested_config(cfg, "analytic"),
             mode="eq19" if cfg.controller == "analytic-eq19" else "eq15",
             dt=dt,
             pelvis_upright=cfg.pelvis_upright,

@@ -190,7 +190,7 @@ class QPSolver:
         state: KinematicState,
         basis: SupportBasis | None,
         n: int,
-        ineq_rows: list[tuple[np.ndarray, np.ndarray]] | None = None,
+        ineq_rows: list[tuple[np.ndarray, np.ndarray]],
     ):
         lb_j: np.ndarray | None
         ub_j: np.ndarray | None
@@ -211,8 +211,6 @@ class QPSolver:
         else:
             lb, ub = lb_j, ub_j
         G = h = None
-        if ineq_rows is None:
-            ineq_rows = self._inequality_rows(state)
         if ineq_rows:
             Gs, hs = [], []
             for Gi, hi_ in ineq_rows:
