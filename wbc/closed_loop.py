@@ -95,6 +95,7 @@ class ImitationConfig:
     video_overlays: bool = True  # the ZMP, the support polygon, the human skeleton and the text
     # the robot's meshes in the video, decimated to this fraction of their faces (software OpenGL's cost)
     video_mesh_fraction: float = 0.1
+    video_samples: int = 0  # the video's multisampling (software OpenGL rasterizes every sample)
     qp: QPConfig | None = None
     analytic: AnalyticConfig | None = None
     pelvis_upright: bool = True

@@ -219,6 +219,7 @@ def imitate(
                 progress=progress,
                 overlays=cfg.video_overlays,
                 motion=motion,
+                samples=cfg.video_samples,
             )
             return recorder["r"]
         except VideoUnavailable as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -43,6 +44,8 @@ class VideoRecorder:
     source's human skeleton (capsules, from the motion reference) beside the robot at the motion time played,
     and the time, the support phase and λ as text. Shadows and reflections are off: with software OpenGL (Mesa
     llvmpipe) they make a frame of the G1's 290k mesh faces take ~0.3 s instead of ~0.09 s (480×360).
+    `samples`: the offscreen buffer's multisampling (MuJoCo's default 4); 0 by default, as llvmpipe rasterizes
+    every sample (the default job's frames take half the time) and H.264 blurs the edges it would smooth.
     """
 
     def __init__(
@@ -55,6 +58,7 @@ class VideoRecorder:
         overlays: bool = True,
         motion=None,
         follow_seconds: float = 0.5,
+        samples: int = 0,
     ):
         self.plant, self.path, self.fps, self.progress = plant, Path(path), fps, progress
         self.overlays, self.motion, self.follow_seconds = overlays, motion, follow_seconds
@@ -63,6 +67,7 @@ class VideoRecorder:
             plant.model.vis.global_
         )  # the offscreen framebuffer must hold the frame (MuJoCo's default: 640×480)
         vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
+        plant.model.vis.quality.offsamples = samples  # read when the renderer makes its GL context
         try:
             self.renderer = mujoco.Renderer(plant.model, height, width)
         except Exception as exc:  # MuJoCo raises FatalError/RuntimeError/AttributeError by backend
@@ -75,6 +80,7 @@ class VideoRecorder:
         self.qpos: list[np.ndarray] = []
         self.info: list[dict] = []
         self.render_seconds = 0.0
+        self._font: Any = None  # PIL font, loaded on the first frame
 
     def __call__(self, plant, t: float, runlog=None) -> None:
         self.qpos.append(plant.data.qpos.copy())
@@ -150,7 +156,9 @@ class VideoRecorder:
         img = Image.fromarray(frame)
         draw = ImageDraw.Draw(img)
         size = max(12, frame.shape[0] // 28)
-        font = ImageFont.load_default(size=size)
+        if self._font is None:
+            self._font = ImageFont.load_default(size=size)
+        font = self._font
         lines = [f"t = {info['t']:.2f} s"]
         if "phase" in info:
             lam = info["lam"]
