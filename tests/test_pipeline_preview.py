@@ -20,7 +20,7 @@ def _preview() -> ImitationConfig:
 
 def test_preview_walk_takes_its_steps_at_the_humans_pace(robot):
     """walk1_subject1 at time scale 1: every step the plan keeps is lifted and lands, no fall, and the motion
-    is not held for the weight shifts (tempo_ratio 1.01 on G1, 1.03 on TALOS; the reactive plan: 1.39, 1.13)."""
+    is not held for the weight shifts (tempo_ratio 1.01 on G1, 1.03 on TALOS; the reactive plan: 1.07, 1.05)."""
     ref = load_reference(robot, mocap_file("walk1_subject1.bvh"), 500.0)
     metrics, log = run_imitation(robot, ref, _preview())
     assert not metrics["fell"], metrics["fall_time_s"]

@@ -10,7 +10,7 @@ import pytest
 from conftest import mocap_file, xfail_on_talos
 
 from wbc.balance import BalanceReference, CoGStabilizer
-from wbc.closed_loop import ImitationConfig
+from wbc.closed_loop import ImitationConfig, with_options
 from wbc.metrics import foot_lifts
 from wbc.mocap.prepare import load_reference
 from wbc.pipeline import run_imitation
@@ -105,6 +105,39 @@ def test_walk1_all_three_steps(robot):
     assert [len(x) for x in lifts] == [1, 2]
     assert min(metrics["max_foot_clearance_m"]) > 0.02
     assert metrics["zmp_inside_fraction"] >= 0.99
+
+
+@pytest.mark.parametrize("clip", ["walk1_subject1.bvh", "131_01.bvh"])
+def test_walks_step_at_the_humans_pace_by_default(robot, clip):
+    """The two walks at time scale 1, default options (QP, the reactive plan): every step the plan keeps is
+    lifted and lands on contact, no fall, and the motion is held little for the weight shifts: tempo_ratio
+    1.07 / 1.12 on G1, 1.05 / 1.06 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11)."""
+    ref = load_reference(robot, mocap_file(clip), 500.0)
+    metrics, log = run_imitation(robot, ref, ImitationConfig(controller="qp"))
+    assert not metrics["fell"], metrics["fall_time_s"]
+    assert metrics["steps_planned"] >= 1
+    assert metrics["steps_lifted"] == metrics["steps_planned"]
+    assert all(s["touchdown"] == "contact" for s in log.steps)
+    assert metrics["tempo_ratio"] <= 1.15
+
+
+@pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])
+def test_kicks_follow_the_humans_swing(robot, clip):
+    """The forward (a14) and side (a15) kicks, default options: no fall, and the kicking sole rises with the
+    human's as balance allows (`stepping.swing_follow_human`): apex ratio 0.65 / 0.62 on TALOS (the stepper's
+    7-cm swing alone: 0.14 / 0.52); on the G1's 5-cm sole λ is near 1 through the single support and the swing
+    yields: 0.15 / 0.60 (alone: 0.14 / 0.20)."""
+    ref = load_reference(robot, mocap_file(clip), 500.0)
+    apex = {}
+    for follow in (True, False):
+        cfg = with_options(ImitationConfig(controller="qp"), {"stepping.swing_follow_human": follow})
+        metrics, _ = run_imitation(robot, ref, cfg)
+        assert not metrics["fell"], (follow, metrics["fall_time_s"])
+        assert metrics["steps_lifted"] == metrics["steps_planned"] == 1
+        apex[follow] = metrics["swing_apex_ratio"]
+    assert apex[True] > apex[False] + 0.01
+    if robot.config.name == "talos":
+        assert apex[True] >= 0.6
 
 
 def test_strict_qp_steps_on_the_spot(robot):

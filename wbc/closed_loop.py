@@ -42,6 +42,7 @@ from wbc.balance import (
     SupportPreview,
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
+from wbc.balance.preview import human_swing
 from wbc.config import SIDES
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
@@ -319,6 +320,16 @@ class ClosedLoop:
                 cfg.stepping.max_step_length,
                 cfg.stepping.max_step_out,
             )
+        # reactive steps of a QP controller: the human's swing sole height above the stance sole per sample
+        self._swing_human: np.ndarray | None = None
+        if (
+            self.preview is None
+            and self.stepper is not None
+            and self.stepper.swing_task
+            and cfg.stepping.swing_follow_human
+            and theta is not None
+        ):
+            self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
         self._anchored = False
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
@@ -522,6 +533,11 @@ class ClosedLoop:
                         swing_target = pin.SE3(swing_target.rotation, p_down)
                 else:
                     self._swing_lift = None
+            swing_human = None
+            if self._swing_human is not None and code != 0 and swing_height is not None and not hold:
+                rel = float(self._swing_human[sample.index])  # (a planned single support: finite)
+                stance_z = float(controller.contact_targets()[PHASES[code]].translation[2])
+                swing_human = stance_z + max(rel, 0.0)
             # 5. controller
             ref = Reference(
                 theta_K=th_K,
@@ -537,6 +553,7 @@ class ClosedLoop:
                 contact_target=contact,
                 zmp_preview=zwin,
                 swing_target=swing_target,
+                swing_human=swing_human,
             )
             v = controller.step(kin, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)

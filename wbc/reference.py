@@ -155,6 +155,9 @@ class Reference:
     # in single support with a swing height: the swing sole's pose this tick along its planned swing
     # (`wbc.balance.SupportPreview.swing_target`; its height at least `swing_height`); None: x and yaw follow θ_K
     swing_target: pin.SE3 | None = None
+    # in single support with a swing height, a reactive step: the human's swing sole height [m] (world z, from
+    # the forward kinematics of θ_K with the stance sole held); the swing rises towards it as balance allows
+    swing_human: float | None = None
 
 
 @dataclass

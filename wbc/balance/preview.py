@@ -114,6 +114,30 @@ def _planar(T: pin.SE3) -> tuple[float, float, float]:
     return float(T.translation[0]), float(T.translation[1]), float(math.atan2(R[1, 0], R[0, 0]))
 
 
+def human_swing(robot, planned: np.ndarray, theta_K: np.ndarray, samples=None, at=None) -> np.ndarray:
+    """The human's swing sole in the stance sole's frame, (x, y, z, yaw) [m, rad], by forward kinematics of θ_K
+    (N, nj): for every sample of a planned single support (`planned` (N,) `plan_support` codes; NaN elsewhere),
+    or only at `samples` with θ_K taken at `at` (same length: e.g. the landings after each single support)."""
+    planned = np.asarray(planned, dtype=int)
+    out = np.full((len(planned), 4), np.nan)
+    theta = np.asarray(theta_K, dtype=float)
+    if not len(theta):
+        return out
+    model = robot.model
+    data = model.createData()
+    q = pin.neutral(model)
+    rows = np.flatnonzero(planned != 0) if samples is None else np.asarray(samples, dtype=int)
+    cols = rows if at is None else np.asarray(at, dtype=int)
+    for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
+        stance, swing = PHASES[int(planned[i])], SIDES[2 - int(planned[i])]
+        q[7:] = theta[min(k, len(theta) - 1)]
+        pin.framesForwardKinematics(model, data, q)
+        rel = data.oMf[robot.sole_frame_id[stance]].actInv(data.oMf[robot.sole_frame_id[swing]])
+        x, y, yaw = _planar(rel)
+        out[i] = (x, y, float(rel.translation[2]), yaw)
+    return out
+
+
 class SupportPreview:
     """The reference ZMP over the coming support phases, for `ZMPPreview` (Kajita et al. 2003).
 
@@ -148,32 +172,16 @@ class SupportPreview:
         self.n_trans = max(1, int(round(transition_seconds * rate)))
         self.max_step, self.max_out = max_step, max_out
         self.centre_local = {s: robot.config.soles[s].sensors.mean(axis=0) for s in SIDES}
-        model = robot.model
-        data = model.createData()
-        q = pin.neutral(model)
+        theta = np.asarray(theta_K, dtype=float)
         # the human's swing: the swing sole in the stance sole's frame, (x, y, z, yaw) [m, rad] per sample of a
         # single support (NaN elsewhere), forward kinematics of θ_K
-        self.swing_rel = np.full((len(self.planned), 4), np.nan)
-        theta = np.asarray(theta_K, dtype=float)
+        self.swing_rel = human_swing(robot, self.planned, theta)
         # where each swing sole lands: the human's sole `settle` after the single support's end (MSR kicks end
         # their single supports with the foot still moving back; planted by then), per single support's start
-        self.landing_rel = np.full((len(self.planned), 4), np.nan)
         settle = int(round(LANDING_SETTLE_SECONDS * rate))
-
-        def relative(i: int, stance: str, swing: str) -> tuple[float, float, float, float]:
-            q[7:] = theta[min(int(i), len(theta) - 1)]
-            pin.framesForwardKinematics(model, data, q)
-            rel = data.oMf[robot.sole_frame_id[stance]].actInv(data.oMf[robot.sole_frame_id[swing]])
-            x, y, yaw = _planar(rel)
-            return (x, y, float(rel.translation[2]), yaw)
-
-        for i in np.flatnonzero(self.planned != 0) if len(theta) else ():
-            stance, swing = PHASES[int(self.planned[i])], SIDES[2 - int(self.planned[i])]
-            self.swing_rel[i] = relative(int(i), stance, swing)
-            if i == self.first[i]:
-                self.landing_rel[i] = relative(
-                    min(int(self.last[i]) + settle, len(self.planned) - 1), stance, swing
-                )
+        starts = [int(i) for i in np.flatnonzero(self.planned != 0) if i == self.first[i]]
+        ends = [min(int(self.last[i]) + settle, len(self.planned) - 1) for i in starts]
+        self.landing_rel = human_swing(robot, self.planned, theta, starts, ends)
         self.p_ref = np.zeros((len(self.planned), 2))
 
     def _centre(self, side: str, pose: tuple[float, float, float]) -> np.ndarray:

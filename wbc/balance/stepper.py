@@ -28,10 +28,14 @@ class SteppingConfig:
     walking clips: CHANGELOG and `benchmarks/walking.py`). Times [s], distances [m], speeds [m/s].
 
     `min_single_support`: shorter human single supports stay double support; `weight_shift_seconds` of
-    double support move the CoG over the stance sole; the lift waits until the ZMP, the CoG and the capture
+    double support move the CoG over the stance sole (where the human's double support is that long: the weight
+    shift's speed, `BalanceConfig.shift_speed`, takes ~1.2 s across half the G1's stance, and a 0.6-s shift
+    held the motion 1.1-1.2 s at each G1 lift, measured); the lift waits until the ZMP, the CoG and the capture
     point are `lift_margin` inside the stance sole, measured as a robot does (`lift_measured`: the
     stabilizer's estimates on the commanded stance sole) rather than the simulator's CoG, for at most
-    `lift_timeout`. `swing_height`: the swing sole's apex; it rises without moving forwards or turning until
+    `lift_timeout`. `swing_height`: the swing sole's apex, or the human's sole height above the stance sole
+    where that is higher (`swing_follow_human`, with the QP controllers; the excess yields to balance by
+    1 − λⁿ, Eq. 16, see `QPConfig.swing_d_min`); it rises without moving forwards or turning until
     its lowest sensor is `swing_clear_height` above the stance sole's (0: off), then x and yaw go to θ_K over
     `swing_release_seconds`. Touch-down when the swing sole carries `land_force` of the weight, tilted less
     than `land_max_tilt` [deg]; not down at the end, it descends at `land_speed` for at most `land_timeout`.
@@ -47,7 +51,7 @@ class SteppingConfig:
     """
 
     min_single_support: float = 0.5
-    weight_shift_seconds: float = 0.6
+    weight_shift_seconds: float = 1.6
     lift_margin: float = 0.01
     lift_measured: bool = True
     lift_timeout: float = 4.0
@@ -66,6 +70,7 @@ class SteppingConfig:
     swing_reach: float = 0.8
     max_step_length: float = 0.3
     max_step_out: float = 0.1
+    swing_follow_human: bool = True
 
     def __post_init__(self) -> None:
         if not self.min_single_support > 0.0:
