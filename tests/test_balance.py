@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wbc.balance import SupportPolygon, convex_hull
+from wbc.balance import SupportPolygon, convex_hull, plan_support
 from wbc.errors import WbcError
 
 
@@ -55,3 +55,20 @@ def test_hull_equals_scipy_and_clamp_and_distance_are_exact():
             assert abs(d[0] * dc[1] - d[1] * dc[0]) < 1e-12
             if poly.distance(x) >= 0.05:
                 assert c is x
+
+
+def test_weight_shift_stays_in_the_double_support_before_its_step():
+    """plan_support: each planned single support's weight shift covers at most `pre_shift` of the double support
+    just before it, never a previous single support or the double support before that (a window reaching back
+    over a step once overwrote the previous step's shift with the next stance)."""
+    rate = 100.0
+    # DS 1 s, left 0.4 s, DS 0.1 s, right 0.4 s, DS 0.1 s, left 0.4 s, DS 0.5 s
+    phase = np.r_[np.zeros(100), np.full(40, 1), np.zeros(10), np.full(40, 2), np.zeros(10), np.full(40, 1)]
+    phase = np.r_[phase, np.zeros(50)].astype(int)
+    for pre in (0.3, 1.6):
+        planned, shift = plan_support(phase, rate, 0.25, pre)
+        assert np.array_equal(planned, phase)
+        n0 = min(int(round(pre * rate)), 100)
+        assert np.all(shift[100 - n0 : 100] == 1) and np.all(shift[: 100 - n0] == 0)
+        assert np.all(shift[140:150] == 2) and np.all(shift[190:200] == 1)
+        assert np.all(shift[planned != 0] == 0) and np.all(shift[230:] == 0)

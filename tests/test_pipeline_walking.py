@@ -111,7 +111,7 @@ def test_walk1_all_three_steps(robot):
 def test_walks_step_at_the_humans_pace_by_default(robot, clip):
     """The two walks at time scale 1, default options (QP, the reactive plan): every step the plan keeps is
     lifted and lands on contact, no fall, and the motion is held little for the weight shifts: tempo_ratio
-    1.07 / 1.12 on G1, 1.05 / 1.06 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11)."""
+    1.07 / 1.12 on G1, 1.05 / 1.03 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
@@ -123,10 +123,10 @@ def test_walks_step_at_the_humans_pace_by_default(robot, clip):
 
 @pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])
 def test_kicks_follow_the_humans_swing(robot, clip):
-    """The forward (a14) and side (a15) kicks, default options: no fall, and the kicking sole rises with the
-    human's as balance allows (`stepping.swing_follow_human`): apex ratio 0.65 / 0.62 on TALOS (the stepper's
-    7-cm swing alone: 0.14 / 0.52); on the G1's 5-cm sole λ is near 1 through the single support and the swing
-    yields: 0.15 / 0.60 (alone: 0.14 / 0.20)."""
+    """The forward (a14) and side (a15) kicks with `stepping.swing_follow_human`: no fall, and the kicking sole
+    rises with the human's as balance allows: apex ratio 0.65 / 0.62 on TALOS (the stepper's 7-cm swing, the
+    default: 0.14 / 0.52); on the G1's 5-cm sole λ is near 1 through the single support and the swing yields:
+    0.15 / 0.60 (default: 0.14 / 0.20)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
     apex = {}
     for follow in (True, False):

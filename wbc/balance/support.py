@@ -36,9 +36,11 @@ def plan_support(phase: np.ndarray, rate: float, min_single: float = 0.5, pre_sh
             j += 1
         if phase[i] != 0 and j - i >= n_min:
             planned[i:j] = phase[i]
-            lo = i - n_pre
-            while lo > 0 and planned[lo - 1] != 0:  # stay clear of the previous single support
-                lo += 1
-            shift[max(lo, 0) : i] = phase[i]
+            # the double support just before, back to `pre_shift` or the previous single support's end (a window
+            # reaching over that single support overwrote the shift before it with this one's stance)
+            lo, k = max(i - n_pre, 0), i
+            while k > lo and planned[k - 1] == 0:
+                k -= 1
+            shift[k:i] = phase[i]
         i = j
     return planned, shift
