@@ -200,8 +200,9 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
         request.node.add_marker(pytest.mark.xfail(reason=TALOS_ARMS, strict=False))
     clip = mocap_file(CLIP)
     sim, robot_port = _start_robot(procs, tmp_path)
-    # 8.5 s of tracking and holding, then 0.6 s of the end's ramp
-    live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 9.1)
+    # 11.5 s of tracking and holding, then 0.6 s of the end's ramp: on a loaded machine the replay process starts
+    # 2-5 s into the run, and with 8.5 s a CI run's pause ended less than 0.6 s before the ramp (no tick to check)
+    live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 12.1)
     procs(
         "replay",
         "stream-replay",
@@ -239,6 +240,9 @@ def test_mocap_dropout_holds_then_resumes(request, procs, tmp_path) -> None:
     # such ticks: on a loaded 2-core machine the stalls' eases can cover all of the 2.4 s after the pause (0-315
     # ticks were left in runs beside another job, for the previous main as for this one)
     back = (t > t[gap].max() + 0.6) & live
+    assert back.any(), (
+        f"the pause ended at {t[gap].max():.2f} s of a {t[-1]:.2f}-s run: the replay started late"
+    )
     assert (w[back] == 0.0).any() and np.all(w[after] == 0.0)
     tr = np.load(tmp_path / "out" / "trajectories.npz")
     chains = load_config(procs.robot).raw["retarget"]["chains"]

@@ -35,9 +35,8 @@ class SteppingConfig:
     stabilizer's estimates on the commanded stance sole) rather than the simulator's CoG, for at most
     `lift_timeout`. `swing_height`: the swing sole's apex, or the human's sole height above the stance sole
     where that is higher (`swing_follow_human`, opt-in, with the QP controllers; the excess yields to balance
-    by 1 − λⁿ, Eq. 16, see `QPConfig.swing_d_min`; off by default: measured in the stance sole's frame, a
-    walking human's rolling stance foot puts the swing sole 5-25 cm up at touch-down on 131_01, and the G1 fell
-    on that walk at `min_single_support` 0.25, CHANGELOG); it rises without moving forwards or turning until
+    by 1 − λⁿ, Eq. 16, see `QPConfig.swing_d_min`; off by default: the G1 fell with it on 131_01's walk at
+    `min_single_support` 0.25, CHANGELOG); it rises without moving forwards or turning until
     its lowest sensor is `swing_clear_height` above the stance sole's (0: off), then x and yaw go to θ_K over
     `swing_release_seconds`. Touch-down when the swing sole carries `land_force` of the weight, tilted less
     than `land_max_tilt` [deg]; not down at the end, it descends at `land_speed` for at most `land_timeout`.
