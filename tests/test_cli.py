@@ -84,6 +84,19 @@ def test_imitate_qp_stack(tmp_path, capsys):
     assert "invalid choice: 'eq15' (choose from 'eq19', 'eq13')" in capsys.readouterr().err
 
 
+def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path):
+    """--swing-follow-human reaches the run's stepping config (metrics.json); off without it."""
+    from conftest import mocap_file
+
+    args = ["imitate", "--robot", "g1", "--motion", str(mocap_file("a15_s01_e01_skeleton3D.txt"))]
+    for flag, want in (([], False), (["--swing-follow-human"], True)):
+        out = tmp_path / str(want)
+        assert main([*args, "--seconds", "0.2", *flag, "--no-video", "--out", str(out)]) == 0
+        assert (
+            json.loads((out / "metrics.json").read_text())["config"]["stepping"]["swing_follow_human"] is want
+        )
+
+
 @pytest.mark.parametrize("name", ["g1", "talos"])
 def test_imitate_steps_the_131_01_walk_at_its_recorded_speed(tmp_path, capsys, name):
     """--min-single-support 0.25: the walk of 131_01 (4.13-6.9 s) at x1, every step lifted and landed, each foot

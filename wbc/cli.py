@@ -60,7 +60,11 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         video_size=args.video_size,
         video_overlays=not args.no_overlays,
         qp_stack=args.qp_stack,
-        stepping=SteppingConfig(min_single_support=args.min_single_support, balance_plan=args.balance_plan),
+        stepping=SteppingConfig(
+            min_single_support=args.min_single_support,
+            balance_plan=args.balance_plan,
+            swing_follow_human=args.swing_follow_human,
+        ),
         zmp_source=args.zmp_source,
     )
 
@@ -235,6 +239,13 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         "motion waits for it; 'preview' plans it over the coming supports by ZMP preview control (Kajita "
         "2003), the swing sole to the human's step, at the human's pace (it falls on walks with more steps "
         "or slowed down where reactive stands: see the CHANGELOG)",
+    )
+    p.add_argument(
+        "--swing-follow-human",
+        action="store_true",
+        help="a reactive step's swing sole rises to the human's sole height (above the 7-cm step) as balance "
+        "allows, by 1 - λⁿ (QP controllers): a kick's foot goes up with the human's (off by default: the G1 "
+        "fell with it on a quick walk, see the CHANGELOG)",
     )
     p.add_argument(
         "--zmp-source",
