@@ -40,7 +40,6 @@ import pinocchio as pin
 from tasks.kinematic import CoGTask
 from tasks.limits import CoGInPolygon, GravityTorqueLimits, JointPositionLimits, JointVelocityLimits
 from wbc.balance import BalanceConfig
-from wbc.balance.polygon import blend_lambda
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.qp import MODES, QPSolver, TaskStack, check_backend
@@ -79,10 +78,6 @@ class QPConfig:
     # a planned swing's height above the clearance yields to balance as imitation does (Eq. 16), by 1 − λⁿ
     # low-passed over this time [s] (λ changes tick by tick: a goal that followed it would shake the leg); 0: never
     swing_yield_seconds: float = 0.15
-    # [m] the swing's λ (Eq. 16) reaches 1 this far from the support polygon's edge (imitation's `d_min`, 2 cm,
-    # is 1 nearly all through a single support on the G1's 5-cm sole; 1 cm lets a kick's foot follow the
-    # human's further, with `SteppingConfig.swing_follow_human`: measured in the CHANGELOG)
-    swing_d_min: float = 0.02
     w_balance: float = 100.0
     w_upper: float = 10.0
     w_posture: float = 1.0
@@ -206,14 +201,6 @@ class QPController(ControllerBase):
         self._fallback_logged = False
         self._truncated_logged = False
 
-    def _swing_lambda(self, polygon, zmp, lam: float) -> float:
-        """λ for the swing's height: imitation's λ, or with `swing_d_min` ≠ `d_min` the same blend (Eq. 16) to
-        that distance from the edge."""
-        cfg = self.config
-        if cfg.swing_d_min == cfg.d_min:
-            return lam
-        return blend_lambda(polygon.distance(zmp), polygon.centre_depth, cfg.swing_d_min)
-
     def _swing_yield(self, lam: float) -> float:
         """The share of the human's swing height above the stepper's this tick: 1 − λⁿ (Eq. 16), low-passed
         over `swing_yield_seconds` from the lift on."""
@@ -229,7 +216,7 @@ class QPController(ControllerBase):
         try:
             if not math.isfinite(float(state.q @ state.q)):  # NaN, inf (or absurd: |q| > 1e154)
                 raise SolverError("the robot state q is not finite")
-            polygon, zmp, lam = self.prepare(state, ref)
+            polygon, _, lam = self.prepare(state, ref)
             F = self.main_foot(ref)
             stack = self.stack
             if ref.support == "double":
@@ -276,15 +263,13 @@ class QPController(ControllerBase):
                     if ref.swing_target is None and ref.swing_human is not None:
                         # a reactive step: the sole rises towards the human's as far as balance allows (Eq. 16,
                         # as the planned swing's height below): a kick's foot goes up as the human's does
-                        p[2] += self._swing_yield(self._swing_lambda(polygon, zmp, lam)) * max(
-                            ref.swing_human - ref.swing_height, 0.0
-                        )
+                        p[2] += self._swing_yield(lam) * max(ref.swing_human - ref.swing_height, 0.0)
                     if ref.swing_target is not None:  # a planned swing (stepping with the ZMP preview)
                         # the swing's height yields to balance as imitation does (Eq. 16): the human's far from
                         # the polygon's edge (λ = 0), the clearance at the edge (λ = 1); the step itself (x, y,
                         # yaw) does not, the CoG being already on its way to where the sole is planned to land
                         goal = ref.swing_target
-                        share = self._swing_yield(self._swing_lambda(polygon, zmp, lam))
+                        share = self._swing_yield(lam)
                         z = ref.swing_height + share * max(float(goal.translation[2]) - ref.swing_height, 0.0)
                         goal = pin.SE3(goal.rotation, np.r_[goal.translation[:2], z])
                         self.swing_foot_clear[side].set_target(goal)

@@ -35,7 +35,7 @@ class SteppingConfig:
     stabilizer's estimates on the commanded stance sole) rather than the simulator's CoG, for at most
     `lift_timeout`. `swing_height`: the swing sole's apex, or the human's sole height above the stance sole
     where that is higher (`swing_follow_human`, opt-in, with the QP controllers; the excess yields to balance
-    by 1 − λⁿ, Eq. 16, see `QPConfig.swing_d_min`; off by default: the G1 fell with it on 131_01's walk at
+    by 1 − λⁿ, Eq. 16, as the preview's swing does; off by default: the G1 fell with it on 131_01's walk at
     `min_single_support` 0.25, CHANGELOG); it rises without moving forwards or turning until
     its lowest sensor is `swing_clear_height` above the stance sole's (0: off), then x and yaw go to θ_K over
     `swing_release_seconds`. Touch-down when the swing sole carries `land_force` of the weight, tilted less
