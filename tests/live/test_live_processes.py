@@ -307,6 +307,7 @@ def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(procs, tmp_p
     live, mocap_port = _start_live(procs, tmp_path, f"udp://127.0.0.1:{robot_port}", 20.0)
     procs("replay", "stream-replay", str(clip), "--port", str(mocap_port), "--loop")
     time.sleep(4.0)  # tracking
+    t_short = time.monotonic()
     short = _pause(sim, 0.05)  # a stall the loop rides out: it holds, then resumes
     time.sleep(3.0)
     t_long = time.monotonic()
@@ -323,7 +324,10 @@ def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(procs, tmp_p
     assert not m["fell"]
     # the short stall: held and counted, no fault; the controller's state-gap figure saw it
     (ev,) = [e for e in m["robot_stalls"] if 0.04 < e["gap_ms"] * 1e-3 < short + 0.03]
-    assert 3.5 < ev["t_s"] < 8.0
+    # at the time it was sent, on the loop's own clock: the long stall began state_age before the fault (a slow
+    # machine may start the loop late, so the test's clock since the launch cannot place it)
+    t_short_loop = m["fault"]["t"] - m["fault"]["state_age_ms"] * 1e-3 - (t_long - t_short)
+    assert abs(ev["t_s"] - t_short_loop) < 0.25, (ev, t_short_loop)
     assert m["robot_stale_events"] >= 2 and m["robot_stale_ticks"] > 0.03 * 500
     assert m["robot_state_gap_ms_max"] >= ev["gap_ms"]
     tim = np.load(tmp_path / "out" / "timing.npz")
