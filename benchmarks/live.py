@@ -1,17 +1,18 @@
 """The live pipeline end to end, as three processes: ``wbc stream-replay`` (a recording as the live stream,
 looping), ``wbc sim-robot`` (MuJoCo in real time behind UDP) and ``wbc live`` (the controller, UDP robot
-link), for 60 s at 500 Hz and at 1 kHz.
+link), for 60 s at 500 Hz and at 1 kHz, on each robot.
 
 Usage::
 
-    python benchmarks/live.py [--seconds 60] [--rates 500,1000] [--clip ../shared/mocap/cmu-13_26.bvh]
+    python benchmarks/live.py [--seconds 60] [--rates 500,1000] [--robots g1,talos]
+                              [--clip ../shared/mocap/cmu-13_26.bvh]
                               [--no-realtime] [--state-timeout-periods 3] [--state-lost-seconds 0.25]
                               [--out runs/bench_live] [--json OUT.json]
 
 Figures per rate: deadline_miss_fraction (ticks whose command went out after the next deadline, plus
 skipped deadlines), period_jitter_us_p99 (|period − 1/rate|), latency_ms_p50/p99 (mocap frame arrival in
 the source → first command sent after its retargeted sample reached the loop), retarget_ms_p50 (the
-worker's part of it), fell (controller's view) and sim_fell (the simulator's truth), zmp_inside_fraction;
+worker's part of it), fell (controller's view) and sim_fell (the simulator's truth), zmp_inside_fraction, zmp_edge_fraction;
 the robot-state holds of the watchdog (robot_stale_events, robot_stale_ticks; robot_state_gap_ms_max: the
 longest time between two robot states as the controller saw it) and the robot process's own view of its
 stalls (sim_max_period_gap_ms, sim_late_periods, sim_skipped_periods); the 1-minute load average before and
@@ -45,6 +46,7 @@ KEYS = (
     "fell",
     "sim_fell",
     "zmp_inside_fraction",
+    "zmp_edge_fraction",
     "mocap_samples",
     "robot_stale_events",
     "robot_stale_ticks",
@@ -81,9 +83,16 @@ def _line(p: subprocess.Popen, pattern: str, timeout: float = 120.0) -> re.Match
 
 
 def run(
-    rate: float, seconds: float, clip: Path, out: Path, realtime: bool, timeout_periods: float, lost: float
+    robot: str,
+    rate: float,
+    seconds: float,
+    clip: Path,
+    out: Path,
+    realtime: bool,
+    timeout_periods: float,
+    lost: float,
 ) -> dict:
-    """One 3-process run; returns the figures."""
+    """One 3-process run on `robot`; returns the figures."""
     load_before = os.getloadavg()[0]
     out.mkdir(parents=True, exist_ok=True)
     rt = ["--realtime"] if realtime else []
@@ -93,7 +102,7 @@ def run(
             [
                 "sim-robot",
                 "--robot",
-                "g1",
+                robot,
                 "--port",
                 "0",
                 "--rate",
@@ -108,7 +117,7 @@ def run(
         robot_port = int(_line(sim, r"listening on udp://127\.0\.0\.1:(\d+)").group(1))
         live = _spawn(
             [
-                "live", "--robot", "g1", "--source", "udp://127.0.0.1:0",
+                "live", "--robot", robot, "--source", "udp://127.0.0.1:0",
                 "--robot-link", f"udp://127.0.0.1:{robot_port}", "--rate", f"{rate:g}",
                 "--seconds", f"{seconds:g}", "--out", str(out / "live"), *rt,
                 "--state-timeout-periods", f"{timeout_periods:g}", "--state-lost-seconds", f"{lost:g}",
@@ -137,7 +146,7 @@ def run(
     m["sim_late_periods"] = truth.get("stats", {}).get("late_periods")
     m["sim_skipped_periods"] = truth.get("stats", {}).get("skipped_periods")
     m["rc"] = rc
-    row = {"rate_hz": rate, "seconds": seconds, "rc": rc, **{k: m.get(k) for k in KEYS}}
+    row = {"robot": robot, "rate_hz": rate, "seconds": seconds, "rc": rc, **{k: m.get(k) for k in KEYS}}
     row.update(
         {"load_before": load_before, "load_after": os.getloadavg()[0], "robot_stalls": m.get("robot_stalls")}
     )
@@ -160,6 +169,7 @@ def main() -> int:
     ap.add_argument(
         "--rates", default="500,1000", help="control rates [Hz], comma-separated (default 500,1000)"
     )
+    ap.add_argument("--robots", default="g1,talos", help="robots, comma-separated (default g1,talos)")
     ap.add_argument(
         "--clip",
         default=str(REPO.parent / "shared" / "mocap" / "cmu-13_26.bvh"),
@@ -190,21 +200,29 @@ def main() -> int:
         print(f"benchmarks/live.py: clip {clip} not found (give --clip)", file=sys.stderr)
         return 2
     rows = []
-    for r in (float(x) for x in args.rates.split(",") if x.strip()):
-        print(f"live: {r:g} Hz for {args.seconds:g} s ...", flush=True)
-        out = Path(args.out) / f"{r:g}hz"
-        rows.append(
-            run(
-                r,
-                args.seconds,
-                clip,
-                out,
-                not args.no_realtime,
-                args.state_timeout_periods,
-                args.state_lost_seconds,
+    robots = [x.strip() for x in args.robots.split(",") if x.strip()]
+    known = sorted(f.stem for f in (REPO / "robots").glob("*.toml"))
+    unknown = [r for r in robots if r not in known]
+    if unknown:
+        print(f"benchmarks/live.py: unknown robot {unknown[0]!r}; valid: {', '.join(known)}", file=sys.stderr)
+        return 2
+    for name in robots:
+        for r in (float(x) for x in args.rates.split(",") if x.strip()):
+            print(f"live: {name}, {r:g} Hz for {args.seconds:g} s ...", flush=True)
+            out = Path(args.out) / name / f"{r:g}hz"
+            rows.append(
+                run(
+                    name,
+                    r,
+                    args.seconds,
+                    clip,
+                    out,
+                    not args.no_realtime,
+                    args.state_timeout_periods,
+                    args.state_lost_seconds,
+                )
             )
-        )
-    cols = ["rate_hz", "rc", *KEYS, "load_before", "load_after"]
+    cols = ["robot", "rate_hz", "rc", *KEYS, "load_before", "load_after"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for row in rows:
