@@ -302,7 +302,7 @@ class ClosedLoop:
                 np.asarray(times),
                 cfg.rate,
                 waits_lift=controller is not None,
-                swing_task=isinstance(controller, QPController),
+                swing_task=controller is not None and controller.swing_sole_task,
             )
             if np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
                 self.stepper = stepper
@@ -325,7 +325,7 @@ class ClosedLoop:
         if (
             self.preview is None
             and self.stepper is not None
-            and self.stepper.swing_task
+            and isinstance(controller, QPController)
             and cfg.stepping.swing_follow_human
             and theta is not None
         ):

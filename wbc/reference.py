@@ -36,6 +36,21 @@ from wbc.state import KinematicState
 
 SUPPORTS = ("double", "left", "right")
 MODES = ("eq15", "eq19", "eq13")
+# the analytic swing sole's task rows (local axes: linear xyz, angular xyz): all six while it clears the
+# floor, then height, roll and pitch only
+_ALL6 = np.ones(6, dtype=bool)
+_Z_ROLL_PITCH = np.array([False, False, True, True, True, False])
+
+
+def _other(side: str) -> str:
+    return "right" if side == "left" else "left"
+
+
+def _yaw_only(R: np.ndarray) -> np.ndarray:
+    """The rotation about z with R's heading (a flat sole's orientation)."""
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def skew(x: np.ndarray) -> np.ndarray:
@@ -176,6 +191,10 @@ class AnalyticConfig:
     pelvis_upright: bool = False
     pelvis_gain: float = 10.0
     upper_cog_rows: int = 3  # CoG rows of Eq. 14's upper-body Jacobian: 3 (the paper) or 2 (horizontal)
+    # in a step (a stepper's swing height): the swing leg tracks its sole (flat, the stepper's height, x and yaw
+    # held until it clears the floor) with its θ̇_K in that task's null space (Eq. 13 on the leg); False: the
+    # swing leg copies θ̇_K (the paper), and the swing foot drags and the robot falls on every stepped clip here
+    swing_sole: bool = True
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
@@ -191,6 +210,9 @@ class ControllerBase:
 
     #: whether `step` reads the all-joint `posture` task (θ̇_K of Eq. 13); `prepare` sets its target only then
     uses_posture = True
+    #: whether `step` tracks the swing sole at `Reference.swing_height` in a step (the stepper then lifts from
+    #: the sole's height, lands it on measured contact and lowers it until then)
+    swing_sole_task = True
 
     def __init__(self, robot: RobotModel, config):
         self.robot = robot
@@ -310,6 +332,12 @@ class AnalyticController(ControllerBase):
     def __init__(self, robot: RobotModel, config: AnalyticConfig | None = None):
         super().__init__(robot, config or AnalyticConfig())
         self.info = {"damping": self.config.damping}
+        self._swing_task = {
+            s: FootContactTask(robot, s, gain=self.config.posture_gain, log_jacobian=True)
+            for s in ("left", "right")
+        }
+        self._swing_lift: tuple[str, pin.SE3] | None = None  # (side, flat pose) of the swing sole at its lift
+        self.swing_sole_task = self.config.swing_sole
 
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
@@ -332,12 +360,67 @@ class AnalyticController(ControllerBase):
         x_t = np.concatenate(rows_b)  # x̃̇
         _, theta_dot_K = self.posture.residual(state)  # θ̇_K = K(θ_K − θ) + θ̇_K,ref (all joints)
 
+        swing = None if ref.support == "double" else self.idx_leg[_other(ref.support)]
+        theta_dot = self._balance(J_t, x_t, b_cog, theta_dot_K, swing, lam)
+        sole = self._swing_sole_rows(state, ref, basis) if swing is not None else None
+        if sole is None:
+            self._swing_lift = None
+        else:  # the swing leg on its sole's task, imitation in its null space (Eq. 13), then balance again
+            A_s, b_s = sole
+            stay = np.ones(nj, dtype=bool)
+            stay[swing] = False
+            A_leg = A_s[:, swing]
+            P = pinv(A_leg, cfg.damping)
+            r = b_s - A_s[:, stay] @ theta_dot[stay]
+            th_leg = theta_dot_K[swing]
+            theta_dot = self._balance(
+                J_t, x_t, b_cog, theta_dot_K, swing, lam, P @ r + th_leg - P @ (A_leg @ th_leg)
+            )
+        lam_n = lam**cfg.n
+        self.info = {
+            "lambda": lam,
+            "lambda_n": lam_n,
+            "damping": cfg.damping,
+            "support": ref.support,
+            "main_foot": F,
+            "p_com_des": self.cog.p_des.copy(),
+            "v_com_des": self.cog.v_des.copy(),
+        }
+        return basis.velocity(theta_dot)
+
+    def _swing_sole_rows(self, state: KinematicState, ref: Reference, basis: SupportBasis):
+        """The swing sole's rows over θ̇ (nj) (None: no swing height, or `swing_sole` off): flat at the stepper's
+        height `ref.swing_height` [m], x, y and yaw held where it lifted while it clears the floor
+        (`ref.swing_clear` > 0), then left to the leg's θ_K (the rows of z, roll and pitch only)."""
+        if ref.swing_height is None or not self.config.swing_sole:
+            return None
+        side = _other(ref.support)
+        T = state.T_world_sole(side)
+        if self._swing_lift is None or self._swing_lift[0] != side:
+            self._swing_lift = (side, pin.SE3(_yaw_only(T.rotation), T.translation.copy()))
+        task = self._swing_task[side]
+        if ref.swing_clear > 0.0:
+            p = self._swing_lift[1].translation.copy()
+            R = self._swing_lift[1].rotation
+            task.set_mask(_ALL6)
+        else:
+            p = T.translation.copy()
+            R = _yaw_only(T.rotation)
+            task.set_mask(_Z_ROLL_PITCH)
+        p[2] = ref.swing_height
+        task.set_target(pin.SE3(R, p))
+        return basis.reduce(*task.residual(state))
+
+    def _balance(self, J_t, x_t, x_cog, theta_dot_K, swing, lam, theta_dot_swing=None) -> np.ndarray:
+        """θ̇ (nj,) from J̃ and x̃̇ (Eq. 12) by Eq. 13 or Eq. 14 (`mode`), the swing leg's joints (`swing`, None
+        in double support) fixed at `theta_dot_swing` (default θ̇_K) and their share moved to the right-hand
+        side; `x_cog` the CoG rows of x̃̇ before it."""
+        cfg = self.config
+        nj = self.robot.nj
         theta_dot = np.zeros(nj)
         free = np.ones(nj, dtype=bool)
-        x_cog = b_cog  # the desired CoG rows before the swing leg's share is moved to the right-hand side
-        if ref.support != "double":
-            swing = self.idx_leg["left" if ref.support == "right" else "right"]
-            theta_dot[swing] = theta_dot_K[swing]
+        if swing is not None:
+            theta_dot[swing] = theta_dot_K[swing] if theta_dot_swing is None else theta_dot_swing
             free[swing] = False
             x_t = x_t - J_t[:, swing] @ theta_dot[swing]
 
@@ -357,16 +440,7 @@ class AnalyticController(ControllerBase):
                 N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
             theta_dot[U] = lam_n * J_U_pinv @ x_cog[: cfg.upper_cog_rows] + N_lam @ theta_dot_K[U]  # Eq. 14
             theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
-        self.info = {
-            "lambda": lam,
-            "lambda_n": lam_n,
-            "damping": cfg.damping,
-            "support": ref.support,
-            "main_foot": F,
-            "p_com_des": self.cog.p_des.copy(),
-            "v_com_des": self.cog.v_des.copy(),
-        }
-        return basis.velocity(theta_dot)
+        return theta_dot
 
     def _prioritized(self, J: np.ndarray, x: np.ndarray, theta_dot_K: np.ndarray) -> np.ndarray:
         """Eq. 13: θ̇ = J⁺ x + (I − J⁺J) θ̇_K."""

@@ -119,7 +119,7 @@ class Stepper:
     ):
         """`phase` (N,) the human's support phases at the control `rate` [Hz], `times` (N,) their times [s];
         `waits_lift`: a controller with balance to wait for (not `direct`); `swing_task`: the controller has a
-        swing-sole height task (the QP controllers)."""
+        swing-sole height task (`swing_sole_task`: the QP controllers, the analytic one by default)."""
         self.cfg, self.robot, self.rate = cfg, robot, rate
         self.times = times
         self.planned, self.shift = plan_support(phase, rate, cfg.min_single_support, cfg.weight_shift_seconds)
