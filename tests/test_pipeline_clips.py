@@ -150,6 +150,16 @@ def test_stabilizer_when_choices() -> None:
         StabilizerConfig(ankle_when="flat")
 
 
+def test_stabilizer_admittance_per_controller() -> None:
+    """The analytic controllers' ZMP admittance is `analytic_admittance_scale` of the QP's; 0 turns both off."""
+    st = StabilizerConfig()
+    assert st.admittance("qp") == st.admittance("qp-strict") == st.zmp_admittance == 5.0
+    assert st.admittance("analytic") == st.admittance("analytic-eq19") == pytest.approx(2.0)
+    assert StabilizerConfig(zmp_admittance=0.0).admittance("analytic") == 0.0
+    with pytest.raises(ConfigError, match=r"analytic_admittance_scale must be a finite number >= 0; got nan"):
+        StabilizerConfig(analytic_admittance_scale=float("nan"))
+
+
 def test_qp_and_analytic_options_apply_to_the_default_configs(robot) -> None:
     """`qp.X` / `analytic.X` (benchmarks' --set) start from the configs the run would use, and reach the
     controller; an unknown one lists the valid names."""

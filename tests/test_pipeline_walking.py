@@ -121,20 +121,24 @@ def test_walks_step_at_the_humans_pace_by_default(robot, clip):
     assert metrics["tempo_ratio"] <= 1.15
 
 
-def test_analytic_controller_steps_the_walk(robot):
-    """The analytic path (Eqs. 12-16) takes walk1_subject1's step at time scale 1 (whole clip): its swing leg
-    tracks the swing sole (`AnalyticConfig.swing_sole`: flat, the stepper's height, imitation in the task's
-    null space, Eq. 13 on the leg), which clears the floor (4.5 cm G1, 5.4 cm TALOS) and lands on contact; no
-    fall, tempo_ratio 1.07 (G1) / 1.05 (TALOS). With the swing leg copying θ̇_K (`swing_sole` False, the paper) the foot cleared 2.9 cm on the
-    G1 and 0.4 cm on TALOS's kick, and the robot fell on every stepped clip (walk1: 3.5 s G1, 3.7 s TALOS)."""
-    ref = load_reference(robot, mocap_file("walk1_subject1.bvh"), 500.0)
+@pytest.mark.parametrize("clip", ["walk1_subject1.bvh", "a14_s01_e01_skeleton3D.txt"])
+def test_analytic_controller_steps_the_walk_and_the_kick(robot, clip):
+    """The analytic path (Eqs. 12-16) takes the step of walk1_subject1 and of the forward kick (a14) at time
+    scale 1, whole clips: its swing leg tracks the swing sole (`AnalyticConfig.swing_sole`: flat, the stepper's
+    height, imitation in the task's null space, Eq. 13 on the leg), which clears the floor (walk / kick: 4.6 /
+    4.4 cm G1, 5.3 / 5.1 cm TALOS) and lands on contact; no fall; the walk's tempo_ratio 1.06 (G1) / 1.05
+    (TALOS). With the swing leg copying θ̇_K (`swing_sole` False, the paper) the foot cleared 2.9 cm on the G1's
+    walk and 0.4 cm on TALOS's kick, and the robot fell on every stepped clip (walk1: 3.5 s G1, 3.7 s TALOS);
+    with the QP's ZMP admittance (5/s, `stabilizer.analytic_admittance_scale` 1) the G1 fell on the kick at 4.0 s."""
+    ref = load_reference(robot, mocap_file(clip), 500.0)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="analytic"))
     assert not metrics["fell"], metrics["fall_time_s"]
     assert metrics["steps_planned"] >= 1
     assert metrics["steps_lifted"] == metrics["steps_planned"]
     assert all(s["touchdown"] == "contact" for s in log.steps), log.steps
     assert min(s["max_swing_clearance_m"] for s in log.steps) > 0.035
-    assert metrics["tempo_ratio"] <= 1.15
+    if clip.startswith("walk"):
+        assert metrics["tempo_ratio"] <= 1.15
 
 
 @pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])

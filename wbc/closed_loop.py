@@ -344,7 +344,7 @@ class ClosedLoop:
             CoGStabilizer(
                 robot,
                 st.dcm_gain,
-                st.zmp_admittance,
+                st.admittance(cfg.controller),
                 st.dcm_max_offset,
                 st.dcm_leak,
                 zmp_cutoff=st.dcm_zmp_cutoff,

@@ -40,6 +40,12 @@ class StabilizerConfig:
     """
 
     zmp_admittance: float = 5.0
+    # A's factor under the analytic controllers: their CoG follows the CoG target (and its offset) exactly, with
+    # no other task weighed against it, so the loop through the measured ZMP has more gain. Measured (stepped
+    # clips 131_01, walk1_subject1, a14, a15, whole, time scale 1): at A = 5 the G1 rocked toe to heel at ~5 Hz
+    # after its landings (the offset swinging ±45 mm) and fell on 131_01 and a14; G1 131_01 fell at A = 0.5
+    # and 1.0 and TALOS 131_01 at 0.5; every one stood at A = 1.5, 2.0, 2.5 and 3.0 (CHANGELOG)
+    analytic_admittance_scale: float = 0.4
     dcm_gain: float = 2.0
     dcm_max_offset: float = 0.05
     dcm_leak: float = 0.5
@@ -57,6 +63,10 @@ class StabilizerConfig:
         for name in ("dcm_when", "ankle_when"):
             if getattr(self, name) not in DCM_WHEN:
                 raise ConfigError(f"{name} must be one of {', '.join(DCM_WHEN)}; got {getattr(self, name)!r}")
+        if not (self.analytic_admittance_scale >= 0.0 and math.isfinite(self.analytic_admittance_scale)):
+            raise ConfigError(
+                f"analytic_admittance_scale must be a finite number >= 0; got {self.analytic_admittance_scale!r}"
+            )
         unknown = [r for r in self.deflection_roles if r not in ROLES]
         if unknown:
             raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
@@ -66,13 +76,21 @@ class StabilizerConfig:
         .controller`: "auto" engages it under "qp" and "qp-strict")."""
         return _always(self.dcm_when, controller)
 
+    def admittance(self, controller: str) -> float:
+        """A [1/s] under `controller` (`zmp_admittance`, times `analytic_admittance_scale` under the analytic
+        controllers)."""
+        return self.zmp_admittance * (1.0 if controller in _QP else self.analytic_admittance_scale)
+
     def ankle_always(self, controller: str) -> bool:
         """Whether the foot damping is engaged on both feet too (`ankle_when`, as `dcm_when`)."""
         return _always(self.ankle_when, controller)
 
 
+_QP = ("qp", "qp-strict")
+
+
 def _always(when: str, controller: str) -> bool:
-    return when == "always" or (when == "auto" and controller in ("qp", "qp-strict"))
+    return when == "always" or (when == "auto" and controller in _QP)
 
 
 def _sole_axis_signs(robot: RobotModel, side: str, idx: np.ndarray) -> tuple[float, float]:
