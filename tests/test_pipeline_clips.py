@@ -14,7 +14,6 @@ from wbc.metrics import METRIC_KEYS
 from wbc.mocap.prepare import load_reference
 from wbc.pipeline import run_imitation
 
-PREVIOUS = "as on the previous main (the support-changes issue covers TALOS balance)"
 CLIPS = {
     "cmu-13_26.bvh": 10.0,  # directing traffic, waving
     "a01_s01_e01_skeleton3D.txt": None,  # Kinect (MSR Action3D) high arm wave, 3.6 s
@@ -27,17 +26,11 @@ def references(robot):
     return {name: load_reference(robot, mocap_file(name), 500.0) for name in CLIPS}
 
 
-TALOS_FALLS = {  # measured with this test: fall time on the run clock [s]
-    ("cmu-13_26.bvh", "analytic"): "falls at 3.24 s",
-    ("Boxing_Toes.bvh", "analytic"): "falls at 7.62 s",
-}
-
-
 @pytest.mark.parametrize("controller", ["qp", "analytic"])
 @pytest.mark.parametrize("clip", list(CLIPS))
-def test_clip_without_fall(request, robot, references, clip, controller):
-    reason = TALOS_FALLS.get((clip, controller))
-    xfail_on_talos(request, robot, reason and f"{reason}, {PREVIOUS}")
+def test_clip_without_fall(robot, references, clip, controller):
+    """No fall, the ZMP inside, no fallback (TALOS under analytic fell on cmu-13_26 at 3.24 s and Boxing_Toes at
+    7.62 s with its stabilizers engaged only in a step)."""
     metrics, _ = run_imitation(
         robot, references[clip], ImitationConfig(controller=controller, seconds=CLIPS[clip])
     )
@@ -142,10 +135,12 @@ def test_bend_stands_with_the_soles_flat(robot):
 
 
 def test_stabilizer_when_choices() -> None:
-    """dcm_when and ankle_when: "auto" engages on both feet under the QP controllers only; a bad value is named."""
+    """dcm_when and ankle_when: "auto" (the default) engages on both feet under every controller, "stepping"
+    only in a step; a bad value is named."""
     st = StabilizerConfig()
-    assert st.dcm_always("qp") and st.ankle_always("qp-strict") and not st.ankle_always("analytic")
-    assert StabilizerConfig(ankle_when="always").ankle_always("analytic")
+    assert st.dcm_always("qp") and st.ankle_always("qp-strict") and st.ankle_always("analytic")
+    assert st.dcm_always("analytic-eq19") and StabilizerConfig(ankle_when="always").ankle_always("analytic")
+    assert not StabilizerConfig(dcm_when="stepping").dcm_always("qp")
     with pytest.raises(ConfigError, match=r"ankle_when must be one of auto, stepping, always; got 'flat'"):
         StabilizerConfig(ankle_when="flat")
 

@@ -25,15 +25,19 @@ class StabilizerConfig:
 
     `zmp_admittance` A [1/s] (0: no `CoGStabilizer`), `dcm_gain` k_ξ [1/s], the offset's bound [m], its decay
     [1/s] once disengaged, the measured ZMP's filter [s], and when it is engaged: "stepping" (a weight shift,
-    a single support, the recentring), "always", or "auto" (default: "always" under the QP controllers,
-    "stepping" under the analytic ones). Engaged on both feet too, it keeps the soles flat on upper-body motion:
+    a single support, the recentring), "always", or "auto" (default: "always" under every controller with
+    balance; it meant "stepping" under the analytic ones until their admittance was scaled down,
+    `analytic_admittance_scale`). Engaged on both feet too, it keeps the soles flat on upper-body motion:
     `python benchmarks/stepping.py` (whole clips, qp) on `cmu-13_26.bvh` took the share of ticks with the
     measured ZMP < 5 mm from the polygon's edge from 18.9 to 0.5 % (G1) and TALOS from a fall at 2.6 s to
     none (6.0 %); `Boxing_Toes.bvh` 14.3 → 1.1 % (G1), a fall at 7.8 s → none (0.8 %, TALOS); the MSR bend
-    `a13` from a fall at 2.7 s to none on the G1. Under the analytic controller it made two G1 runs that stood
-    fall (cmu-13_26 at 7.2 s, Boxing_Toes at 30.2 s). `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
+    `a13` from a fall at 2.7 s to none on the G1. Under the analytic controller at the QP's admittance it made
+    two G1 runs that stood fall (cmu-13_26 at 7.2 s, Boxing_Toes at 30.2 s); at 0.4 of it, both stabilizers on
+    both feet too (analytic, whole clips, "stepping" → "auto"): G1 edge share cmu-13_26 13.8 → 2.4 %, Boxing_Toes
+    5.5 → 0.8 %, a13 20.3 → 9.2 %; TALOS cmu-13_26 a fall at 3.2 s → 12.8 s, Boxing_Toes a fall at 7.6 s → none
+    (2.2 %), a13 a fall at 3.1 s → none (15.1 %), a01 56.6 → 4.8 % (CHANGELOG). `ankle_damping` [rad/(s·m)] (0: no `AnkleDamping`) and
     its dead band (a fraction of the sole's half length/width); `ankle_when` as `dcm_when` (default "auto":
-    on both feet too under the QP controllers; whole clips, qp, share of edge ticks "stepping" → "auto": G1
+    on both feet too; whole clips, qp, share of edge ticks "stepping" → "auto": G1
     cmu-13_26 0.49 → 0.20 %, Boxing_Toes 1.06 → 0.68 %, a13 13.3 → 10.5 %, 131_01 6.4 → 4.2 %, a14 2.2 → 2.3 %;
     TALOS 6.0 → 5.0 %, 0.83 → 0.09 %, 6.5 → 3.8 %, 2.2 → 2.2 %, 1.5 → 1.4 %; CHANGELOG). `deflection_roles`: the joint roles
     (`wbc.config.ROLES`) whose servo load deflection is compensated while stepping (empty: none).
@@ -73,7 +77,7 @@ class StabilizerConfig:
 
     def dcm_always(self, controller: str) -> bool:
         """Whether the CoG stabilizer is engaged on both feet too, under `controller` (an `ImitationConfig
-        .controller`: "auto" engages it under "qp" and "qp-strict")."""
+        .controller`; "auto" and "always" engage it under every one)."""
         return _always(self.dcm_when, controller)
 
     def admittance(self, controller: str) -> float:
@@ -90,7 +94,7 @@ _QP = ("qp", "qp-strict")
 
 
 def _always(when: str, controller: str) -> bool:
-    return when == "always" or (when == "auto" and controller in _QP)
+    return when in ("always", "auto")
 
 
 def _sole_axis_signs(robot: RobotModel, side: str, idx: np.ndarray) -> tuple[float, float]:
