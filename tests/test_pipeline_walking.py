@@ -56,12 +56,10 @@ def _on_the_spot(robot) -> SimpleNamespace:
     )
 
 
-def test_steps_on_the_spot(request, robot):
-    xfail_on_talos(
-        request, robot, "the CoG-error estimate is 4.2 mm from MuJoCo's (bound 3 mm); the steps pass"
-    )
+def test_steps_on_the_spot(robot):
     """The nominal pose, 2 s on the left foot, then 2 s on the right (QP): each sole is lifted > 2 cm once and
-    lands on measured contact, the stance sole stays flat, no fall."""
+    lands on measured contact, the stance sole stays flat, no fall; the stabilizer's CoG-error estimate within
+    3 mm of MuJoCo's (TALOS was 4.2 mm off at an earlier stop and xfailed; it has passed in the CI runs since)."""
     metrics, log = run_imitation(robot, _on_the_spot(robot), ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics
     assert metrics["foot_lifts"] == [1, 1]
