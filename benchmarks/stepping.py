@@ -10,7 +10,8 @@ polygon's boundary), `tempo_ratio` (1.0: the human's pace), the human's single s
 and lifted, `swing_apex_ratio` (minimum over the steps of the swing sole's apex over the reference's), Δ_KIN and
 Δ_ZMP (Eqs. 25-26), and the share of ticks with the upper body beyond its effort limits
 (`static_effort_over_fraction`). The clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): two walks (CMU 131_01,
-LAFAN1 walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs and the UTKinect take.
+LAFAN1 walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs, the UTKinect take, the
+MSR high arm wave (a01) and the NTU RGB+D take (S002): every recording in ``../shared/mocap``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ CLIPS = (
     "cmu-13_26.bvh",
     "Boxing_Toes.bvh",
     "joints_s01_e01.txt",
+    "a01_s01_e01_skeleton3D.txt",
+    "S002C001P003R001A003.skeleton",
 )
 KEYS = (
     "fell",
