@@ -43,7 +43,7 @@ from wbc.balance import BalanceConfig
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.qp import MODES, QPSolver, TaskStack, check_backend
-from wbc.reference import ControllerBase, Reference
+from wbc.reference import ControllerBase, Reference, yaw_only
 from wbc.state import KinematicState
 
 log = logging.getLogger(__name__)
@@ -244,9 +244,7 @@ class QPController(ControllerBase):
                 self.e_swing_foot_clear[side].weight = 0.0
                 if side == swing and ref.swing_height is not None:
                     T = state.T_world_sole(side)
-                    yaw = float(np.arctan2(T.rotation[1, 0], T.rotation[0, 0]))
-                    c, s_ = np.cos(yaw), np.sin(yaw)
-                    R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+                    R = yaw_only(T.rotation)
                     # the sole keeps the lateral offset from the stance sole it had at the lift: the G1's hips
                     # are wider than a human's, and the copied hip angles swing its foot under the body (to
                     # 1 cm from the stance sole's line on walk1_subject1, measured)

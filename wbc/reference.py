@@ -36,9 +36,8 @@ from wbc.state import KinematicState
 
 SUPPORTS = ("double", "left", "right")
 MODES = ("eq15", "eq19", "eq13")
-# the analytic swing sole's task rows (local axes: linear xyz, angular xyz): all six while it clears the
-# floor, then height, roll and pitch only
-_ALL6 = np.ones(6, dtype=bool)
+# the analytic swing sole's task rows after it cleared the floor (local axes: linear xyz, angular xyz): height,
+# roll and pitch (all six before)
 _Z_ROLL_PITCH = np.array([False, False, True, True, True, False])
 
 
@@ -46,7 +45,7 @@ def _other(side: str) -> str:
     return "right" if side == "left" else "left"
 
 
-def _yaw_only(R: np.ndarray) -> np.ndarray:
+def yaw_only(R: np.ndarray) -> np.ndarray:
     """The rotation about z with R's heading (a flat sole's orientation)."""
     yaw = float(np.arctan2(R[1, 0], R[0, 0]))
     c, s = np.cos(yaw), np.sin(yaw)
@@ -293,12 +292,7 @@ class ControllerBase:
         if not self.balance.initialized:
             self.balance.reset(state.p_world_com, zmp)
             if self.pelvis is not None:
-                R = state.R_world_base
-                yaw = float(np.arctan2(R[1, 0], R[0, 0]))
-                c, s_ = np.cos(yaw), np.sin(yaw)
-                self.pelvis.set_target(
-                    pin.SE3(np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
-                )
+                self.pelvis.set_target(pin.SE3(yaw_only(state.R_world_base), np.zeros(3)))
         if ref.height is not None:
             self.balance.height_target = ref.height
         if ref.p_com_des is None and ref.zmp_preview is not None:
@@ -332,10 +326,14 @@ class AnalyticController(ControllerBase):
     def __init__(self, robot: RobotModel, config: AnalyticConfig | None = None):
         super().__init__(robot, config or AnalyticConfig())
         self.info = {"damping": self.config.damping}
-        self._swing_task = {
-            s: FootContactTask(robot, s, gain=self.config.posture_gain, log_jacobian=True)
-            for s in ("left", "right")
-        }
+        # per side: the swing sole while it clears the floor (all six rows), and after (`_Z_ROLL_PITCH`)
+        self._swing_task: dict[tuple[str, bool], FootContactTask] = {}
+        for side in ("left", "right"):
+            for clearing in (True, False):
+                task = FootContactTask(robot, side, gain=self.config.posture_gain, log_jacobian=True)
+                if not clearing:
+                    task.set_mask(_Z_ROLL_PITCH)
+                self._swing_task[side, clearing] = task
         self._swing_lift: tuple[str, pin.SE3] | None = None  # (side, flat pose) of the swing sole at its lift
         self.swing_sole_task = self.config.swing_sole
 
@@ -397,16 +395,15 @@ class AnalyticController(ControllerBase):
         side = _other(ref.support)
         T = state.T_world_sole(side)
         if self._swing_lift is None or self._swing_lift[0] != side:
-            self._swing_lift = (side, pin.SE3(_yaw_only(T.rotation), T.translation.copy()))
-        task = self._swing_task[side]
-        if ref.swing_clear > 0.0:
+            self._swing_lift = (side, pin.SE3(yaw_only(T.rotation), T.translation.copy()))
+        clearing = ref.swing_clear > 0.0
+        task = self._swing_task[side, clearing]
+        if clearing:
             p = self._swing_lift[1].translation.copy()
             R = self._swing_lift[1].rotation
-            task.set_mask(_ALL6)
         else:
             p = T.translation.copy()
-            R = _yaw_only(T.rotation)
-            task.set_mask(_Z_ROLL_PITCH)
+            R = yaw_only(T.rotation)
         p[2] = ref.swing_height
         task.set_target(pin.SE3(R, p))
         return basis.reduce(*task.residual(state))

@@ -78,7 +78,7 @@ class StabilizerConfig:
     def dcm_always(self, controller: str) -> bool:
         """Whether the CoG stabilizer is engaged on both feet too, under `controller` (an `ImitationConfig
         .controller`; "auto" and "always" engage it under every one)."""
-        return _always(self.dcm_when, controller)
+        return _always(self.dcm_when)
 
     def admittance(self, controller: str) -> float:
         """A [1/s] under `controller` (`zmp_admittance`, times `analytic_admittance_scale` under the analytic
@@ -87,13 +87,13 @@ class StabilizerConfig:
 
     def ankle_always(self, controller: str) -> bool:
         """Whether the foot damping is engaged on both feet too (`ankle_when`, as `dcm_when`)."""
-        return _always(self.ankle_when, controller)
+        return _always(self.ankle_when)
 
 
 _QP = ("qp", "qp-strict")
 
 
-def _always(when: str, controller: str) -> bool:
+def _always(when: str) -> bool:
     return when in ("always", "auto")
 
 
