@@ -49,6 +49,28 @@ def test_video_size_frames_and_overlays(g1, default_motion, tmp_path):
     assert on["render_seconds"] > 0.0
 
 
+def test_the_video_leaves_the_simulation_as_it_was(robot, tmp_path):
+    """The video draws the floor as a finite square (set in the model while its GL context is made): the
+    model's geom sizes come back bitwise, the floor stays an infinite plane, and a run's trajectories with a
+    video equal those without."""
+    from wbc.sim import Plant
+    from wbc.video import VideoRecorder
+
+    plant = Plant(robot, visual=True, mesh_fraction=0.1)
+    before = plant.model.geom_size.copy()
+    VideoRecorder(plant, tmp_path / "v.mp4", size=SIZE, progress=False).renderer.close()
+    assert np.array_equal(plant.model.geom_size, before)
+    assert np.all(before[plant.model.geom("floor").id, :2] == 0)
+    motion = load_reference(robot, None, 500.0)
+    cfg = ImitationConfig(seconds=0.3, video=True, video_size=SIZE)
+    imitate(robot, motion, cfg, tmp_path / "on", progress=False)
+    imitate(
+        robot, motion, ImitationConfig(**{**cfg.__dict__, "video": False}), tmp_path / "off", progress=False
+    )
+    on, off = np.load(tmp_path / "on" / "trajectories.npz"), np.load(tmp_path / "off" / "trajectories.npz")
+    assert np.array_equal(on["q"], off["q"]) and np.array_equal(on["zmp"], off["zmp"], equal_nan=True)
+
+
 def test_rerun_recording_has_the_entities_and_every_tick(g1, default_motion, tmp_path):
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader

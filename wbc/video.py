@@ -33,6 +33,23 @@ PHASE_NAMES = {0: "double support", 1: "left foot", 2: "right foot"}
 RGBA_ZMP = (0.9, 0.1, 0.1, 1.0)
 RGBA_POLYGON = (0.1, 0.75, 0.2, 1.0)
 RGBA_HUMAN = (0.2, 0.45, 0.95, 0.9)
+# An infinite plane is drawn as a grid out to the far clip plane; llvmpipe pays for its vertices on every frame.
+# The video draws it as a square of this half-size and grid spacing [m] instead (the scene's origin at its
+# centre; the physics' plane stays infinite).
+FLOOR_HALF_SIZE_M = 20.0
+FLOOR_GRID_M = 0.5
+# Sphere and capsule tessellation (MuJoCo's default 28 slices / 16 stacks): the skeleton's ~40 capsules and
+# spheres cost as much to rasterize as the robot's meshes at the default; at this size they look the same.
+SLICES, STACKS = 16, 8
+
+
+def _writer(imageio, path: Path, fps: int):
+    """An H.264 MP4 writer. x264's `veryfast` preset: its threads share the cores with the software rasterizer,
+    and at this constant quality its files are no larger than the default `medium`'s (the default job's video:
+    1.58 against 1.59 MB, in 6.0-6.2 s against 7.5-8.9 s of rendering; CHANGELOG)."""
+    return imageio.get_writer(
+        path, fps=fps, codec="libx264", quality=7, macro_block_size=8, ffmpeg_params=["-preset", "veryfast"]
+    )
 
 
 class VideoRecorder:
@@ -67,11 +84,20 @@ class VideoRecorder:
             plant.model.vis.global_
         )  # the offscreen framebuffer must hold the frame (MuJoCo's default: 640×480)
         vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
-        plant.model.vis.quality.offsamples = samples  # read when the renderer makes its GL context
+        model = plant.model
+        quality = model.vis.quality  # read when the renderer makes its GL context, as the planes' sizes are
+        quality.offsamples, quality.numslices, quality.numstacks = samples, SLICES, STACKS
+        planes = np.flatnonzero(
+            (model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (model.geom_size[:, :2] == 0).any(axis=1)
+        )
+        sizes = model.geom_size[planes].copy()
+        model.geom_size[planes] = (FLOOR_HALF_SIZE_M, FLOOR_HALF_SIZE_M, FLOOR_GRID_M)
         try:
-            self.renderer = mujoco.Renderer(plant.model, height, width)
+            self.renderer = mujoco.Renderer(model, height, width)
         except Exception as exc:  # MuJoCo raises FatalError/RuntimeError/AttributeError by backend
             raise VideoUnavailable(f"cannot render video: {exc}; {GL_HINT}") from exc
+        finally:
+            model.geom_size[planes] = sizes
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE  # its look-at point follows the base (see close)
         self.camera.distance = 3.4
@@ -151,14 +177,14 @@ class VideoRecorder:
                 self._sphere(scene, p, 0.03, RGBA_HUMAN)
 
     def _text(self, frame: np.ndarray, info: dict) -> np.ndarray:
+        """Writes the text, white with a black shadow, into the frame's top-left corner in place: PIL draws the
+        lines once into a small coverage mask, composited with numpy (drawing on the whole frame cost more than
+        the rest of the overlays)."""
         from PIL import Image, ImageDraw, ImageFont
 
-        img = Image.fromarray(frame)
-        draw = ImageDraw.Draw(img)
         size = max(12, frame.shape[0] // 28)
         if self._font is None:
             self._font = ImageFont.load_default(size=size)
-        font = self._font
         lines = [f"t = {info['t']:.2f} s"]
         if "phase" in info:
             lam = info["lam"]
@@ -166,12 +192,23 @@ class VideoRecorder:
             lines.append(
                 "lambda = -" if not np.isfinite(lam) else f"lambda = {lam:.2f}"
             )  # (λ: not in the font)
+        h, w = min(frame.shape[0] - 1, 5 * size), min(frame.shape[1] - 1, 20 * size)
+        mask = Image.new("L", (w, h), 0)
+        draw = ImageDraw.Draw(mask)
         x, y = size // 2, size // 2
         for line in lines:
-            draw.text((x + 1, y + 1), line, fill=(0, 0, 0), font=font)
-            draw.text((x, y), line, fill=(255, 255, 255), font=font)
+            draw.text((x, y), line, fill=255, font=self._font)
             y += int(size * 1.3)
-        return np.asarray(img)
+        box = mask.getbbox()
+        if box is None:
+            return frame
+        x0, y0, x1, y1 = box
+        cover = np.asarray(mask.crop(box), dtype=np.float32)[:, :, None] * (1.0 / 255.0)
+        shadow = frame[y0 + 1 : y1 + 1, x0 + 1 : x1 + 1]
+        shadow[:] = shadow * (1.0 - cover)
+        text = frame[y0:y1, x0:x1]
+        text[:] = text * (1.0 - cover) + 255.0 * cover
+        return frame
 
     def close(self) -> Path | None:
         """Render the recorded frames and write the MP4; returns its path (None if nothing was recorded)."""
@@ -207,7 +244,7 @@ class VideoRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         a = 1.0 - np.exp(-1.0 / (self.fps * max(self.follow_seconds, 1e-6)))
         lookat = None
-        with imageio.get_writer(self.path, fps=self.fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        with _writer(imageio, self.path, self.fps) as w:
             for n in frames:
                 qpos = self.qpos[n]
                 data.qpos[:] = qpos
@@ -253,7 +290,7 @@ def side_by_side(
     n = max(len(v) for v in clips.values())
     font = ImageFont.load_default(size=max(12, ph // 16))
     path = Path(path)
-    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+    with _writer(imageio, path, fps) as w:
         for k in range(n):
             canvas = Image.new("RGB", (pw * cols, ph * rows))
             for i, c in enumerate(labels):
