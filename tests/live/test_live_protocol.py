@@ -75,6 +75,18 @@ def test_round_trip_every_type() -> None:
         assert decode(encode(kind, NJ, 1, 0.0), NJ, ALL).kind == kind
 
 
+def test_a_decoded_payload_outlives_its_receive_buffer() -> None:
+    """Receivers read every datagram into one reused buffer: the next datagram must not change a message
+    decoded from the previous one."""
+    cmd = np.random.default_rng(1).normal(size=2 * NJ)
+    buf = bytearray(2048)
+    data = encode(MessageType.COMMAND, NJ, 1, 0.0, cmd)
+    buf[: len(data)] = data
+    msg = decode(memoryview(buf)[: len(data)], NJ, ALL)
+    buf[:600] = b"\x5a" * 600  # the next datagram, garbage
+    np.testing.assert_array_equal(msg.payload, cmd)
+
+
 def test_state_without_base_position_may_carry_nan_there() -> None:
     p = _state_payload(np.random.default_rng(1))
     p[-3:] = np.nan

@@ -170,6 +170,32 @@ def test_newest_state_stale_gap_and_foreign_packets(link, robot_sock) -> None:
     assert st["good"] == 4 and link.read_state().seq == 6
 
 
+def test_sim_robot_applies_a_command_followed_by_garbage(robot) -> None:
+    """A command and then malformed datagrams in the same period: the servos take the command's targets (they
+    took the bytes of the garbage read into the same buffer after it, and the G1 fell in the live process test
+    beside a busy loop)."""
+    from wbc.live.sim_robot import SimRobotServer
+
+    server = SimRobotServer(robot, port=0, rate=500.0)
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", 0))
+    addr = ("127.0.0.1", server.port)
+    target = np.clip(robot.q_nominal[7:] + 0.05, robot.q_lower, robot.q_upper)
+    try:
+        client.sendto(encode(MessageType.HELLO, robot.nj, 0, 0.0), addr)
+        client.sendto(encode(MessageType.COMMAND, robot.nj, 1, 0.0, np.r_[target, np.zeros(robot.nj)]), addr)
+        for junk in (b"\x00" * 40, b"WBCR" + b"\x01" * 40, bytes(range(256)) * 2):
+            client.sendto(junk, addr)
+        time.sleep(0.05)  # (loopback: queued before the first period drains them)
+        out = server.run(seconds=0.004)
+    finally:
+        client.close()
+        server.close()
+    assert out["stats"]["commands"] == 1 and out["stats"]["short"] + out["stats"]["bad_size"] >= 1
+    applied = server.plant.data.ctrl[server.plant.map.ctrl_index]
+    np.testing.assert_array_equal(applied, target)
+
+
 def test_sim_robot_server_in_a_thread(robot) -> None:
     from wbc.live.sim_robot import SimRobotServer
 

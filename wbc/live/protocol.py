@@ -152,7 +152,8 @@ def encode(
 
 
 def decode(data: bytes | memoryview, nj: int, accept: tuple[MessageType, ...]) -> Message:
-    """Validate and decode one datagram for a robot with nj joints; raises PacketError(reason)."""
+    """Validate and decode one datagram for a robot with nj joints; raises PacketError(reason). The message's
+    payload is its own (not a view of `data`)."""
     n = len(data)
     if n < HEADER.size + TRAILER.size:
         raise PacketError("short")
@@ -174,7 +175,9 @@ def decode(data: bytes | memoryview, nj: int, accept: tuple[MessageType, ...]) -
     (crc,) = TRAILER.unpack_from(data, n - TRAILER.size)
     if zlib.crc32(memoryview(data)[: n - TRAILER.size]) != crc:
         raise PacketError("bad_crc")
-    payload = np.frombuffer(data, dtype="<f8", count=plen // 8, offset=HEADER.size)
+    # a copy: receivers read every datagram into one reused buffer, and a view would take the bytes of the next
+    # (a sim-robot command followed by garbage in the same period applied the garbage's bytes as targets)
+    payload = np.frombuffer(data, dtype="<f8", count=plen // 8, offset=HEADER.size).copy()
     if mtype == MessageType.STATE:
         core = payload[:-3] if not flags & FLAG_BASE_POSITION else payload
         if not np.isfinite(core).all():
