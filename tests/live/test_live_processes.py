@@ -36,7 +36,8 @@ TALOS_TORSO = (
     "75-81 N·m of 78 at 6.1-6.5 s in a failing run, the shoulder rolls 21-23 of 22.3): the torso sags 0.4-0.6 rad "
     "and the robot may fall at or after the run's end: 3 of 5 runs fell after the loop exited when it ended on the "
     "last posture, 2 of 10 beside a busy loop when it ended holding that posture, 1 of 23 now that it ends at its "
-    "start posture"
+    "start posture; no fall in 17 runs beside a busy loop since garbage no longer steers the sim-robot, where its "
+    "heavier tick still misses the timing bounds now and then (latency p99 5.2 and 5.75 ms in 2 of 8 first runs)"
 )
 TALOS_ARMS = (
     "TALOS: after the pause the arms follow the live reference to 0.16 rad RMS (0.160-0.162 in 10 of 10 runs beside a "
@@ -156,41 +157,62 @@ def _three_processes(procs, tmp_path: Path) -> tuple[int, str, dict, dict, dict]
     return rc, live.stderr(), m, truth, counts
 
 
+#: The replay and the loop's mocap worker are ordinary processes beside the two real-time ones: on a loaded
+#: machine the first retargeted sample came 2.3-3.6 s into the 7-s run beside a busy loop (G1, 22 runs), 6.9 s
+#: in one TALOS run of 8. Later than this, too little is tracked before the end's ramp to judge the tracking.
+LATE_FIRST_SAMPLE_S = 4.5
+
+
+def _first_sample_s(tim) -> float | None:
+    """The loop's time [s] of its first retargeted mocap sample, None without any."""
+    got = np.flatnonzero(tim["new_samples"] > 0)
+    return float(tim["start"][got[0]] - tim["start"][0]) if got.size else None
+
+
 def test_three_processes_track_without_falling_and_drop_garbage(request, procs, tmp_path) -> None:
-    """Every property is asserted on the first run, the timing (deadline misses < 0.5 %, latency p99 < 5 ms,
-    issue #8) on the first run or, if only it failed, on one more run. On this VM both real-time processes are
-    now and then slowed together for a few hundred ms (ticks of 2-6 ms instead of ~0.3 ms every 7th period, the
-    mocap worker late by 20 ms at the same time, measured in a failing run), with no log output or fallback in
-    the loop; 3500 ticks allow 17 misses, so one such episode fails the run (about 1 run in 6 here)."""
+    """Every property is asserted on the first run; the timing (deadline misses < 0.5 %, latency p99 < 5 ms,
+    issue #8) and the tracking on the first run or, if only they failed or the stream came too late to judge the
+    tracking (`LATE_FIRST_SAMPLE_S`), on one more run. On this VM both real-time processes are now and then
+    slowed together for a few hundred ms (ticks of 2-6 ms instead of ~0.3 ms every 7th period, the mocap worker
+    late by 20 ms at the same time, measured in a failing run), with no log output or fallback in the loop;
+    3500 ticks allow 17 misses, so one such episode fails the run (about 1 run in 6 here)."""
     if procs.robot == "talos":
         request.node.add_marker(pytest.mark.xfail(reason=TALOS_TORSO, strict=False))
+    from wbc.live.loop import LiveConfig
+
+    blend = LiveConfig.blend_seconds  # the hold-to-live ramp (the default, which `wbc live` runs with)
     rc, err, m, truth, counts = _three_processes(procs, tmp_path / "run1")
     print("3-process run:", _report(m))
     assert rc == 0, err
     assert m["stop_reason"] == "completed" and m["ticks"] == 3500
     assert not m["fell"] and not truth["fell"], (m["fall_time_s"], truth)
-    # the stream came (the replay process, started with the loop, sends its first frame 2-5 s in on a loaded
-    # machine: it then calibrates for 1 s), then the loop tracked it, garbage notwithstanding (a late frame
-    # under load may blend towards the hold for a moment: 0-2.5 % of the ticks in 30 runs beside a busy loop)
-    tim = np.load(tmp_path / "run1" / "out" / "timing.npz")
-    w, t = tim["hold"], tim["start"] - tim["start"][0]
-    tracking = np.flatnonzero(w == 0.0)
-    assert tracking.size and t[tracking[0]] < 5.0, m["hold_fraction"]
-    after = (t >= t[tracking[0]]) & (np.arange(len(t)) < len(t) - 300)  # (then the end's ramp, 300 ticks)
-    assert np.mean(w[after] > 0.0) < 0.1
-    assert m["mocap_samples"] > 60.0 * (7.0 - t[tracking[0]])  # (the clip: 120 frames/s)
     # garbage on every port: dropped and counted, the loop undisturbed
     assert m["mocap"]["dropped"] >= counts["mocap"] > 100
     link = m["robot_link"]
     assert link["foreign_sender"] >= counts["link"] and link["seq_gaps"] == 0
     dropped_at_robot = sum(v for k, v in truth["stats"].items() if k in ("short", "foreign", "bad_size"))
     assert dropped_at_robot >= counts["robot"]
-    if m["deadline_miss_fraction"] >= 0.005 or m["latency_ms_p99"] >= 5.0:
-        first = _report(m)
+    out = tmp_path / "run1" / "out"
+    first = _first_sample_s(np.load(out / "timing.npz"))
+    late = first is None or first > LATE_FIRST_SAMPLE_S
+    if late or m["deadline_miss_fraction"] >= 0.005 or m["latency_ms_p99"] >= 5.0:
+        why = f"first sample at {first} s" if late else _report(m)
         rc, err, m, truth, _ = _three_processes(procs, tmp_path / "run2")
-        print(f"3-process run, again after a slow first one ({first}):", _report(m))
+        print(f"3-process run, again after a late or slow first one ({why}):", _report(m))
         assert rc == 0, err
         assert not m["fell"] and not truth["fell"], (m["fall_time_s"], truth)
+        out = tmp_path / "run2" / "out"
+    # the stream came, then the loop tracked it after its hold-to-live ramp, garbage notwithstanding (a late frame
+    # under load may blend towards the hold for a moment: 0-2.5 % of the ticks in 30 runs beside a busy loop)
+    tim = np.load(out / "timing.npz")
+    w, t = tim["hold"], tim["start"] - tim["start"][0]
+    first = _first_sample_s(tim)
+    assert first is not None and first <= LATE_FIRST_SAMPLE_S, f"the first mocap sample came at {first} s"
+    tracking = np.flatnonzero(w == 0.0)
+    assert tracking.size and t[tracking[0]] - first < blend + 0.1, m["hold_fraction"]
+    after = (t >= t[tracking[0]]) & (np.arange(len(t)) < len(t) - 300)  # (then the end's ramp, 300 ticks)
+    assert np.mean(w[after] > 0.0) < 0.1
+    assert m["mocap_samples"] > 60.0 * (7.0 - t[tracking[0]])  # (the clip: 120 frames/s)
     assert m["latency_ms_p99"] < 5.0, _report(m)  # issue #8
     assert m["deadline_miss_fraction"] < 0.005, _report(m)
 
