@@ -27,6 +27,7 @@ LAYERS = (
         "wbc.jsonio",
         "wbc.realtime",
         "wbc.argtypes",
+        "wbc.choices",
     ),
     ("tasks",),
     ("wbc.balance",),

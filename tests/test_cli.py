@@ -245,3 +245,21 @@ def test_retarget_out_must_be_a_file(tmp_path, capsys):
     assert capsys.readouterr().err == (
         f"wbc: error: --out {tmp_path} is a folder; expected the output file, e.g. {tmp_path / 'reference.npz'}\n"
     )
+
+
+def test_the_parsers_and_stream_replay_import_no_controller():
+    """`wbc`'s parsers and what `wbc stream-replay` runs import neither pinocchio, MuJoCo nor scipy (a streamer
+    on a mocap computer starts in a fraction of a second: 0.4 s to its first frame here, 1.2-1.4 s when they
+    imported the controller)."""
+    import sys
+
+    code = (
+        "import sys\n"
+        "from wbc.cli import build_parser\n"
+        "build_parser().parse_args(['stream-replay', 'x.bvh', '--port', '9'])\n"
+        "from wbc.mocap import load_motion\n"
+        "from wbc.mocap.stream import replay\n"
+        "print(' '.join(m for m in ('pinocchio', 'mujoco', 'scipy', 'wbc.closed_loop') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == ""

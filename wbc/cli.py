@@ -295,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_stand)
 
-    from wbc.closed_loop import CONTROLLERS
+    from wbc.choices import CONTROLLERS
 
     p = sub.add_parser(
         "imitate",

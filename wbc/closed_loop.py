@@ -43,6 +43,7 @@ from wbc.balance import (
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.balance.preview import human_swing
+from wbc.choices import CONTROLLERS
 from wbc.config import SIDES
 from wbc.controller import QPConfig, QPController
 from wbc.errors import ConfigError
@@ -53,7 +54,6 @@ from wbc.state import FootReading, KinematicState, RobotState
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("qp", "qp-strict", "analytic", "analytic-eq19", "direct")
 GRAVITY = 9.81
 _NAN2 = np.full(2, np.nan)
 _NAN3 = np.full(3, np.nan)

@@ -77,8 +77,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 def add_parsers(subparsers: Any) -> None:
     """Register ``learn`` and ``play`` on an ``argparse`` sub-parser collection."""
-    from wbc.learning.dmp import REGRESSION_CHOICES
-    from wbc.learning.learn import BACKENDS, DEFAULT_REGRESSION, DEFAULT_SIGMA, SCALES
+    from wbc.choices import BACKENDS, DEFAULT_REGRESSION, DEFAULT_SIGMA, REGRESSION_CHOICES, SCALES
 
     p = subparsers.add_parser(
         "learn",

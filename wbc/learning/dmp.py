@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from wbc.choices import REGRESSION_CHOICES
 from wbc.errors import LearningError
 
 __all__ = [
@@ -74,7 +75,6 @@ DEFAULT_ALPHA_Z = 25.0
 #: LWR fits each weight as a local average, so its smoothing bias grows with the kernel width; ``k = 4``
 #: (crossing at ``exp(-1)``) halves the reproduction error of ``k = 1`` without visible ripple.
 DEFAULT_WIDTH_FACTOR = 4.0
-REGRESSION_CHOICES = ("lwr", "ls", "trajectory")
 
 _FORMAT = "wbc.learning.DMP"
 _FORMAT_VERSION = 1

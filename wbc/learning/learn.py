@@ -74,9 +74,10 @@ from typing import Any
 
 import numpy as np
 
+from wbc.choices import BACKENDS, DEFAULT_REGRESSION, DEFAULT_SIGMA, REGRESSION_CHOICES, SCALES
 from wbc.errors import LearningError
 from wbc.jsonio import jsonable
-from wbc.learning.dmp import DMP, REGRESSION_CHOICES
+from wbc.learning.dmp import DMP
 from wbc.learning.power import PoWER, auto_scales, reward
 from wbc.learning.rollout import Rollout, RolloutResult, RolloutSpec, RunData, load_run
 from wbc.learning.sequence import DMPSequence, load_dmp
@@ -96,12 +97,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("process", "serial", "ray")
-SCALES = ("initial", "paper")
-#: Default exploration: joint-space std as a fraction of each joint's range (before the CoG shrinking).
-DEFAULT_SIGMA = 0.005
-#: How the initial DMP's weights are fitted (:meth:`DMP.fit`): least squares on the integrated output.
-DEFAULT_REGRESSION = "trajectory"
 #: CoG-authority length scale l [m/rad] of :func:`default_exploration`.
 COG_AUTHORITY_SCALE = 0.02
 CHECKPOINT = "checkpoint.json"

@@ -11,6 +11,18 @@ Modules: `interface` (`RobotInterface`, `RobotState`, `Ticker`; how to write a b
 
 from __future__ import annotations
 
-from wbc.live.interface import RobotInterface, RobotState, Ticker
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from wbc.live.interface import RobotInterface, RobotState, Ticker
 
 __all__ = ["RobotInterface", "RobotState", "Ticker"]
+
+
+def __getattr__(name: str) -> Any:
+    # on first use: `wbc stream-replay` and the command line's parsers import this package without pinocchio
+    if name in __all__:
+        from wbc.live import interface
+
+        return getattr(interface, name)
+    raise AttributeError(f"module 'wbc.live' has no attribute {name!r}")

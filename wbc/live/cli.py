@@ -318,7 +318,7 @@ def _cmd_sim_robot(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------ parsers
 def add_parsers(subparsers: Any) -> None:
     """Register ``live``, ``stream-replay`` and ``sim-robot`` on the `wbc` sub-command parsers."""
-    from wbc.closed_loop import CONTROLLERS
+    from wbc.choices import CONTROLLERS
 
     p = subparsers.add_parser(
         "live",

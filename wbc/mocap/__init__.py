@@ -1,5 +1,5 @@
 """Motion-capture input: file readers, the Skeleton sequence type, live UDP source, support phases,
-resampling to the control rate.
+resampling to the control rate (retargeting is imported on first use).
 
     from wbc.mocap import load_motion, infer_support, resample
     sk = load_motion("131_01.bvh")            # Skeleton, world frame (Z up, facing +X), metres
@@ -9,13 +9,14 @@ resampling to the control rate.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from wbc.mocap._text import MocapWarning
 from wbc.mocap.bvh import load_bvh
 from wbc.mocap.default_motion import default_motion
 from wbc.mocap.kinect import load_msr, load_ntu, load_utkinect
 from wbc.mocap.readers import FORMATS, detect_format, load_motion, load_npz
 from wbc.mocap.resample import Interpolator, Resampled, control_times, resample, resample_labels
-from wbc.mocap.retarget import Calibration, MotionReference, Retargeter, RetargetResult, make_reference
 from wbc.mocap.skeleton import (
     JOINTS,
     OPTIONAL_JOINTS,
@@ -30,6 +31,13 @@ from wbc.mocap.skeleton import (
 )
 from wbc.mocap.stream import DROP_REASONS, StreamFrame, UdpSkeletonSource, encode_frame, replay
 from wbc.mocap.support import DOUBLE, LEFT, RIGHT, SupportPhases, infer_support
+
+if TYPE_CHECKING:
+    from wbc.mocap.retarget import Calibration, MotionReference, Retargeter, RetargetResult, make_reference
+
+# retargeting (pinocchio, the controller's kinematics) on first use: reading and streaming a recording
+# (`wbc stream-replay`) needs numpy only
+_LAZY = ("Calibration", "MotionReference", "Retargeter", "RetargetResult", "make_reference")
 
 __all__ = [
     "DOUBLE",
@@ -73,3 +81,11 @@ __all__ = [
     "resample",
     "resample_labels",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module("wbc.mocap.retarget"), name)
+    raise AttributeError(f"module 'wbc.mocap' has no attribute {name!r}")

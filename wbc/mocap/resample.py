@@ -26,7 +26,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline, PchipInterpolator, make_interp_spline, make_smoothing_spline
 
 from wbc.errors import MocapFormatError
 
@@ -82,6 +81,14 @@ class Interpolator:
         if unwrap:
             v = np.asarray(np.unwrap(v, axis=0), dtype=np.float64)
         self.method = method
+        # scipy on first use: reading and streaming a recording (`wbc stream-replay`) need numpy only
+        from scipy.interpolate import (
+            CubicSpline,
+            PchipInterpolator,
+            make_interp_spline,
+            make_smoothing_spline,
+        )
+
         self.extrapolate = extrapolate
         self.t0, self.t1 = float(t[0]), float(t[-1])
         self._value: Callable[[np.ndarray], np.ndarray]

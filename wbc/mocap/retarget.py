@@ -74,6 +74,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from wbc.choices import FILTERS
 from wbc.errors import ConfigError, RetargetError
 from wbc.mocap.resample import resample, resample_labels
 from wbc.mocap.skeleton import JOINTS, PARTS, Skeleton, part_orientations
@@ -84,7 +85,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FILTERS: tuple[str, ...] = ("one_euro", "lowpass", "none")
 FILTER_PARAMS: dict[str, dict[str, float]] = {
     "one_euro": {"min_cutoff": 1.0, "beta": 0.5, "d_cutoff": 1.0},
     "lowpass": {"cutoff": 4.0},

@@ -12,13 +12,16 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wbc import argtypes
+from wbc.choices import FILTERS
 from wbc.errors import ConfigError
-from wbc.mocap.retarget import FILTERS, MotionReference, RetargetResult
+
+if TYPE_CHECKING:
+    from wbc.mocap.retarget import MotionReference, RetargetResult
 
 PHASE_COLOURS = {0: ("double", "0.85"), 1: ("left", "tab:blue"), 2: ("right", "tab:red")}
 
