@@ -71,6 +71,21 @@ def test_the_video_leaves_the_simulation_as_it_was(robot, tmp_path):
     assert np.array_equal(on["q"], off["q"]) and np.array_equal(on["zmp"], off["zmp"], equal_nan=True)
 
 
+def test_the_drawn_floor_follows_a_robot_far_from_the_origin(g1, tmp_path):
+    """The video's floor is a 20-m square drawn about the camera: 30 m from the origin the bottom of the frame is
+    floor (grey), not the empty background (black)."""
+    from wbc.sim import Plant
+    from wbc.video import VideoRecorder
+
+    plant = Plant(g1, visual=True, mesh_fraction=0.1)
+    recorder = VideoRecorder(plant, tmp_path / "v.mp4", size=SIZE, progress=False, overlays=False)
+    plant.data.qpos[0] = 30.0
+    for _ in range(5):
+        recorder(plant, 0.0)
+    last = _frames(recorder.close())[-1].astype(float)
+    assert last[-SIZE[1] // 5 :].mean() > 15.0 and last[: SIZE[1] // 10].mean() < 5.0
+
+
 def test_rerun_recording_has_the_entities_and_every_tick(g1, default_motion, tmp_path):
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader

@@ -34,8 +34,9 @@ RGBA_ZMP = (0.9, 0.1, 0.1, 1.0)
 RGBA_POLYGON = (0.1, 0.75, 0.2, 1.0)
 RGBA_HUMAN = (0.2, 0.45, 0.95, 0.9)
 # An infinite plane is drawn as a grid out to the far clip plane; llvmpipe pays for its vertices on every frame.
-# The video draws it as a square of this half-size and grid spacing [m] instead (the scene's origin at its
-# centre; the physics' plane stays infinite).
+# The video draws it as a square of this half-size and grid spacing [m] instead, which MuJoCo moves with the
+# camera as it does an infinite plane (the model's size is infinite again once the context is made); the
+# physics' plane stays infinite.
 FLOOR_HALF_SIZE_M = 20.0
 FLOOR_GRID_M = 0.5
 # Sphere and capsule tessellation (MuJoCo's default 28 slices / 16 stacks): the skeleton's ~40 capsules and
