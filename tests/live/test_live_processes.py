@@ -192,8 +192,8 @@ def test_three_processes_track_without_falling_and_drop_garbage(request, procs, 
     assert link["foreign_sender"] >= counts["link"] and link["seq_gaps"] == 0
     dropped_at_robot = sum(v for k, v in truth["stats"].items() if k in ("short", "foreign", "bad_size"))
     assert dropped_at_robot >= counts["robot"]
-    out = tmp_path / "run1" / "out"
-    first = _first_sample_s(np.load(out / "timing.npz"))
+    tim = np.load(tmp_path / "run1" / "out" / "timing.npz")
+    first = _first_sample_s(tim)
     late = first is None or first > LATE_FIRST_SAMPLE_S
     if late or m["deadline_miss_fraction"] >= 0.005 or m["latency_ms_p99"] >= 5.0:
         why = f"first sample at {first} s" if late else _report(m)
@@ -201,12 +201,11 @@ def test_three_processes_track_without_falling_and_drop_garbage(request, procs, 
         print(f"3-process run, again after a late or slow first one ({why}):", _report(m))
         assert rc == 0, err
         assert not m["fell"] and not truth["fell"], (m["fall_time_s"], truth)
-        out = tmp_path / "run2" / "out"
+        tim = np.load(tmp_path / "run2" / "out" / "timing.npz")
+        first = _first_sample_s(tim)
     # the stream came, then the loop tracked it after its hold-to-live ramp, garbage notwithstanding (a late frame
     # under load may blend towards the hold for a moment: 0-2.5 % of the ticks in 30 runs beside a busy loop)
-    tim = np.load(out / "timing.npz")
     w, t = tim["hold"], tim["start"] - tim["start"][0]
-    first = _first_sample_s(tim)
     assert first is not None and first <= LATE_FIRST_SAMPLE_S, f"the first mocap sample came at {first} s"
     tracking = np.flatnonzero(w == 0.0)
     assert tracking.size and t[tracking[0]] - first < blend + 0.1, m["hold_fraction"]

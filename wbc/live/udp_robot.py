@@ -206,17 +206,17 @@ class UdpRobot(RobotInterface):
                 self._lost += lost
             self._last_seq = msg.seq
             self._stats["good"] += 1
-            p = msg.payload
+            p = msg.payload  # (the message's own: the fields are views of it)
             self._state = RobotState(
                 t=float(p[L.t_robot]),
                 seq=msg.seq,
                 recv_time=self.clock(),
-                theta=p[L.theta].copy(),
-                theta_dot=p[L.theta_dot].copy(),
-                quat_wxyz=p[L.quat].copy(),
-                gyro=p[L.gyro].copy(),
-                forces=p[L.forces].reshape(2, 4).copy(),
-                p_world_base=p[L.base].copy() if msg.flags & FLAG_BASE_POSITION else None,
+                theta=p[L.theta],
+                theta_dot=p[L.theta_dot],
+                quat_wxyz=p[L.quat],
+                gyro=p[L.gyro],
+                forces=p[L.forces].reshape(2, 4),
+                p_world_base=p[L.base] if msg.flags & FLAG_BASE_POSITION else None,
             )
 
     def wait_readable(self, timeout: float) -> None:

@@ -85,7 +85,7 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        import importlib
+        from wbc.mocap import retarget
 
-        return getattr(importlib.import_module("wbc.mocap.retarget"), name)
+        return getattr(retarget, name)
     raise AttributeError(f"module 'wbc.mocap' has no attribute {name!r}")
