@@ -159,3 +159,49 @@ def test_compare_writes_one_video_of_the_controllers_side_by_side(g1, default_mo
         == 2
     )
     assert "--overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("samples", [0, 4])
+def test_the_video_frames_are_the_renderers_pictures(g1, tmp_path, samples):
+    """The video's frames are MuJoCo's rendered pictures, upright and in RGB, read without (0) or with (4)
+    multisampling: the decoded frame is within H.264's error of `Renderer.render()` of the same scene, and far
+    from it flipped or with red and blue swapped."""
+    import mujoco
+
+    from wbc.sim import Plant
+    from wbc.video import VideoRecorder
+
+    plant = Plant(g1, visual=True, mesh_fraction=0.1)
+    mujoco.mj_forward(plant.model, plant.data)
+    reference = VideoRecorder(plant, tmp_path / "r.mp4", size=SIZE, progress=False, overlays=False)
+    q = plant.data.qpos
+    reference.camera.lookat[:] = (q[0], q[1], 0.55 * q[2] + 0.15)  # the video's first look-at point
+    mujoco.mj_camlight(plant.model, plant.data)
+    reference.renderer.update_scene(plant.data, reference.camera)
+    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+        reference.renderer.scene.flags[flag] = 0
+    picture = reference.renderer.render().astype(float)
+    reference.renderer.close()
+    recorder = VideoRecorder(
+        plant, tmp_path / "v.mp4", size=SIZE, progress=False, overlays=False, samples=samples
+    )
+    for _ in range(3):
+        recorder(plant, 0.0)
+    frame = _frames(recorder.close())[0].astype(float)
+    error = np.abs(frame - picture).mean()
+    assert error < 3.0
+    assert np.abs(frame[::-1] - picture).mean() > 4 * error
+    assert np.abs(frame[:, :, ::-1] - picture).mean() > 2 * error
+
+
+def test_a_failing_encoder_is_a_clear_error(g1, tmp_path):
+    from wbc.sim import Plant
+    from wbc.video import VideoRecorder, VideoUnavailable
+
+    plant = Plant(g1, visual=True, mesh_fraction=0.1)
+    (tmp_path / "v.mp4").mkdir()  # ffmpeg cannot write a file where a folder is
+    recorder = VideoRecorder(plant, tmp_path / "v.mp4", size=SIZE, progress=False, overlays=False)
+    for _ in range(30):
+        recorder(plant, 0.0)
+    with pytest.raises(VideoUnavailable, match="the MP4 encoder failed"):
+        recorder.close()

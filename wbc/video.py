@@ -53,6 +53,69 @@ def _writer(imageio, path: Path, fps: int):
     )
 
 
+class _FrameWriter:
+    """Encodes BGRA frames (rows bottom-up) to an H.264 MP4 in a thread, so that the next frame is rendered while
+    ffmpeg reads this one from the pipe. The frames come from a ring of buffers (`next_buffer`), which the
+    queue's bound keeps from being overwritten before they are sent."""
+
+    QUEUE = 2
+
+    def __init__(self, path: Path, fps: int, width: int, height: int):
+        import queue
+        import threading
+
+        import imageio_ffmpeg
+
+        self._gen = imageio_ffmpeg.write_frames(
+            str(path),
+            (width, height),
+            pix_fmt_in="bgra",
+            fps=fps,
+            codec="libx264",
+            quality=7,
+            macro_block_size=8,
+            output_params=["-preset", "veryfast", "-vf", "vflip"],
+        )
+        self._gen.send(None)
+        self._ring = [np.zeros((height, width, 4), np.uint8) for _ in range(self.QUEUE + 2)]
+        self._n = 0
+        self._queue: Any = queue.Queue(self.QUEUE)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="video-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (frame := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._gen.send(frame)
+                except BaseException as exc:  # (raised in the caller's thread: write/close)
+                    self._error = exc
+
+    def next_buffer(self) -> np.ndarray:
+        self._n += 1
+        return self._ring[self._n % len(self._ring)]
+
+    def write(self, frame: np.ndarray) -> None:
+        if self._error is not None:
+            raise VideoUnavailable(f"the MP4 encoder failed: {self._error}") from self._error
+        self._queue.put(frame)
+
+    def __enter__(self) -> _FrameWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        try:
+            self._gen.close()
+        except Exception as e:
+            if exc[0] is None and self._error is None:
+                self._error = e
+        if exc[0] is None and self._error is not None:
+            raise VideoUnavailable(f"the MP4 encoder failed: {self._error}") from self._error
+
+
 class VideoRecorder:
     """Records the robot's configuration and the overlays' data at the video rate during a run (cheap: a copy of
     qpos and a few numbers) and renders the MP4 afterwards in `close()`, so the run's timing is unaffected.
@@ -80,6 +143,7 @@ class VideoRecorder:
     ):
         self.plant, self.path, self.fps, self.progress = plant, Path(path), fps, progress
         self.overlays, self.motion, self.follow_seconds = overlays, motion, follow_seconds
+        self.samples = samples
         width, height = size
         vis = (
             plant.model.vis.global_
@@ -211,6 +275,21 @@ class VideoRecorder:
         text[:] = text * (1.0 - cover) + 255.0 * cover
         return frame
 
+    def _read_frame(self, out: np.ndarray) -> None:
+        """Renders the scene into `out` (H, W, 4): BGRA, rows bottom-up, as OpenGL stores them (the writer flips
+        them; Mesa reads BGRA without converting: MuJoCo's RGB read and flip cost ~3 ms a 1280×720 frame)."""
+        r = self.renderer
+        if self.samples:  # a multisampled buffer is resolved by MuJoCo's own read
+            out[::-1, :, 2::-1] = r.render()
+            return
+        from OpenGL import GL  # (PyOpenGL: a dependency of mujoco's renderer)
+
+        if r._gl_context:
+            r._gl_context.make_current()
+        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        # (PyOpenGL writes into a numpy array in place; its stubs do not list numpy)
+        GL.glReadPixels(0, 0, r.width, r.height, GL.GL_BGRA, GL.GL_UNSIGNED_BYTE, out)  # type: ignore[arg-type]
+
     def close(self) -> Path | None:
         """Render the recorded frames and write the MP4; returns its path (None if nothing was recorded)."""
         import time
@@ -219,12 +298,10 @@ class VideoRecorder:
             self.renderer.close()
             return None
         try:
-            import imageio.v2 as imageio
+            import imageio_ffmpeg  # noqa: F401
         except ImportError as exc:
             self.renderer.close()
-            raise VideoUnavailable(
-                "writing MP4 needs imageio and imageio-ffmpeg (pip install imageio-ffmpeg)"
-            ) from exc
+            raise VideoUnavailable("writing MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg)") from exc
         t0 = time.perf_counter()
         model = self.plant.model
         data = mujoco.MjData(model)
@@ -245,7 +322,7 @@ class VideoRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         a = 1.0 - np.exp(-1.0 / (self.fps * max(self.follow_seconds, 1e-6)))
         lookat = None
-        with _writer(imageio, self.path, self.fps) as w:
+        with _FrameWriter(self.path, self.fps, self.renderer.width, self.renderer.height) as w:
             for n in frames:
                 qpos = self.qpos[n]
                 data.qpos[:] = qpos
@@ -265,10 +342,11 @@ class VideoRecorder:
                 info = self.info[n] if n < len(self.info) else {"t": 0.0}
                 if self.overlays:
                     self._draw(scene, info, humans[n] if humans is not None else None)
-                frame = self.renderer.render()
+                frame = w.next_buffer()
+                self._read_frame(frame)
                 if self.overlays:
-                    frame = self._text(frame, info)
-                w.append_data(frame)  # type: ignore[attr-defined]
+                    self._text(frame[::-1], info)  # (rows bottom-up, as OpenGL reads them)
+                w.write(frame)
         self.renderer.close()
         self.render_seconds = time.perf_counter() - t0
         return self.path
