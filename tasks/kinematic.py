@@ -206,3 +206,41 @@ class PostureTask(Task):
 
     def feedforward(self, state: KinematicState) -> np.ndarray:
         return self.theta_dot_des
+
+
+class AngularMomentumTask(Task):
+    """The body's centroidal angular momentum as an angular velocity: ω_G = L / (M h²) [rad/s], driven to
+    `omega_des` (default 0). L = (A_G v)_angular, the angular rows of the centroidal momentum matrix (Orin &
+    Goswami, "Centroidal momentum matrix of a humanoid robot", 2008; `pin.computeCentroidalMap`), M the
+    robot's mass and h its nominal CoG height above the soles, so that one weight means the same on robots
+    of different sizes; J = A_G[3:6] / (M h²) (3, nv).
+
+    Why: the ZMP is p = c − (z_c/g) c̈ − L̇_⊥/(M g) (the inverted pendulum of Eqs. 3-5 with the angular
+    momentum's rate), and the CoG task leaves the joints free to spin the body about the CoG: a fast torso or
+    arm swing moves the ZMP as far as the CoG's own motion does. A rate task: no configuration error, no gain."""
+
+    def __init__(self, robot: RobotModel, name: str = "angular_momentum"):
+        self.name = name
+        model = robot.model
+        data = model.createData()
+        p_com = pin.centerOfMass(model, data, robot.q_nominal)
+        pin.framesForwardKinematics(model, data, robot.q_nominal)
+        z_sole = min(float(data.oMf[f].translation[2]) for f in robot.sole_frame_id.values())
+        self.mass = float(pin.computeTotalMass(model))
+        self.height = float(p_com[2]) - z_sole
+        self._scale = 1.0 / (self.mass * self.height**2)
+        self.omega_des = np.zeros(3)
+
+    def set_target(self, omega_des: np.ndarray) -> None:
+        self.omega_des = np.asarray(omega_des, dtype=float)
+
+    def error(self, state: KinematicState) -> np.ndarray:
+        raise NotImplementedError(
+            "AngularMomentumTask is a rate task: it has rows, not a configuration error"
+        )
+
+    def jacobian(self, state: KinematicState) -> np.ndarray:
+        return state.A_G[3:6] * self._scale
+
+    def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
+        return self.jacobian(state), self.omega_des.copy()

@@ -44,7 +44,9 @@ TOLERANCE = {"daqp": 1e-11, "proxqp": 1e-11, "osqp": 1e-9}  # OSQP does not conv
 
 
 def _unconstrained(backend: str = "daqp", **kw) -> QPConfig:
-    """Strict, no damping, no limits; tolerances passed explicitly, tight enough for a 1e-8 comparison."""
+    """Strict, no damping, no limits, the paper's stack (no angular-momentum damping, which the analytic path
+    has not); tolerances passed explicitly, tight enough for a 1e-8 comparison."""
+    kw.setdefault("w_angular_momentum", 0.0)
     return QPConfig(
         mode="strict",
         damping=0.0,
@@ -94,6 +96,57 @@ def test_strict_equals_eq19_at_the_lambda_limits(robot, support, lam):
         assert np.abs(ctrl.step(state, _ref(state, th, thd, support, lam)) - v_a).max() < 1e-8
 
 
+@pytest.mark.parametrize("support", SUPPORTS)
+def test_angular_momentum_is_damped_at_the_edge(robot, support):
+    """Weighted mode at λ = 1: the λ level damps the body's angular momentum, ω_G = L / (M h²) of the solution
+    less than half of what it is without the task, the CoG task's residual no larger; at λ = 0 the task has
+    no weight and the solution is the one without it."""
+    from tasks.kinematic import AngularMomentumTask
+
+    task = AngularMomentumTask(robot)
+    for q, th, thd in _cases(robot, seed=34):
+        state = KinematicState(robot)
+        state.update(q)
+        v, cog = {}, {}
+        for w in (0.0, 300.0):
+            for lam in (0.0, 1.0):
+                ctrl = QPController(
+                    robot,
+                    QPConfig(w_angular_momentum=w, damping=0.0, joint_limits=False, velocity_limits=False),
+                )
+                v[w, lam] = ctrl.step(state, _ref(state, th, thd, support, lam))
+                assert not ctrl.info["fallback"], ctrl.info
+                cog[w, lam] = np.linalg.norm(state.J_com @ v[w, lam] - ctrl.info["v_com_des"])
+        assert np.abs(v[300.0, 0.0] - v[0.0, 0.0]).max() < 1e-9
+        omega = {w: np.linalg.norm(task.jacobian(state) @ v[w, 1.0]) for w in (0.0, 300.0)}
+        assert omega[300.0] < 0.5 * omega[0.0], omega
+        assert cog[300.0, 1.0] <= 1.05 * cog[0.0, 1.0] + 1e-4, cog
+
+
+def test_where_the_angular_momentum_task_is(g1):
+    """In the weighted eq19 stack by default; not in the strict hierarchy, the eq13 stack, or under the preview
+    plan unless asked for; a weight that is not a number >= 0 is refused."""
+    from wbc.closed_loop import ImitationConfig, make_controller, with_options
+
+    assert QPController(g1, QPConfig()).e_angular_momentum is not None
+    assert QPController(g1, QPConfig(mode="strict")).e_angular_momentum is None
+    assert QPController(g1, QPConfig(stack="eq13")).e_angular_momentum is None
+    assert QPController(g1, QPConfig(w_angular_momentum=0.0)).e_angular_momentum is None
+    preview = {"stepping.balance_plan": "preview"}
+    assert make_controller(g1, ImitationConfig(controller="qp")).e_angular_momentum is not None
+    assert (
+        make_controller(g1, with_options(ImitationConfig(controller="qp"), preview)).e_angular_momentum
+        is None
+    )
+    asked = with_options(ImitationConfig(controller="qp"), {**preview, "qp.w_angular_momentum": 50.0})
+    assert make_controller(g1, asked).e_angular_momentum is not None
+    for bad in (-1.0, float("nan"), "300"):
+        with pytest.raises(
+            ConfigError, match=r"w_angular_momentum must be a number >= 0 \(or None: the default\), got"
+        ):
+            QPConfig(w_angular_momentum=bad)
+
+
 def test_weighted_converges_to_strict(g1):
     """Error × weight ratio (Hessian) roughly constant over ratios 1e2, 1e4, 1e6."""
     state = KinematicState(g1)
@@ -109,6 +162,7 @@ def test_weighted_converges_to_strict(g1):
                 joint_limits=False,
                 velocity_limits=False,
                 w_upper=0.0,
+                w_angular_momentum=0.0,
                 w_balance=np.sqrt(ratio),
                 w_posture=1.0,
             )

@@ -284,3 +284,47 @@ def test_single_support_swing_leg_follows_theta_K(g1):
     np.testing.assert_allclose(v[6:][swing], ctrl.config.posture_gain * (th - state.q[7:])[swing], atol=1e-12)
     fid = g1.sole_frame_id["left"]
     assert np.abs(state.J_frame(fid) @ v).max() < 1e-9  # the stance foot stays
+
+
+def test_angular_momentum_rows_by_finite_differences(robot):
+    """J v of the angular-momentum task equals Σ_i m_i (c_i − c) × ċ_i + R_i I_i R_iᵀ ω_i over the bodies,
+    over M h², with every body's CoM velocity ċ_i and angular velocity ω_i from central differences of its
+    placement stepping on the manifold along v (independent of pinocchio's centroidal map)."""
+    from tasks.kinematic import AngularMomentumTask
+
+    model = robot.model
+    data = model.createData()
+    task = AngularMomentumTask(robot)
+    state = KinematicState(robot)
+    rng = np.random.default_rng(4)
+    mass = pin.computeTotalMass(model)
+
+    def bodies(q):
+        pin.forwardKinematics(model, data, q)
+        out = []
+        for i in range(1, model.njoints):
+            M, Y = data.oMi[i], model.inertias[i]
+            out.append((M.rotation.copy(), M.act(Y.lever).copy(), Y.mass, Y.inertia.copy()))
+        return out
+
+    for q in _configs(robot, 3):
+        v = rng.normal(size=robot.nv)
+        state.update(q)
+        Lv = task.jacobian(state) @ v
+        b0, bp, bm = (
+            bodies(q),
+            bodies(pin.integrate(model, q, EPS * v)),
+            bodies(pin.integrate(model, q, -EPS * v)),
+        )
+        c = sum(m * p for _, p, m, _ in b0) / mass
+        L = np.zeros(3)
+        for (R, p, m, inertia), (Rp, pp, _, _), (Rm, pm, _, _) in zip(b0, bp, bm, strict=True):
+            cdot = (pp - pm) / (2 * EPS)
+            omega = pin.log3(Rp @ Rm.T) / (2 * EPS)  # world axes
+            L += m * np.cross(p - c, cdot) + R @ inertia @ R.T @ omega
+        assert _rel(Lv, L / (mass * task.height**2)) < 1e-6
+        task.set_target(np.array([1.0, -2.0, 3.0]))
+        A, b = task.residual(state)
+        assert A.shape == (3, robot.nv)
+        np.testing.assert_array_equal(b, [1.0, -2.0, 3.0])
+    assert 0.5 < task.height < 1.2  # [m]: the nominal CoG above the soles

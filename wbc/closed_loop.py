@@ -178,6 +178,8 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | A
             upper_cog_rows=cfg.upper_cog_rows,
             w_swing=cfg.swing_leg_weight,
         )
+        if qp.w_angular_momentum is None and cfg.stepping.balance_plan == "preview":
+            qp = dataclasses.replace(qp, w_angular_momentum=0.0)  # (see QPConfig.w_angular_momentum)
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = dataclasses.replace(

@@ -9,6 +9,8 @@ The stack, from most to least important (levels of the strict hierarchy):
 2. balance: the CoG task over all joints (Eqs. 8-9, 11-12), tracking the balance reference (Eqs. 3-7).
 3. the λ level: the upper-body CoG task J_U θ̇_U = ẋ_CoG (3 rows, or 2 horizontal) with weight λⁿ, and the upper-body imitation
    θ̇_U = θ̇_K,U with weight 1 − λⁿ (λ from Eq. 16).
+   Not in the paper, weighted mode only: the body's centroidal angular momentum damped (ω_G = 0) with
+   weight λⁿ too (`QPConfig.w_angular_momentum`; 0 gives the paper's level).
 4. imitation of the upper body, then 5. of the legs, θ̇ = θ̇_K = K(θ_K − θ) + θ̇_K,ref (the analytic path
    settles the upper body first and lets the legs take the rest of the balance task).
 
@@ -49,6 +51,10 @@ from wbc.state import KinematicState
 log = logging.getLogger(__name__)
 
 
+# the angular-momentum task's weight by default (QPConfig.w_angular_momentum; CHANGELOG: swept on the shared clips)
+ANGULAR_MOMENTUM_WEIGHT = 300.0
+
+
 @dataclass
 class QPConfig:
     """Options of the QP controller. Gains [1/s], weights are costs on the residual (Hessian ∝ weight²)."""
@@ -87,6 +93,11 @@ class QPConfig:
     pelvis_gain: float = 10.0
     upper_cog_rows: int = 3  # CoG rows of the upper-body CoG task: 3 (the paper) or 2 (horizontal)
     w_pelvis: float = 30.0
+    # the body's angular momentum damped at the λ level (tasks.kinematic.AngularMomentumTask, ω_G = 0), its weight
+    # × √λⁿ as the upper-body CoG task's: near the polygon's edge the imitation may not spin the body (the ZMP's
+    # L̇ term); weighted mode and eq19 stack only, not with placo; 0: not in the stack. None: ANGULAR_MOMENTUM_WEIGHT,
+    # and 0 under `stepping.balance_plan = "preview"` (`make_controller`: the G1 fell on 131_01 with it there)
+    w_angular_momentum: float | None = None
     balance: BalanceConfig = field(default_factory=BalanceConfig)
 
     def __post_init__(self) -> None:
@@ -95,6 +106,9 @@ class QPConfig:
         if self.mode not in MODES:
             raise ConfigError(f"unknown QP mode {self.mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(self.backend)
+        w = self.w_angular_momentum
+        if w is not None and not (isinstance(w, int | float) and math.isfinite(w) and w >= 0.0):
+            raise ConfigError(f"w_angular_momentum must be a number >= 0 (or None: the default), got {w!r}")
         if not (math.isfinite(self.torque_ratio) and 0.0 < self.torque_ratio <= 1.0):
             raise ConfigError(f"torque_ratio must be in (0, 1], got {self.torque_ratio}")
         if self.backend == "placo" and self.mode != "weighted":
@@ -166,6 +180,16 @@ class QPController(ControllerBase):
         if self.pelvis is not None:
             self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)
         self.e_upper_cog = self.stack.add(self.upper_cog, level=3, weight=0.0)
+        self.e_angular_momentum = None
+        w_am = ANGULAR_MOMENTUM_WEIGHT if cfg.w_angular_momentum is None else cfg.w_angular_momentum
+        self._w_angular_momentum = float(w_am)
+        if w_am > 0.0 and cfg.mode == "weighted" and cfg.stack == "eq19" and cfg.backend != "placo":
+            # (not in the strict hierarchy: its held rows would take the legs' last freedom below the λ level;
+            # placo has no such task)
+            from tasks.kinematic import AngularMomentumTask
+
+            self.angular_momentum = AngularMomentumTask(robot)
+            self.e_angular_momentum = self.stack.add(self.angular_momentum, level=3, weight=0.0)
         self.e_upper_posture = self.stack.add(self.upper_posture, level=3, weight=cfg.w_upper)
         eq13 = cfg.stack == "eq13"
         self.lower_posture = PostureTask(
@@ -287,6 +311,8 @@ class QPController(ControllerBase):
             self.upper_cog.follow(self.cog)
             on = cfg.stack == "eq19"
             self.e_upper_cog.weight = cfg.w_upper * math.sqrt(lam_n) * on  # cost ∝ λⁿ
+            if self.e_angular_momentum is not None:
+                self.e_angular_momentum.weight = self._w_angular_momentum * math.sqrt(lam_n)
             self.e_upper_posture.weight = cfg.w_upper * math.sqrt(1.0 - lam_n) * on  # cost ∝ 1 − λⁿ
             if cfg.mode == "weighted":  # the same rows as the upper-body imitation: one task, costs added
                 self.e_upper_posture.weight = math.hypot(self.e_upper_posture.weight, cfg.w_posture)

@@ -30,6 +30,8 @@ class KinematicState:
         self.oMf = self.data.oMf  # the frame placements (a view into data, valid as long as it lives)
         self.zmp_measured: np.ndarray | None = None  # (2,) [m], set by the plant interface when known
         self.tick = 0  # incremented by every update; tasks key their per-tick caches on it
+        self._A_G_tick = -1
+        self._A_G = np.zeros((6, robot.nv))
         self.update(self.q)
 
     def update(self, q: np.ndarray) -> None:
@@ -39,6 +41,15 @@ class KinematicState:
         self.p_world_com = self.data.com[0]
         self._jac.clear()
         self.tick += 1
+
+    @property
+    def A_G(self) -> np.ndarray:
+        """The centroidal momentum matrix (6, nv), rows [linear; angular] about the CoG (`pin.computeCentroidalMap`,
+        world-aligned); computed on first use per tick."""
+        if self._A_G_tick != self.tick:
+            self._A_G = pin.computeCentroidalMap(self.model, self.data, self.q)
+            self._A_G_tick = self.tick
+        return self._A_G
 
     @property
     def R_world_base(self) -> np.ndarray:
