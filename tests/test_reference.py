@@ -328,3 +328,18 @@ def test_angular_momentum_rows_by_finite_differences(robot):
         assert A.shape == (3, robot.nv)
         np.testing.assert_array_equal(b, [1.0, -2.0, 3.0])
     assert 0.5 < task.height < 1.2  # [m]: the nominal CoG above the soles
+
+
+def test_the_centroidal_map_leaves_the_state_as_it_was(robot):
+    """`KinematicState.A_G` runs pinocchio's centroidal pass on the state's own data: the frame Jacobians, the
+    frame placements and the CoG read after it are the ones before it."""
+    state = KinematicState(robot)
+    state.update(_configs(robot, 1, seed=8)[0])
+    fid = robot.sole_frame_id["left"]
+    J = pin.getFrameJacobian(state.model, state.data, fid, pin.LOCAL).copy()
+    T = state.T_world_frame(fid).homogeneous.copy()
+    com = state.p_world_com.copy()
+    assert state.A_G.shape == (6, robot.nv)
+    np.testing.assert_array_equal(pin.getFrameJacobian(state.model, state.data, fid, pin.LOCAL), J)
+    np.testing.assert_array_equal(state.T_world_frame(fid).homogeneous, T)
+    np.testing.assert_allclose(state.p_world_com, com, rtol=0, atol=1e-15)
