@@ -158,7 +158,8 @@ def test_newest_state_stale_gap_and_foreign_packets(link, robot_sock) -> None:
     assert link.read_state().lost == 0  # reported once
     # malformed datagrams from the robot's address, and anything from another address
     robot_sock.sendto(b"hello", addr)
-    robot_sock.sendto(_state(7)[:-1] + b"\x00", addr)
+    good = _state(7)
+    robot_sock.sendto(good[:-1] + bytes([good[-1] ^ 0xFF]), addr)  # (setting a byte keeps it 1 time in 256)
     robot_sock.sendto(encode(MessageType.COMMAND, NJ, 8, 0.0, np.zeros(2 * NJ)), addr)
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.sendto(_state(9), addr)
