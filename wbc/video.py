@@ -44,13 +44,16 @@ FLOOR_GRID_M = 0.5
 SLICES, STACKS = 16, 8
 
 
+# H.264 at constant quality, every video. x264's `veryfast` preset: its threads share the cores with the software
+# rasterizer, and at this quality its files are no larger than the default `medium`'s (the default job's video:
+# 1.58 against 1.59 MB, in 6.0-6.2 s against 7.5-8.9 s of rendering; CHANGELOG).
+_H264 = {"codec": "libx264", "quality": 7, "macro_block_size": 8}
+_H264_PRESET = ["-preset", "veryfast"]
+
+
 def _writer(imageio, path: Path, fps: int):
-    """An H.264 MP4 writer. x264's `veryfast` preset: its threads share the cores with the software rasterizer,
-    and at this constant quality its files are no larger than the default `medium`'s (the default job's video:
-    1.58 against 1.59 MB, in 6.0-6.2 s against 7.5-8.9 s of rendering; CHANGELOG)."""
-    return imageio.get_writer(
-        path, fps=fps, codec="libx264", quality=7, macro_block_size=8, ffmpeg_params=["-preset", "veryfast"]
-    )
+    """An H.264 MP4 writer of RGB frames (imageio's)."""
+    return imageio.get_writer(path, fps=fps, ffmpeg_params=_H264_PRESET, **_H264)
 
 
 class _FrameWriter:
@@ -71,10 +74,8 @@ class _FrameWriter:
             (width, height),
             pix_fmt_in="bgra",
             fps=fps,
-            codec="libx264",
-            quality=7,
-            macro_block_size=8,
-            output_params=["-preset", "veryfast", "-vf", "vflip"],
+            output_params=[*_H264_PRESET, "-vf", "vflip"],
+            **_H264,
         )
         self._gen.send(None)
         self._ring = [np.zeros((height, width, 4), np.uint8) for _ in range(self.QUEUE + 2)]
