@@ -227,3 +227,31 @@ def test_utkinect_lost_feet_are_not_a_long_single_support() -> None:
                 default=0.0,
             )
             assert longest <= 0.5, (code, t[a], t[b - 1], longest)
+
+
+@pytest.mark.parametrize(
+    "name", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt", "131_01.bvh", "cmu-13_26.bvh"]
+)
+def test_streaming_support_agrees_with_the_whole_recording(name: str) -> None:
+    """StreamingSupport, pushed one frame at a time, decides every frame once, in order, `lag` after it, as
+    `infer_support` does on the whole recording: ≥ 97 % of the frames alike (measured 97.6-100 %), the single
+    supports within 15 % in count of frames."""
+    from wbc.mocap.support import StreamingSupport
+
+    sk = load_shared(name)
+    whole = infer_support(sk).phase
+    kinds = ["ankle"] + (["toe"] if "left_toe" in sk.joint_names else [])
+    pts = {s: {k: sk.joint(f"{s}_{k}") for k in kinds} for s in ("left", "right")}
+    stream = StreamingSupport(lag=0.3)
+    decided: list[tuple[float, int, float]] = []
+    for i, t in enumerate(sk.times):
+        frame = {s: {k: pts[s][k][i] for k in kinds} for s in pts}
+        decided += [(td, code, float(t)) for td, code in stream.push(float(t), frame)]
+    times = [d[0] for d in decided]
+    assert times == sorted(set(times)) and all(t_new - td >= 0.3 - 1e-9 for td, _, t_new in decided)
+    assert times[0] == float(sk.times[0]) and times[-1] >= float(sk.times[-1]) - 0.3 - 0.04
+    idx = np.searchsorted(sk.times, times)
+    live = np.array([d[1] for d in decided])
+    assert np.mean(live == whole[idx]) >= 0.97
+    n_whole, n_live = int(np.sum(whole[idx] != DOUBLE)), int(np.sum(live != DOUBLE))
+    assert abs(n_live - n_whole) <= 0.15 * max(n_whole, 1)

@@ -32,6 +32,7 @@ Method (all heights in metres, speeds in m/s, durations in s):
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -234,3 +235,67 @@ def _merge_short_phases(phase: np.ndarray, times: np.ndarray, min_phase: float) 
                 changed = True
                 break
     return out
+
+
+class StreamingSupport:
+    """`support_from_points` on a stream: push frames one by one; each frame's phase is given once, final,
+    when the newest frame is `lag` [s] past it.
+
+    The phases come from the window of the last `window` [s] of frames (the baseline percentile too), so
+    a frame is decided with `lag` of its future: the centred smoothing (`smooth` / 2), the shortest contact
+    or swing kept (`min_duration`) and phase (`min_phase`) must fit in it. Flights longer than `max_flight`
+    [s] (feet the tracker lost) need that much more: a decision inside such a flight taken earlier stays a
+    single support (`flights` counts the decisions whose window had such a flight). Frames are decided in
+    batches at most every `every` [s] (a 120-Hz stream costs a quarter of deciding each frame).
+    `thresholds`: as `support_from_points` takes them."""
+
+    def __init__(
+        self, lag: float = 0.3, window: float = 6.0, every: float = 1.0 / 30.0, **thresholds: float
+    ) -> None:
+        if not (math.isfinite(lag) and lag > 0.0 and math.isfinite(window) and window > 2.0 * lag):
+            raise MocapFormatError(
+                f"streaming support: need lag > 0 and window > 2 lag [s], got lag={lag}, window={window}"
+            )
+        self.lag, self.window, self.every, self.thresholds = lag, window, every, thresholds
+        self._t: list[float] = []
+        self._pts: list[np.ndarray] = []  # (2 sides, K kinds, 3) per frame
+        self._kinds: tuple[str, ...] | None = None
+        self._given = -math.inf  # the newest frame time whose phase was given [s]
+        self.flights = 0
+
+    def push(self, t: float, points: dict[str, dict[str, np.ndarray]]) -> list[tuple[float, int]]:
+        """Add the frame at time `t` [s] with ``points[side][kind]`` (3,) [m] (as `support_from_points`);
+        returns the (time [s], phase) of the frames decided by it, oldest first (often none or one)."""
+        kinds = tuple(points["left"])
+        if self._kinds is not None and kinds != self._kinds:  # other points: a new stream
+            self.reset()
+        if self._t and t <= self._t[-1]:  # a restarted sender
+            self.reset()
+        self._kinds = kinds
+        self._t.append(float(t))
+        self._pts.append(
+            np.array([[points[side][k] for k in kinds] for side in ("left", "right")], dtype=float)
+        )
+        while self._t[-1] - self._t[0] > self.window:
+            del self._t[0], self._pts[0]
+        if t - self.lag - self._given < self.every or len(self._t) < 3:
+            return []
+        times = np.asarray(self._t)
+        due = (times > self._given) & (times <= t - self.lag)
+        if not due.any():
+            return []
+        arr = np.stack(self._pts)
+        pts = {
+            side: {k: arr[:, f, j] for j, k in enumerate(kinds)} for f, side in enumerate(("left", "right"))
+        }
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MocapWarning)
+            phases = support_from_points(times, pts, "stream", **self.thresholds)
+        if caught:
+            self.flights += 1
+        idx = np.flatnonzero(due)
+        self._given = float(times[idx[-1]])
+        return [(float(times[i]), int(phases.phase[i])) for i in idx]
+
+    def reset(self) -> None:
+        self._t, self._pts, self._kinds, self._given = [], [], None, -math.inf
