@@ -72,3 +72,36 @@ def test_weight_shift_stays_in_the_double_support_before_its_step():
         assert np.all(shift[100 - n0 : 100] == 1) and np.all(shift[: 100 - n0] == 0)
         assert np.all(shift[140:150] == 2) and np.all(shift[190:200] == 1)
         assert np.all(shift[planned != 0] == 0) and np.all(shift[230:] == 0)
+
+
+def test_the_live_plan_equals_the_offline_plan_over_closed_runs():
+    """LivePlan fed the phases in pieces (as a stream gives them) plans what `plan_support` and `runs_bounds`
+    plan from the whole: random runs of 1-699 samples at 500 Hz, pieces of 1-39 samples, arrays grown from
+    100; and a single support is planned once `min_single` of it is known, before it ends."""
+    from wbc.balance.support import LivePlan, runs_bounds
+
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        runs = [(int(rng.integers(0, 3)), int(rng.integers(1, 700))) for _ in range(12)]
+        phase = np.concatenate([np.full(n, c) for c, n in runs])[:3000]
+        plan = LivePlan(500.0, 0.5, 0.6, capacity=100)
+        i = 0
+        while i < len(phase):
+            m = int(rng.integers(1, 40))
+            plan.extend(phase[i : i + m])
+            i += m
+        planned, shift = plan_support(phase, 500.0, 0.5, 0.6)
+        first, last = runs_bounds(planned)
+        single = planned != 0
+        assert plan.n == len(phase)
+        assert np.array_equal(plan.planned[: plan.n], planned) and np.array_equal(plan.shift[: plan.n], shift)
+        assert np.array_equal(plan.first[: plan.n][single], first[single])
+        assert np.array_equal(plan.last[: plan.n][single], last[single])
+    plan = LivePlan(100.0, 0.5, 0.6)
+    plan.extend(np.zeros(100))
+    plan.extend(np.full(49, 1))
+    assert not plan.planned[: plan.n].any()
+    plan.extend(np.full(1, 1))  # 0.5 s of it known: planned, its weight shift before it, its end so far
+    assert np.all(plan.planned[100:150] == 1) and np.all(plan.shift[40:100] == 1) and plan.last[100] == 149
+    plan.extend(np.full(30, 1))
+    assert plan.last[100] == 179 and plan.first[179] == 100

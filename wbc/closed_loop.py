@@ -43,6 +43,7 @@ from wbc.balance import (
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.balance.preview import human_swing
+from wbc.balance.support import LivePlan
 from wbc.choices import CONTROLLERS
 from wbc.config import SIDES
 from wbc.controller import QPConfig, QPController
@@ -277,7 +278,9 @@ class ClosedLoop:
     `CommandLimiter` (step and velocity limits too); without it θ is clamped to the position limits.
     `theta` (N, nj): the motion's θ_K at the same samples, for the preview of where the soles will land
     (`SteppingConfig.balance_plan` "preview"; without it the swing soles are assumed to land where they
-    lifted). Built once; `reset(q_cmd)` starts it from a commanded configuration.
+    lifted). `plan`: a `wbc.balance.support.LivePlan` instead of `phase` and `times`, the plan of a stream
+    that grows as it comes in (the live loop's look-ahead; the reactive balance plan). Built once;
+    `reset(q_cmd)` starts it from a commanded configuration.
     """
 
     def __init__(
@@ -288,6 +291,7 @@ class ClosedLoop:
         times: np.ndarray | None = None,
         limiter: CommandLimiter | None = None,
         theta: np.ndarray | None = None,
+        plan: LivePlan | None = None,
     ) -> None:
         self.robot, self.cfg = robot, cfg
         self.dt = 1.0 / cfg.rate
@@ -308,6 +312,23 @@ class ClosedLoop:
             )
             if np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
                 self.stepper = stepper
+        elif plan is not None:
+            if cfg.stepping.balance_plan == "preview":
+                raise ConfigError(
+                    "a support plan that grows with a stream takes the 'reactive' balance plan; got "
+                    "stepping.balance_plan 'preview' (its preview needs the whole plan in advance)"
+                )
+            stepper = Stepper(
+                cfg.stepping,
+                robot,
+                np.zeros(1, dtype=int),
+                np.zeros(1),
+                cfg.rate,
+                waits_lift=controller is not None,
+                swing_task=controller is not None and controller.swing_sole_task,
+            )
+            stepper.follow(plan)
+            self.stepper = stepper
         stepping = self.stepper is not None
         self.preview: SupportPreview | None = None
         balance = getattr(controller, "balance", None)

@@ -143,6 +143,19 @@ class Stepper:
         self.swing_progress = 0.0  # the swing sole's way to its planned landing, 0 to 1 (`swing_reach`)
         self.active = False  # stepping: a weight shift onto one sole, a single support, or the recentring
 
+    def follow(self, plan: Any) -> None:
+        """Take the support plan from a `wbc.balance.support.LivePlan`, which grows as a stream comes in
+        (its arrays, re-pointed when they grow)."""
+        self.planned, self.shift, self.first, self.last, self.times = (
+            plan.planned,
+            plan.shift,
+            plan.first,
+            plan.last,
+            plan.times,
+        )
+        if self.follow not in plan.on_grow:
+            plan.on_grow.append(self.follow)
+
     def _record(self, i: int, want: int, margin: float) -> dict[str, Any]:
         return {
             "stance": PHASES[want],
