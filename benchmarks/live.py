@@ -5,7 +5,7 @@ link), for 60 s at 500 Hz and at 1 kHz, on each robot.
 Usage::
 
     python benchmarks/live.py [--seconds 60] [--rates 500,1000] [--robots g1,talos]
-                              [--clip ../shared/mocap/cmu-13_26.bvh]
+                              [--clip ../shared/mocap/cmu-13_26.bvh] [--lookaheads 0,2]
                               [--no-realtime] [--state-timeout-periods 3] [--state-lost-seconds 0.25]
                               [--out runs/bench_live] [--json OUT.json]
 
@@ -16,7 +16,10 @@ worker's part of it), fell (controller's view) and sim_fell (the simulator's tru
 the robot-state holds of the watchdog (robot_stale_events, robot_stale_ticks; robot_state_gap_ms_max: the
 longest time between two robot states as the controller saw it) and the robot process's own view of its
 stalls (sim_max_period_gap_ms, sim_late_periods, sim_skipped_periods); the 1-minute load average before and
-after each run (load_before, load_after). The robot and the controller run SCHED_FIFO where permitted
+after each run (load_before, load_after). `--lookaheads` runs each robot and rate once per look-ahead
+(`wbc live --lookahead S`, 0: off): then also the steps (human_single_supports, steps_planned,
+steps_lifted, swing_apex_ratio) and the delay the look-ahead adds (motion_delay_ms_p50: the played time
+behind the stream, the look-ahead plus the motion's waits for its steps; lookahead_hold_ticks). The robot and the controller run SCHED_FIFO where permitted
 (--no-realtime: normal scheduling); the watchdogs are `wbc live`'s defaults unless given.
 """
 
@@ -55,6 +58,12 @@ KEYS = (
     "sim_late_periods",
     "sim_skipped_periods",
     "priority",
+    "human_single_supports",
+    "steps_planned",
+    "steps_lifted",
+    "swing_apex_ratio",
+    "motion_delay_ms_p50",
+    "lookahead_hold_ticks",
 )
 
 
@@ -91,6 +100,7 @@ def run(
     realtime: bool,
     timeout_periods: float,
     lost: float,
+    lookahead: float = 0.0,
 ) -> dict:
     """One 3-process run on `robot`; returns the figures."""
     load_before = os.getloadavg()[0]
@@ -121,6 +131,7 @@ def run(
                 "--robot-link", f"udp://127.0.0.1:{robot_port}", "--rate", f"{rate:g}",
                 "--seconds", f"{seconds:g}", "--out", str(out / "live"), *rt,
                 "--state-timeout-periods", f"{timeout_periods:g}", "--state-lost-seconds", f"{lost:g}",
+                "--lookahead", f"{lookahead:g}",
             ],
             log=out / "live.stderr",
         )  # fmt: skip
@@ -146,7 +157,14 @@ def run(
     m["sim_late_periods"] = truth.get("stats", {}).get("late_periods")
     m["sim_skipped_periods"] = truth.get("stats", {}).get("skipped_periods")
     m["rc"] = rc
-    row = {"robot": robot, "rate_hz": rate, "seconds": seconds, "rc": rc, **{k: m.get(k) for k in KEYS}}
+    row = {
+        "robot": robot,
+        "rate_hz": rate,
+        "lookahead_s": lookahead,
+        "seconds": seconds,
+        "rc": rc,
+        **{k: m.get(k) for k in KEYS},
+    }
     row.update(
         {"load_before": load_before, "load_after": os.getloadavg()[0], "robot_stalls": m.get("robot_stalls")}
     )
@@ -193,6 +211,11 @@ def main() -> int:
     ap.add_argument(
         "--out", default=str(REPO / "runs" / "bench_live"), help="logs of each run (default runs/bench_live)"
     )
+    ap.add_argument(
+        "--lookaheads",
+        default="0",
+        help="`wbc live --lookahead` values [s], comma-separated, a run each (0: off; default 0)",
+    )
     ap.add_argument("--json", default=None, help="also write the figures here")
     args = ap.parse_args()
     clip = Path(args.clip)
@@ -206,23 +229,26 @@ def main() -> int:
     if unknown:
         print(f"benchmarks/live.py: unknown robot {unknown[0]!r}; valid: {', '.join(known)}", file=sys.stderr)
         return 2
+    lookaheads = [float(x) for x in args.lookaheads.split(",") if x.strip()]
     for name in robots:
         for r in (float(x) for x in args.rates.split(",") if x.strip()):
-            print(f"live: {name}, {r:g} Hz for {args.seconds:g} s ...", flush=True)
-            out = Path(args.out) / name / f"{r:g}hz"
-            rows.append(
-                run(
-                    name,
-                    r,
-                    args.seconds,
-                    clip,
-                    out,
-                    not args.no_realtime,
-                    args.state_timeout_periods,
-                    args.state_lost_seconds,
+            for look in lookaheads:
+                print(f"live: {name}, {r:g} Hz, look-ahead {look:g} s for {args.seconds:g} s ...", flush=True)
+                out = Path(args.out) / name / (f"{r:g}hz" + ("" if look == 0 else f"_lookahead{look:g}"))
+                rows.append(
+                    run(
+                        name,
+                        r,
+                        args.seconds,
+                        clip,
+                        out,
+                        not args.no_realtime,
+                        args.state_timeout_periods,
+                        args.state_lost_seconds,
+                        look,
+                    )
                 )
-            )
-    cols = ["robot", "rate_hz", "rc", *KEYS, "load_before", "load_after"]
+    cols = ["robot", "rate_hz", "lookahead_s", "rc", *KEYS, "load_before", "load_after"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for row in rows:

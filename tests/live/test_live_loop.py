@@ -16,6 +16,7 @@ from wbc.errors import ConfigError, StreamError
 from wbc.live.inproc import InProcessRobot
 from wbc.live.interface import RobotState, Ticker
 from wbc.live.loop import (
+    DelayedReference,
     HoldBlend,
     LiveConfig,
     LiveReference,
@@ -372,6 +373,31 @@ def test_live_reference_blends_a_new_samples_step_out_c1(robot) -> None:
         assert after[3] == pytest.approx(new_th[3] + 2.0 * (T + 0.005)) and after_rate[3] == 2.0
 
 
+def test_delayed_reference_is_c1_through_the_samples(robot) -> None:
+    """The look-ahead's reference passes through every sample, its rate is the derivative of its angle and
+    continuous across samples (Catmull-Rom), and it holds the first before and the newest after."""
+    ref = DelayedReference(robot)
+    with pytest.raises(StreamError, match="no mocap sample"):
+        ref.at(0.0)
+    j, th0 = 3, robot.q_nominal[7:].copy()
+    ts = np.arange(0.0, 1.0, 1 / 30)
+    for k, t in enumerate(ts):
+        th = th0.copy()
+        th[j] += 0.2 * math.sin(2 * math.pi * t)
+        ref.add(MocapSample(100.0 + t, t, 100.0 + t, k, th, np.zeros(robot.nj), 0.6 + 0.1 * t))
+    for t in ts[2:-2]:
+        assert ref.at(t)[0][j] == pytest.approx(th0[j] + 0.2 * math.sin(2 * math.pi * t), abs=1e-12)
+    fine = np.linspace(ts[1], ts[-3], 3001)
+    out = [ref.at(t) for t in fine]
+    angle, rate = np.array([o[0][j] for o in out]), np.array([o[1][j] for o in out])
+    assert np.allclose(np.diff(angle) / np.diff(fine), 0.5 * (rate[1:] + rate[:-1]), atol=2e-3)
+    assert np.max(np.abs(np.diff(rate))) < 0.02  # no step in the rate at a sample
+    assert np.max(np.abs(rate - 0.4 * math.pi * np.cos(2 * math.pi * fine))) < 0.05
+    last, last_rate, h = ref.at(5.0)
+    assert last[j] == pytest.approx(th0[j] + 0.2 * math.sin(2 * math.pi * ts[-1])) and not last_rate.any()
+    assert h == pytest.approx(0.6 + 0.1 * ts[-1])
+
+
 def test_config_and_url_errors() -> None:
     with pytest.raises(ConfigError, match=r"expected udp://HOST:PORT"):
         parse_udp_url("tcp://1.2.3.4:5", "--source")
@@ -387,6 +413,15 @@ def test_config_and_url_errors() -> None:
         LiveConfig(state_lost_seconds=0.005)
     with pytest.raises(ConfigError, match="max_lost_states must be an integer >= 0"):
         LiveConfig(max_lost_states=-1)
+    with pytest.raises(
+        ConfigError,
+        match=r"live: lookahead must be 0 \(off: double support throughout\) or >= 0.8 s \(the support phases' "
+        r"decision lag 0.3 s plus the shortest single support stepped, 0.5 s, so that a step is planned before "
+        r"it begins\), got 0.5",
+    ):
+        LiveConfig(lookahead=0.5)
+    with pytest.raises(ConfigError, match="support_lag must be a positive number"):
+        LiveConfig(support_lag=0.0)
     assert plant_timestep(500.0) == 0.002 and plant_timestep(1000.0) == 0.001
     assert plant_timestep(300.0) == pytest.approx(1 / 600)
 
@@ -447,3 +482,33 @@ def test_mocap_worker_bind_error_is_clear(robot) -> None:
         assert not mi.alive()
     finally:
         s.close()
+
+
+def test_lookahead_steps_a_streamed_kick(robot) -> None:
+    """`lookahead`: a real kick (MSR a14, forward kick, looped) through the mocap worker, played 2 s behind
+    the stream on the support plan its frames give: the kicking foot is lifted (every planned step, at least
+    2), the robot does not fall, and the delay is in the latency (≥ the look-ahead)."""
+    from conftest import mocap_file
+
+    from wbc.mocap import load_motion, replay
+
+    cfg = LiveConfig(source="udp://127.0.0.1:0", seconds=9.0, lookahead=2.0)
+    sk = load_motion(mocap_file("a14_s01_e01_skeleton3D.txt"))
+    mi = MocapInput(robot, cfg)
+    stop = threading.Event()
+    try:
+        mi.start(timeout=60.0)
+        sender = threading.Thread(
+            target=replay, args=(sk, mi.port), kwargs={"loop": True, "stop_event": stop}
+        )
+        sender.start()
+        res = run_live(robot, _link(robot, cfg), cfg, mi)
+    finally:
+        stop.set()
+        mi.stop()
+    m = res.metrics
+    assert res.reason == "completed" and not m["fell"], res.message
+    assert m["steps_planned"] >= 2 and m["steps_lifted"] == m["steps_planned"], res.runlog.steps
+    assert m["lookahead_phases_decided"] > 100 and m["lookahead_starved_ticks"] == 0
+    assert m["latency_ms_p50"] >= 2000.0 and m["motion_delay_ms_p50"] >= 2000.0
+    assert m["swing_apex_ratio"] is not None and m["human_single_supports"] >= 2

@@ -81,6 +81,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         max_extrapolation=args.max_extrapolation,
         reference_smoothing=args.reference_smoothing,
         calibrate_seconds=args.calibrate_seconds,
+        lookahead=args.lookahead,
         filter=args.filter,
         mirror=args.mirror,
         spin_us=args.spin_us,
@@ -439,6 +440,15 @@ def add_parsers(subparsers: Any) -> None:
         "--filter", default=None, help="retarget filter: one_euro, lowpass, none (default: config)"
     )
     p.add_argument("--mirror", action="store_true", help="mirror the human (left ↔ right)")
+    p.add_argument(
+        "--lookahead",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="play the stream S s behind its newest frame and step when the human steps, on the support "
+        "phases of the frames S s ahead (>= 0.8 s; the delay is in the latency; 0: off, double support "
+        "throughout; default 0)",
+    )
     p.add_argument(
         "--local-port", type=int, default=0, help="local UDP port of the robot link (default: any)"
     )

@@ -23,8 +23,9 @@ Each control tick (period 1/rate, absolute deadlines, sleep then spin):
    the reference, the step is blended out over `reference_smoothing` s (C¹, `LiveReference`);
 3. mocap older than `mocap_timeout` (or none yet, or a stop request) blends smoothly (C¹ cosine ramp over
    `blend_seconds`) to holding the current commanded posture, balance still active; fresh frames blend back;
-4. support phase: live input is always double support (no causal stepping detection: the feet stay
-   where they are, the legs imitate in the null space of the foot and balance tasks);
+4. support phase: double support (the feet stay where they are, the legs imitate in the null space of the
+   foot and balance tasks), unless `lookahead` > 0: then the stream is played `lookahead` behind its
+   newest frame on the support plan its frames give (`_Lookahead`), and the stepper steps as offline;
 5. measured ZMP (Eq. 1) from the sole pressure forces at the sensor positions of the model FK of the
    commanded configuration q_cmd; the controller runs on q_cmd (`wbc.closed_loop.ClosedLoop`, as in `wbc.pipeline.run_imitation`); its θ̇
    is integrated into q_cmd; the joint targets are clamped to the position limits, to a step of v_max·dt
@@ -94,6 +95,8 @@ from urllib.parse import urlparse
 
 import numpy as np
 
+from wbc.balance.stepper import SteppingConfig
+from wbc.balance.support import LivePlan
 from wbc.closed_loop import CONTROLLERS, ClosedLoop, CommandLimiter, ImitationConfig, MotionSample
 from wbc.errors import ConfigError, StreamError, WbcError
 from wbc.jsonio import dumps
@@ -174,6 +177,10 @@ class LiveConfig:
     stop_on_fall: bool = True
     unloaded_fall_seconds: float = 0.5  # without base height: both feet unloaded this long = fell
     zmp_source: str = "sensors"  # or "torques" (`ImitationConfig.zmp_source`)
+    lookahead: float = 0.0  # play the stream this far behind its newest frame, stepping on its plan (0: off)
+    support_lag: float = (
+        0.3  # the support phases of a frame are decided this long after it (`StreamingSupport`)
+    )
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -201,6 +208,16 @@ class LiveConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"live: {name} must be >= 0, got {v}")
+        if not (math.isfinite(self.support_lag) and self.support_lag > 0):
+            raise ConfigError(f"live: support_lag must be a positive number [s], got {self.support_lag}")
+        need = self.support_lag + SteppingConfig().min_single_support
+        if not (math.isfinite(self.lookahead) and (self.lookahead == 0.0 or self.lookahead >= need)):
+            raise ConfigError(
+                f"live: lookahead must be 0 (off: double support throughout) or >= {need:g} s (the support "
+                f"phases' decision lag {self.support_lag:g} s plus the shortest single support stepped, "
+                f"{SteppingConfig().min_single_support:g} s, so that a step is planned before it begins), "
+                f"got {self.lookahead}"
+            )
         if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0):
             raise ConfigError(f"live: seconds must be positive, got {self.seconds}")
         parse_udp_url(self.source, "--source")
@@ -315,6 +332,11 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
         retargeter = Retargeter(robot, mirror=bool(opts["mirror"]), filter=opts["filter"])
         retargeter.reset()
         height = StandingHeight(robot)
+        support = None
+        if float(opts.get("lookahead", 0.0)) > 0.0:
+            from wbc.mocap.support import StreamingSupport
+
+            support = StreamingSupport(lag=float(opts["support_lag"]))
     except WbcError as exc:
         _send_json(conn, "error", message=str(exc))
         return
@@ -338,11 +360,34 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
     prev_t: float | None = None
     prev_theta = np.zeros(nj)
     theta_dot = np.zeros(nj)
-    counters = {"frames": 0, "samples": 0, "skipped_backlog": 0, "retarget_errors": 0, "restarts": 0}
+    counters = {
+        "frames": 0,
+        "samples": 0,
+        "phases": 0,
+        "skipped_backlog": 0,
+        "retarget_errors": 0,
+        "restarts": 0,
+    }
     last_stats = time.monotonic()
 
     def stats() -> dict[str, Any]:
         return {**counters, "source": source.stats, "dropped": source.dropped}
+
+    feet_of: dict[tuple[str, ...], dict[str, dict[str, int]]] = {}
+
+    def decide_support(frame: Any) -> None:
+        """The support phases this frame decides (`StreamingSupport`), sent as a b"P" message."""
+        names = frame.names
+        idx = feet_of.get(names)
+        if idx is None:
+            kinds = ["ankle"] + (["toe"] if "left_toe" in names and "right_toe" in names else [])
+            idx = {side: {k: names.index(f"{side}_{k}") for k in kinds} for side in ("left", "right")}
+            feet_of[names] = idx
+        pts = {side: {k: frame.positions[j] for k, j in kinds.items()} for side, kinds in idx.items()}
+        decided = support.push(frame.t, pts)  # type: ignore[union-attr]
+        if decided:
+            counters["phases"] += len(decided)
+            _send(conn, b"P" + np.asarray(decided, dtype="<f8").tobytes())
 
     def process(frame: Any) -> None:
         nonlocal calibrated, calib, calibration, prev_t, prev_theta, theta_dot
@@ -390,6 +435,11 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
         counters["samples"] += 1
         _send(conn, sample.pack())
 
+    def take(frame: Any) -> None:  # (the sample goes out before the support decision: its latency first)
+        process(frame)
+        if support is not None:
+            decide_support(frame)
+
     try:
         while True:
             try:
@@ -411,7 +461,7 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
                     counters["skipped_backlog"] += len(frames) - 3
                     frames = frames[-3:]
                 for frame in frames:
-                    process(frame)
+                    take(frame)
             now = time.monotonic()
             if now - last_stats >= 1.0:
                 last_stats = now
@@ -443,6 +493,8 @@ class MocapInput:
             "filter": cfg.filter,
             "velocity_cutoff": cfg.velocity_cutoff,
             "calibrate_seconds": cfg.calibrate_seconds,
+            "lookahead": cfg.lookahead,
+            "support_lag": cfg.support_lag,
             "nice": nice,
             "fifo": fifo,
         }
@@ -452,6 +504,7 @@ class MocapInput:
         self._stats: dict[str, Any] = {}
         self.calibration: dict[str, Any] | None = None
         self.warnings: list[str] = []
+        self._support: list[tuple[float, int]] = []
 
     @property
     def url(self) -> str:
@@ -536,8 +589,17 @@ class MocapInput:
                 return out
             if data[:1] == b"S":
                 out.append(MocapSample.unpack(data, self.nj))
+            elif data[:1] == b"P":
+                pairs = np.frombuffer(data, dtype="<f8", offset=1).reshape(-1, 2)
+                self._support.extend((float(t), int(c)) for t, c in pairs)
             elif data[:1] == b"J":
                 self._info(json.loads(data[1:]))
+
+    def poll_support(self) -> list[tuple[float, int]]:
+        """The support phases decided since the last call: (sender time [s], DOUBLE / LEFT / RIGHT code) of
+        frames, oldest first (with `LiveConfig.lookahead`; call `poll` first)."""
+        out, self._support = self._support, []
+        return out
 
     def _info(self, msg: dict[str, Any]) -> None:
         kind = msg.get("kind")
@@ -653,6 +715,76 @@ class LiveReference:
         return np.clip(theta, self.lower, self.upper), theta_dot, self.latest.height
 
 
+class DelayedReference:
+    """θ_K, θ̇_K and the height target at a time of the sender's clock [s] from the buffered mocap samples:
+    the look-ahead's reference (`LiveConfig.lookahead`), which plays the stream behind its newest sample.
+
+    Between two samples a cubic Hermite with the central-difference rates (Catmull-Rom: θ_K is C¹ across
+    samples, which a linear interpolation's rate steps are not); before the first sample the first, after
+    the newest the newest, held (θ̇_K = 0). Samples older than `keep` [s] behind the time played are
+    dropped. A sender that restarts (its time goes back) starts a new buffer."""
+
+    def __init__(self, robot: RobotModel, keep: float = 1.0) -> None:
+        self.lower, self.upper = robot.q_lower, robot.q_upper
+        self.keep = keep
+        self._t: list[float] = []
+        self._s: list[MocapSample] = []
+        self._i = 0  # the interval [i, i + 1] the last query fell in
+
+    def add(self, sample: MocapSample) -> None:
+        if self._t and sample.t <= self._t[-1]:
+            if sample.t < self._t[-1] - 1.0:  # (a restarted sender; a reordered datagram is dropped)
+                self._t, self._s, self._i = [], [], 0
+            else:
+                return
+        self._t.append(sample.t)
+        self._s.append(sample)
+
+    @property
+    def newest(self) -> float:
+        """The newest sample's sender time [s] (−inf before the first)."""
+        return self._t[-1] if self._t else -math.inf
+
+    @property
+    def oldest(self) -> float:
+        return self._t[0] if self._t else math.inf
+
+    def _theta(self, k: int) -> np.ndarray:
+        return self._s[min(max(k, 0), len(self._s) - 1)].theta
+
+    def at(self, tau: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(θ_K (nj,) [rad], θ̇_K (nj,) [rad/s], height [m]) at sender time `tau` [s]; needs a sample."""
+        t, s = self._t, self._s
+        if not t:
+            raise StreamError("delayed reference: no mocap sample yet")
+        if tau <= t[0] or len(t) == 1:
+            a = s[0] if tau <= t[0] else s[-1]
+            return np.clip(a.theta, self.lower, self.upper), np.zeros_like(a.theta), a.height
+        if tau >= t[-1]:
+            return np.clip(s[-1].theta, self.lower, self.upper), np.zeros_like(s[-1].theta), s[-1].height
+        i = min(self._i, len(t) - 2)
+        if t[i] > tau:
+            i = 0
+        while t[i + 1] < tau:
+            i += 1
+        self._i = i
+        t0, t1 = t[i], t[i + 1]
+        h = t1 - t0
+        p0, p1 = s[i].theta, s[i + 1].theta
+        m0 = (p1 - self._theta(i - 1)) / (t1 - t[max(i - 1, 0)]) if i > 0 else (p1 - p0) / h
+        m1 = (self._theta(i + 2) - p0) / (t[min(i + 2, len(t) - 1)] - t0) if i + 2 < len(t) else (p1 - p0) / h
+        u = (tau - t0) / h
+        h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+        r00, r10, r01, r11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
+        theta = h00 * p0 + h10 * h * m0 + h01 * p1 + h11 * h * m1
+        theta_dot = (r00 * p0 + r01 * p1) / h + r10 * m0 + r11 * m1
+        height = s[i].height + u * (s[i + 1].height - s[i].height)
+        while len(t) > 2 and t[1] < tau - self.keep:  # (the buffer keeps `keep` s behind)
+            del t[0], s[0]
+            self._i = max(self._i - 1, 0)
+        return np.clip(theta, self.lower, self.upper), theta_dot, height
+
+
 class HoldBlend:
     """The hold weight w ∈ [0, 1] (0: follow the mocap, 1: hold): a linear ramp u moved towards its target
     at 1/seconds per second, w = (1 − cos πu)/2 (continuous rate). Starts at hold (u = 1)."""
@@ -668,6 +800,143 @@ class HoldBlend:
         self.u = u_new
         w = 0.5 - 0.5 * math.cos(math.pi * u_new)
         return w, 0.5 * math.pi * math.sin(math.pi * u_new) * rate
+
+
+class _Lookahead:
+    """The stream played `LiveConfig.lookahead` [s] behind, on the support plan its frames give.
+
+    The mocap worker decides each frame's support phase `support_lag` after it (`StreamingSupport`); those
+    phases, held between frames, fill the `LivePlan` at the control rate from the first frame on (plan
+    sample i is sender time τ₀ + i/rate), and the stepper steps on it as it does offline. The played time
+    follows the clock `lookahead` behind the newest frame (its arrival time on this clock: sender time plus
+    the least arrival offset seen), so a single support is in the plan `lookahead − support_lag` before it
+    is played. It stands still while the stepper holds the motion (a lift waiting for the weight shift, a
+    sole not down), never runs past the plan (`starved_ticks`: the stream came late), and catches up at
+    `CATCH_UP` × speed in double support with no single support planned within 0.1 s (a weight shift or
+    recentring just runs faster). A sender that restarts (its time goes
+    back) ends the playing: the loop holds the posture (logged)."""
+
+    CATCH_UP = 1.25
+
+    def __init__(
+        self, robot: RobotModel, cfg: LiveConfig, icfg: ImitationConfig, n_ticks: int | None
+    ) -> None:
+        self.cfg, self.dt = cfg, cfg.dt
+        st = icfg.stepping
+        cap = n_ticks + 16 if n_ticks else 1 << 15
+        self.plan = LivePlan(cfg.rate, st.min_single_support, st.weight_shift_seconds, capacity=cap)
+        self.ref = DelayedReference(robot)
+        self.offset = math.inf  # arrival (this clock) minus sender time, the least over the samples [s]
+        self.tau0: float | None = None  # the sender time of plan sample 0 [s]
+        self.tau = 0.0  # the sender time played [s]
+        self.index = 0
+        self.speed = 1.0
+        self.playing = False
+        self.restarted = False
+        self._now = 0.0
+        self._decided: list[tuple[float, int]] = []
+        self._prev_code: int | None = None
+        self._delay: list[float] = []
+        self.hold_ticks = self.starved_ticks = self.catch_up_ticks = 0
+        self.n_decided = 0
+
+    def take(self, samples: list[MocapSample], decided: list[tuple[float, int]], now: float) -> None:
+        """This tick's new samples and decided phases; `now` [s] this clock."""
+        self._now = now
+        for s in samples:
+            if s.t < self.ref.newest - 1.0 and not self.restarted:
+                self.restarted = True
+                log.error(
+                    "live: the mocap sender restarted; the look-ahead's plan ends here: holding the posture"
+                )
+            self.ref.add(s)
+            self.offset = min(self.offset, s.recv_time - s.t)
+        if self.restarted:
+            self.playing = False
+            return
+        self._decided.extend(decided)
+        self.n_decided += len(decided)
+        if self.tau0 is None:
+            if not (self._decided and math.isfinite(self.offset)):
+                return
+            if now - self.offset - self.cfg.lookahead < self.ref.oldest:
+                return
+            self.tau0 = self.tau = max(self.ref.oldest, self._decided[0][0])
+        plan, tau0 = self.plan, self.tau0
+        for t_frame, code in self._decided:  # a frame's phase holds until the next frame
+            if self._prev_code is not None:
+                n_to = math.ceil((t_frame - tau0) / self.dt - 1e-9)
+                if n_to > plan.n:
+                    plan.extend(np.full(n_to - plan.n, self._prev_code, dtype=np.int8))
+            self._prev_code = code
+        self._decided.clear()
+        self.playing = plan.n > 0
+
+    @property
+    def t_motion(self) -> float:
+        """The motion time played [s] from the plan's first sample (0 before)."""
+        return 0.0 if self.tau0 is None else self.tau - self.tau0
+
+    def reference(self, t_run: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """θ_K, θ̇_K, height at the time played; `t_run` [s] the run clock (the plan's `times`)."""
+        if math.isnan(self.plan.times[self.index]):
+            self.plan.times[self.index] = t_run
+        theta, theta_dot, height = self.ref.at(self.tau)
+        return theta, theta_dot * self.speed, height
+
+    def played_until(self) -> float:
+        """The sender time played [s]."""
+        return self.tau if self.playing else -math.inf
+
+    def advance(self, hold: bool, stepper: Any) -> None:
+        """To the next tick's time: unless the stepper holds the motion (`hold`)."""
+        if not self.playing or self.tau0 is None:
+            return
+        self._delay.append(self._now - self.offset - self.tau)
+        if hold:
+            self.hold_ticks += 1
+            return
+        plan, dt = self.plan, self.dt
+        behind = self._now + dt - self.offset - self.cfg.lookahead - self.tau
+        speed = 1.0
+        if behind > 2.0 * dt and not (stepper is not None and stepper.current != 0):
+            j = self.index
+            k = min(j + int(round(0.1 * self.cfg.rate)), plan.n)
+            if not plan.planned[j:k].any() and not plan.shift[j:k].any():
+                speed = self.CATCH_UP
+                self.catch_up_ticks += 1
+        tau = self.tau + speed * dt
+        index = int(round((tau - self.tau0) / dt))
+        if index > plan.n - 1:
+            self.starved_ticks += 1
+            index = plan.n - 1
+            tau = self.tau0 + index * dt
+        self.tau, self.index, self.speed = tau, index, speed
+
+    def phases(self, t_motion: np.ndarray) -> np.ndarray:
+        """The plan's human phases at the motion times played (s, per logged tick)."""
+        idx = np.clip(np.round(np.asarray(t_motion, dtype=float) * self.cfg.rate).astype(int), 0, None)
+        out = np.zeros(len(idx), dtype=np.int8)
+        ok = idx < self.plan.n
+        out[ok] = self.plan.phase[idx[ok]]
+        return out
+
+    def steps_planned(self) -> int:
+        planned = self.plan.planned[: self.index + 1] != 0
+        return int(np.count_nonzero(np.diff(np.r_[0, planned].astype(int)) == 1))
+
+    def metrics(self) -> dict[str, Any]:
+        return {
+            "lookahead_s": self.cfg.lookahead,
+            "support_lag_s": self.cfg.support_lag,
+            "motion_delay_ms_p50": _percentile(self._delay, 50, 1e3),
+            "motion_delay_ms_max": float(np.max(self._delay) * 1e3) if self._delay else None,
+            "lookahead_hold_ticks": self.hold_ticks,
+            "lookahead_starved_ticks": self.starved_ticks,
+            "lookahead_catch_up_ticks": self.catch_up_ticks,
+            "lookahead_phases_decided": self.n_decided,
+            "lookahead_restarted": self.restarted,
+        }
 
 
 # ---------------------------------------------------------------------------------------------- run
@@ -738,12 +1007,13 @@ def run_live(  # noqa: C901
     dt = cfg.dt
     icfg = cfg.imitation_config()
     limiter = CommandLimiter(robot, dt)
-    loop = ClosedLoop(robot, icfg, limiter=limiter)
+    state_timeout = cfg.state_timeout_periods * dt
+    n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
+    look = _Lookahead(robot, cfg, icfg, n_ticks) if cfg.lookahead > 0.0 else None
+    loop = ClosedLoop(robot, icfg, limiter=limiter, plan=look.plan if look is not None else None)
     controller = loop.controller
     ref = LiveReference(robot, cfg.max_extrapolation, cfg.reference_smoothing)
     blend = HoldBlend()
-    state_timeout = cfg.state_timeout_periods * dt
-    n_ticks = None if cfg.seconds is None else int(round(cfg.seconds * cfg.rate))
 
     t_started: float | None = None
     if start_up is not None:
@@ -878,6 +1148,8 @@ def run_live(  # noqa: C901
                 samples.append(s)
             # (latency counts frames that came after the loop started: not those queued during a start-up ramp)
             pending.extend(s for s in new if s.recv_time >= t0)
+            if look is not None:
+                look.take(new, getattr(mocap, "poll_support", list)(), t_start)
             if mocap is not None and not worker_dead_logged and k % 100 == 0 and not mocap.alive():
                 worker_dead_logged = True
                 log.error("live: the mocap worker process died; holding the posture")
@@ -915,7 +1187,7 @@ def run_live(  # noqa: C901
                     if blend.u < 1.0:  # ease from the reference held to the live one, which moved on
                         theta_hold, h_hold, blend.u = th_K.copy(), h_current, 1.0
                         resume_seconds = min(cfg.blend_seconds, 4.0 * max(stall, dt))
-                hold = stopping or mocap_age > cfg.mocap_timeout
+                hold = stopping or mocap_age > cfg.mocap_timeout or (look is not None and not look.playing)
                 if hold and blend.u == 0.0:  # leaving full tracking: hold the posture commanded now
                     ending = stopping and not interrupted
                     theta_hold = theta_rest if ending else loop.q_cmd[7:].copy()
@@ -929,8 +1201,14 @@ def run_live(  # noqa: C901
                 w, w_dot = blend.step(hold, dt, ramp)
                 if w == 0.0:
                     was_live = True
-                if ref.latest is not None:
-                    th_live, thd_live, h_live = ref.at(t_start)
+                index = None
+                live = look.playing if look is not None else ref.latest is not None
+                if live:
+                    if look is not None:  # the stream played `lookahead` behind, on its support plan
+                        th_live, thd_live, h_live = look.reference(t_start - t0)
+                        index = look.index
+                    else:
+                        th_live, thd_live, h_live = ref.at(t_start)
                     d = theta_hold - th_live
                     th_K = th_live + w * d
                     thd_K = (1.0 - w) * thd_live + w_dot * d
@@ -941,14 +1219,27 @@ def run_live(  # noqa: C901
                 # -- the closed loop's tick on the commanded configuration (ZMP from the sole forces at the
                 # sensor points of its kinematics: a robot reports no sensor positions)
                 t_run = t_start - t0
-                cmd = loop.tick(state, MotionSample(th_K, thd_K, h, t_run=t_run, t_motion=t_run))
+                t_motion = t_run if look is None else look.t_motion
+                sample = MotionSample(th_K, thd_K, h, index=index, t_run=t_run, t_motion=t_motion)
+                cmd = loop.tick(state, sample)
                 theta_cmd, theta_dot_cmd = cmd.theta, cmd.theta_dot
                 link.send_command(theta_cmd, theta_dot_cmd)
                 t_end = clock()
                 loop.log_tick()
-                for s in pending:
-                    latency.append(t_end - s.recv_time)
-                pending.clear()
+                if look is None:
+                    for s in pending:
+                        latency.append(t_end - s.recv_time)
+                    pending.clear()
+                else:  # a frame's latency ends with the first command that plays it
+                    played = look.played_until()
+                    n_played = 0
+                    for s in pending:
+                        if s.t > played:
+                            break
+                        latency.append(t_end - s.recv_time)
+                        n_played += 1
+                    del pending[:n_played]
+                    look.advance(cmd.hold, loop.stepper)
             last_cmd_time = t_end
             # -- logs (the run log is the closed loop's)
             tim.deadline.append(deadline - t0)
@@ -1009,11 +1300,15 @@ def run_live(  # noqa: C901
     timing = {key: np.asarray(val, dtype=float) for key, val in asdict(tim).items()}
     t_ticks = np.asarray(runlog.t)
     in_run = [s for s in samples if s.recv_time - t0 >= 0.0]
+    if look is not None:
+        runlog.steps_planned = look.steps_planned()
     motion = LiveMotion(
         t=t_ticks,
         theta=np.asarray(runlog.theta_K).reshape(-1, robot.nj),
         theta_dot=np.asarray(runlog.theta_dot_K).reshape(-1, robot.nj),
-        phase=np.zeros(len(t_ticks), dtype=np.int8),
+        phase=look.phases(np.asarray(runlog.t_motion))
+        if look is not None
+        else np.zeros(len(t_ticks), dtype=np.int8),
         t_mocap=np.array([s.recv_time - t0 for s in in_run]),
         theta_mocap=np.asarray([s.theta for s in in_run]).reshape(-1, robot.nj),
     )
@@ -1051,6 +1346,7 @@ def run_live(  # noqa: C901
             "start_up_gap_ms": (t0 + timing["start"][0] - t_started) * 1e3
             if t_started is not None and k
             else None,
+            **(look.metrics() if look is not None else {"lookahead_s": 0.0}),
         }
     )
     return LiveResult(metrics, runlog, timing, motion, reason, EXIT_CODES.get(reason, 2), message, error)
