@@ -5,7 +5,7 @@ link), for 60 s at 500 Hz and at 1 kHz, on each robot.
 Usage::
 
     python benchmarks/live.py [--seconds 60] [--rates 500,1000] [--robots g1,talos]
-                              [--clip ../shared/mocap/cmu-13_26.bvh] [--lookaheads 0,2]
+                              [--clip ../shared/mocap/cmu-13_26.bvh] [--once] [--lookaheads 0,2]
                               [--no-realtime] [--state-timeout-periods 3] [--state-lost-seconds 0.25]
                               [--out runs/bench_live] [--json OUT.json]
 
@@ -101,6 +101,7 @@ def run(
     timeout_periods: float,
     lost: float,
     lookahead: float = 0.0,
+    loop: bool = True,
 ) -> dict:
     """One 3-process run on `robot`; returns the figures."""
     load_before = os.getloadavg()[0]
@@ -138,7 +139,8 @@ def run(
         procs.append(live)
         mocap_port = int(_line(live, r"mocap source udp://127\.0\.0\.1:(\d+)").group(1))
         replay = _spawn(
-            ["stream-replay", str(clip), "--port", str(mocap_port), "--loop"], stdout=subprocess.DEVNULL
+            ["stream-replay", str(clip), "--port", str(mocap_port), *(["--loop"] if loop else [])],
+            stdout=subprocess.DEVNULL,
         )
         procs.append(replay)
         rc = live.wait(timeout=seconds + 120)
@@ -212,6 +214,9 @@ def main() -> int:
         "--out", default=str(REPO / "runs" / "bench_live"), help="logs of each run (default runs/bench_live)"
     )
     ap.add_argument(
+        "--once", action="store_true", help="replay the clip once (then the loop holds), not in a loop"
+    )
+    ap.add_argument(
         "--lookaheads",
         default="0",
         help="`wbc live --lookahead` values [s], comma-separated, a run each (0: off; default 0)",
@@ -246,6 +251,7 @@ def main() -> int:
                         args.state_timeout_periods,
                         args.state_lost_seconds,
                         look,
+                        not args.once,
                     )
                 )
     cols = ["robot", "rate_hz", "lookahead_s", "rc", *KEYS, "load_before", "load_after"]

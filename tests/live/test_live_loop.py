@@ -485,30 +485,39 @@ def test_mocap_worker_bind_error_is_clear(robot) -> None:
 
 
 def test_lookahead_steps_a_streamed_kick(robot) -> None:
-    """`lookahead`: a real kick (MSR a14, forward kick, looped) through the mocap worker, played 2 s behind
-    the stream on the support plan its frames give: the kicking foot is lifted (every planned step, at least
-    2), the robot does not fall, and the delay is in the latency (≥ the look-ahead)."""
+    """`lookahead`: a real kick (MSR a14, forward kick) streamed twice in a row, then the stream ends, through
+    the mocap worker, played 2 s behind on the support plan its frames give: the kicking foot is lifted
+    (every planned step, at least 2), the robot does not fall, the delay is in the latency (≥ the
+    look-ahead), and the frames in hand are played out after the stream ends before the loop holds."""
     from conftest import mocap_file
 
-    from wbc.mocap import load_motion, replay
+    from wbc.mocap import Skeleton, load_motion, replay
 
-    cfg = LiveConfig(source="udp://127.0.0.1:0", seconds=9.0, lookahead=2.0)
+    cfg = LiveConfig(source="udp://127.0.0.1:0", seconds=10.0, lookahead=2.0)
     sk = load_motion(mocap_file("a14_s01_e01_skeleton3D.txt"))
+    t = sk.times - sk.times[0]
+    period = float(t[-1] + np.median(np.diff(t)))
+    twice = Skeleton(
+        sk.joint_names, np.concatenate([sk.joint_positions] * 2), np.r_[t, t + period], source="a14 twice"
+    )
     mi = MocapInput(robot, cfg)
-    stop = threading.Event()
     try:
         mi.start(timeout=60.0)
-        sender = threading.Thread(
-            target=replay, args=(sk, mi.port), kwargs={"loop": True, "stop_event": stop}
-        )
+        sender = threading.Thread(target=replay, args=(twice, mi.port))
         sender.start()
         res = run_live(robot, _link(robot, cfg), cfg, mi)
+        sender.join()
     finally:
-        stop.set()
         mi.stop()
     m = res.metrics
     assert res.reason == "completed" and not m["fell"], res.message
     assert m["steps_planned"] >= 2 and m["steps_lifted"] == m["steps_planned"], res.runlog.steps
-    assert m["lookahead_phases_decided"] > 100 and m["lookahead_starved_ticks"] == 0
+    assert m["lookahead_phases_decided"] > 70
     assert m["latency_ms_p50"] >= 2000.0 and m["motion_delay_ms_p50"] >= 2000.0
     assert m["swing_apex_ratio"] is not None and m["human_single_supports"] >= 2
+    # played to the last frame decided (the first second calibrates; phases lag 0.3 s), then held
+    t_motion = np.asarray(res.runlog.t_motion)
+    assert t_motion.max() >= 2 * period - cfg.calibrate_seconds - cfg.support_lag - 0.2
+    t_near_end = np.asarray(res.runlog.t)[np.argmax(t_motion >= t_motion.max() - 0.3)]
+    assert res.timing["hold"][np.searchsorted(res.timing["start"], t_near_end)] == 0.0  # not held yet
+    assert m["lookahead_starved_ticks"] > 0 and res.timing["hold"][-1] == 1.0

@@ -22,7 +22,8 @@ Each control tick (period 1/rate, absolute deadlines, sleep then spin):
    with its θ̇ for at most `max_extrapolation` s, then held (θ̇_K = 0); where a new sample does not continue
    the reference, the step is blended out over `reference_smoothing` s (C¹, `LiveReference`);
 3. mocap older than `mocap_timeout` (or none yet, or a stop request) blends smoothly (C¹ cosine ramp over
-   `blend_seconds`) to holding the current commanded posture, balance still active; fresh frames blend back;
+   `blend_seconds`) to holding the current commanded posture, balance still active; fresh frames blend back
+   (with `lookahead`: once the frames in hand have run out for `mocap_timeout`);
 4. support phase: double support (the feet stay where they are, the legs imitate in the null space of the
    foot and balance tasks), unless `lookahead` > 0: then the stream is played `lookahead` behind its
    newest frame on the support plan its frames give (`_Lookahead`), and the stepper steps as offline;
@@ -811,7 +812,8 @@ class _Lookahead:
     follows the clock `lookahead` behind the newest frame (its arrival time on this clock: sender time plus
     the least arrival offset seen), so a single support is in the plan `lookahead − support_lag` before it
     is played. It stands still while the stepper holds the motion (a lift waiting for the weight shift, a
-    sole not down), never runs past the plan (`starved_ticks`: the stream came late), and catches up at
+    sole not down), never runs past the plan (`starved_ticks`: the stream came late or ended; the motion
+    delay, the played time behind the stream, is taken on the other ticks), and catches up at
     `CATCH_UP` × speed in double support with no single support planned within 0.1 s (a weight shift or
     recentring just runs faster). A sender that restarts (its time goes
     back) ends the playing: the loop holds the posture (logged)."""
@@ -838,6 +840,7 @@ class _Lookahead:
         self._prev_code: int | None = None
         self._delay: list[float] = []
         self.hold_ticks = self.starved_ticks = self.catch_up_ticks = 0
+        self.starved_seconds = 0.0  # [s] the plan has run out for, in a row
         self.n_decided = 0
 
     def take(self, samples: list[MocapSample], decided: list[tuple[float, int]], now: float) -> None:
@@ -892,9 +895,10 @@ class _Lookahead:
         """To the next tick's time: unless the stepper holds the motion (`hold`)."""
         if not self.playing or self.tau0 is None:
             return
-        self._delay.append(self._now - self.offset - self.tau)
+        delay = self._now - self.offset - self.tau
         if hold:
             self.hold_ticks += 1
+            self._delay.append(delay)
             return
         plan, dt = self.plan, self.dt
         behind = self._now + dt - self.offset - self.cfg.lookahead - self.tau
@@ -907,10 +911,14 @@ class _Lookahead:
                 self.catch_up_ticks += 1
         tau = self.tau + speed * dt
         index = int(round((tau - self.tau0) / dt))
-        if index > plan.n - 1:
+        if index > plan.n - 1:  # (the frames in hand ran out: no delay of the look-ahead's making)
             self.starved_ticks += 1
+            self.starved_seconds += dt
             index = plan.n - 1
             tau = self.tau0 + index * dt
+        else:
+            self.starved_seconds = 0.0
+            self._delay.append(delay)
         self.tau, self.index, self.speed = tau, index, speed
 
     def phases(self, t_motion: np.ndarray) -> np.ndarray:
@@ -1187,7 +1195,11 @@ def run_live(  # noqa: C901
                     if blend.u < 1.0:  # ease from the reference held to the live one, which moved on
                         theta_hold, h_hold, blend.u = th_K.copy(), h_current, 1.0
                         resume_seconds = min(cfg.blend_seconds, 4.0 * max(stall, dt))
-                hold = stopping or mocap_age > cfg.mocap_timeout or (look is not None and not look.playing)
+                if look is None:
+                    stale_mocap = mocap_age > cfg.mocap_timeout
+                else:  # (the frames in hand play on after the stream stops, until they run out)
+                    stale_mocap = not look.playing or look.starved_seconds > cfg.mocap_timeout
+                hold = stopping or stale_mocap
                 if hold and blend.u == 0.0:  # leaving full tracking: hold the posture commanded now
                     ending = stopping and not interrupted
                     theta_hold = theta_rest if ending else loop.q_cmd[7:].copy()
