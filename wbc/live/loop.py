@@ -365,6 +365,7 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
         "frames": 0,
         "samples": 0,
         "phases": 0,
+        "support_errors": 0,
         "skipped_backlog": 0,
         "retarget_errors": 0,
         "restarts": 0,
@@ -385,7 +386,13 @@ def mocap_worker(fd: int, robot_spec: str, host: str, port: int, opts: dict[str,
             idx = {side: {k: names.index(f"{side}_{k}") for k in kinds} for side in ("left", "right")}
             feet_of[names] = idx
         pts = {side: {k: frame.positions[j] for k, j in kinds.items()} for side, kinds in idx.items()}
-        decided = support.push(frame.t, pts)  # type: ignore[union-attr]
+        try:
+            decided = support.push(frame.t, pts)  # type: ignore[union-attr]
+        except Exception as exc:  # noqa: BLE001 - the worker goes on; its frames are decided at the next push
+            counters["support_errors"] += 1
+            if counters["support_errors"] <= 3:
+                _send_json(conn, "warning", message=f"frame {frame.seq}: no support phase: {exc}")
+            return
         if decided:
             counters["phases"] += len(decided)
             _send(conn, b"P" + np.asarray(decided, dtype="<f8").tobytes())
