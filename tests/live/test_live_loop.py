@@ -197,7 +197,17 @@ def test_robot_stall_holds_and_resumes(robot) -> None:
     m = res.metrics
     assert res.reason == "completed" and not m["fell"] and m["ticks"] == 2000
     stale = res.timing["stale"] > 0
-    assert m["robot_stale_events"] == 1 and m["robot_stale_ticks"] == stale.sum() in (21, 22)
+    # stale: the robot's share of the state's age over 3 periods, in the 25 frozen ticks only: 21-22 of them on
+    # time; fewer by the periods this process itself was late for during the freeze (its hold-ups are not the
+    # robot's, by design: 20 in one CI run on a loaded machine)
+    frozen = np.arange(len(stale)) - link.frozen_at
+    frozen = (frozen >= 0) & (frozen < 25)
+    assert np.array_equal(stale, res.timing["robot_age"] > cfg.state_timeout_periods * cfg.dt)
+    assert not stale[~frozen].any()
+    start = res.timing["start"]
+    late = np.maximum(np.diff(start, prepend=start[0]) - cfg.dt, 0.0)[frozen].sum()
+    assert m["robot_stale_events"] == 1 and m["robot_stale_ticks"] == stale.sum()
+    assert 21 - math.ceil(late / cfg.dt) <= stale.sum() <= 22, (stale.sum(), late)
     (ev,) = m["robot_stalls"]
     t_frozen = res.runlog.t[link.frozen_at]
     # the robot's share of the 50-ms gap: this process's own hold-ups during it are not counted (by design),
