@@ -300,35 +300,26 @@ class ClosedLoop:
         self.limiter = limiter
         controller = self.controller
         self.stepper: Stepper | None = None
-        if phase is not None and times is not None:
+        if plan is not None and cfg.stepping.balance_plan == "preview":
+            raise ConfigError(
+                "a support plan that grows with a stream takes the 'reactive' balance plan; got "
+                "stepping.balance_plan 'preview' (its preview needs the whole plan in advance)"
+            )
+        if plan is not None or (phase is not None and times is not None):
             stepper = Stepper(
                 cfg.stepping,
                 robot,
-                np.asarray(phase),
-                np.asarray(times),
+                np.zeros(1, dtype=int) if plan is not None else np.asarray(phase),
+                np.zeros(1) if plan is not None else np.asarray(times),
                 cfg.rate,
                 waits_lift=controller is not None,
                 swing_task=controller is not None and controller.swing_sole_task,
             )
-            if np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
+            if plan is not None:
+                stepper.follow(plan)
                 self.stepper = stepper
-        elif plan is not None:
-            if cfg.stepping.balance_plan == "preview":
-                raise ConfigError(
-                    "a support plan that grows with a stream takes the 'reactive' balance plan; got "
-                    "stepping.balance_plan 'preview' (its preview needs the whole plan in advance)"
-                )
-            stepper = Stepper(
-                cfg.stepping,
-                robot,
-                np.zeros(1, dtype=int),
-                np.zeros(1),
-                cfg.rate,
-                waits_lift=controller is not None,
-                swing_task=controller is not None and controller.swing_sole_task,
-            )
-            stepper.follow(plan)
-            self.stepper = stepper
+            elif np.any(stepper.planned):  # (no planned step: double support, no decision's cost)
+                self.stepper = stepper
         stepping = self.stepper is not None
         self.preview: SupportPreview | None = None
         balance = getattr(controller, "balance", None)

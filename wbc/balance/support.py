@@ -106,13 +106,13 @@ class LivePlan:
         prev = self.phase[a - 1] if a else ph[0]
         changes = np.flatnonzero(np.diff(np.r_[prev, ph]) != 0)
         for c in changes:
-            self._close(a + int(c))
+            self._mark(a + int(c))  # (the run before ends there)
             self._code, self._start, self._planned_run = int(ph[c]), a + int(c), False
-        self._open()
+        self._mark(self.n)
 
-    def _open(self) -> None:
-        """The run still open, [start, n): planned once min_single of it is known."""
-        code, start, end = self._code, self._start, self.n
+    def _mark(self, end: int) -> None:
+        """The current run, [start, end) known: planned once min_single of it is known."""
+        code, start = self._code, self._start
         if code == 0 or end - start < self.n_min:
             return
         if not self._planned_run:
@@ -124,10 +124,3 @@ class LivePlan:
         self.planned[start:end] = code
         self.first[start:end] = start
         self.last[start:end] = end - 1
-
-    def _close(self, end: int) -> None:
-        """The open run ends before sample `end`."""
-        n = self.n
-        self.n = end
-        self._open()
-        self.n = n

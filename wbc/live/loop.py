@@ -211,12 +211,13 @@ class LiveConfig:
                 raise ConfigError(f"live: {name} must be >= 0, got {v}")
         if not (math.isfinite(self.support_lag) and self.support_lag > 0):
             raise ConfigError(f"live: support_lag must be a positive number [s], got {self.support_lag}")
-        need = self.support_lag + SteppingConfig().min_single_support
+        min_single = SteppingConfig().min_single_support
+        need = self.support_lag + min_single
         if not (math.isfinite(self.lookahead) and (self.lookahead == 0.0 or self.lookahead >= need)):
             raise ConfigError(
                 f"live: lookahead must be 0 (off: double support throughout) or >= {need:g} s (the support "
                 f"phases' decision lag {self.support_lag:g} s plus the shortest single support stepped, "
-                f"{SteppingConfig().min_single_support:g} s, so that a step is planned before it begins), "
+                f"{min_single:g} s, so that a step is planned before it begins), "
                 f"got {self.lookahead}"
             )
         if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0):
@@ -658,6 +659,15 @@ class MocapInput:
 
 
 # ---------------------------------------------------------------------------------------------- reference
+def _hermite(p0, m0, p1, m1, h: float, u: float):
+    """The cubic Hermite from (p0, rate m0) to (p1, rate m1) over an interval of length h [s] at u = t / h
+    in [0, 1]: (value, rate)."""
+    u2, u3 = u * u, u * u * u
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1.0, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+    r00, r10, r01, r11 = 6 * u2 - 6 * u, 3 * u2 - 4 * u + 1.0, -6 * u2 + 6 * u, 3 * u2 - 2 * u
+    return h00 * p0 + h10 * h * m0 + h01 * p1 + h11 * h * m1, (r00 * p0 + r01 * p1) / h + r10 * m0 + r11 * m1
+
+
 class LiveReference:
     """θ_K, θ̇_K and the height target at any time from the newest mocap sample: first-order
     extrapolation with its θ̇ for at most `max_extrapolation` [s], then held with θ̇_K = 0.
@@ -707,11 +717,9 @@ class LiveReference:
             u = (now - self._t_d) / T
             if u >= 1.0:
                 self._d = None
-            elif u > 0.0:  # Hermite basis h00 = 2u³ − 3u² + 1, h10 = u³ − 2u² + u (and their rates)
-                h00, h10 = 2 * u**3 - 3 * u**2 + 1.0, u**3 - 2 * u**2 + u
-                r00, r10 = (6 * u**2 - 6 * u) / T, 3 * u**2 - 4 * u + 1.0
-                theta = theta + h00 * self._d + h10 * T * self._d_rate
-                theta_dot = theta_dot + r00 * self._d + r10 * self._d_rate
+            elif u > 0.0:  # (the difference and its rate to 0 and 0)
+                d, d_rate = _hermite(self._d, self._d_rate, 0.0, 0.0, T, u)
+                theta, theta_dot = theta + d, theta_dot + d_rate
             else:
                 theta, theta_dot = theta + self._d, theta_dot + self._d_rate
         return theta, theta_dot
@@ -782,10 +790,7 @@ class DelayedReference:
         m0 = (p1 - self._theta(i - 1)) / (t1 - t[max(i - 1, 0)]) if i > 0 else (p1 - p0) / h
         m1 = (self._theta(i + 2) - p0) / (t[min(i + 2, len(t) - 1)] - t0) if i + 2 < len(t) else (p1 - p0) / h
         u = (tau - t0) / h
-        h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
-        r00, r10, r01, r11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
-        theta = h00 * p0 + h10 * h * m0 + h01 * p1 + h11 * h * m1
-        theta_dot = (r00 * p0 + r01 * p1) / h + r10 * m0 + r11 * m1
+        theta, theta_dot = _hermite(p0, m0, p1, m1, h, u)
         height = s[i].height + u * (s[i + 1].height - s[i].height)
         while len(t) > 2 and t[1] < tau - self.keep:  # (the buffer keeps `keep` s behind)
             del t[0], s[0]
