@@ -84,13 +84,18 @@ def test_imitate_qp_stack(tmp_path, capsys):
     assert "invalid choice: 'eq15' (choose from 'eq19', 'eq13')" in capsys.readouterr().err
 
 
-def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path):
-    """--swing-follow-human reaches the run's stepping config (metrics.json); off without it."""
+@pytest.mark.parametrize("name", ["g1", "talos"])
+def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path, name):
+    """--swing-follow-human / --no-swing-follow-human reach the run's stepping config (metrics.json); without
+    either, the robot's TOML choice ([stepping]: off for the G1, on for TALOS)."""
     from conftest import mocap_file
 
-    args = ["imitate", "--robot", "g1", "--motion", str(mocap_file("a15_s01_e01_skeleton3D.txt"))]
-    for flag, want in (([], False), (["--swing-follow-human"], True)):
-        out = tmp_path / str(want)
+    args = ["imitate", "--robot", name, "--motion", str(mocap_file("a15_s01_e01_skeleton3D.txt"))]
+    default = name == "talos"
+    for k, (flag, want) in enumerate(
+        (([], default), (["--no-swing-follow-human"], False), (["--swing-follow-human"], True))
+    ):
+        out = tmp_path / str(k)
         assert main([*args, "--seconds", "0.2", *flag, "--no-video", "--out", str(out)]) == 0
         assert (
             json.loads((out / "metrics.json").read_text())["config"]["stepping"]["swing_follow_human"] is want

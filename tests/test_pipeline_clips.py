@@ -88,6 +88,8 @@ def test_seconds_and_min_single_support_are_checked(seconds):
         ImitationConfig(seconds=seconds)
     with pytest.raises(ConfigError, match=r"^min_single_support must be > 0 \[s\], got "):
         SteppingConfig(min_single_support=min(seconds, 0.0))
+    with pytest.raises(ConfigError, match=r"^swing_follow_land_speed must be > 0 \[m/s\], got "):
+        SteppingConfig(swing_follow_land_speed=min(seconds, 0.0))
 
 
 def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, robot, references, tmp_path):

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import mocap_file, xfail_on_talos
+from conftest import mocap_file
 
 from wbc.balance import BalanceReference, CoGStabilizer
 from wbc.closed_loop import ImitationConfig, with_options
@@ -109,7 +109,9 @@ def test_walk1_all_three_steps(robot):
 def test_walks_step_at_the_humans_pace_by_default(robot, clip):
     """The two walks at time scale 1, default options (QP, the reactive plan): every step the plan keeps is
     lifted and lands on contact, no fall, and the motion is held little for the weight shifts: tempo_ratio
-    1.07 / 1.12 on G1, 1.05 / 1.03 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11)."""
+    1.07 / 1.10 on G1, 1.05 / 1.05 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11). TALOS's
+    swing follows the human's: on 131_01 it fell at 8.1 s before the followed height was bounded by the time
+    left in the single support (`swing_follow_land_speed`)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
@@ -141,11 +143,12 @@ def test_analytic_controller_steps_the_walk_and_the_kick(robot, clip):
 
 @pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])
 def test_kicks_follow_the_humans_swing(robot, clip):
-    """The forward (a14) and side (a15) kicks with `stepping.swing_follow_human`: no fall, and the kicking sole
-    rises with the human's as balance allows: apex ratio 0.65 / 0.62 on TALOS (the stepper's 7-cm swing, the
-    default: 0.14 / 0.52); on the G1's 5-cm sole λ is near 1 through the single support and the swing yields:
-    0.15 / 0.60 (default: 0.14 / 0.20)."""
+    """The forward (a14) and side (a15) kicks with `stepping.swing_follow_human` and without: no fall, and the
+    kicking sole rises with the human's as balance allows: apex ratio 0.67 / 0.63 on TALOS, where it is the
+    robot's default (the stepper's 7-cm swing: 0.14 / 0.50); on the G1's 6-cm sole λ is near 1 through the
+    single support and the swing yields: 0.21 / 0.57 (0.14 / 0.22, the G1's default, see robots/g1.toml)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
+    assert ImitationConfig().stepping.follows_human(robot) is (robot.config.name == "talos")
     apex = {}
     for follow in (True, False):
         cfg = with_options(ImitationConfig(controller="qp"), {"stepping.swing_follow_human": follow})
@@ -192,12 +195,11 @@ def test_strict_qp_walk1_all_three_steps(robot):
 
 
 @pytest.mark.parametrize("scale", [2.0, 3.0, 4.0])
-def test_131_01_walk_four_steps(request, robot, scale):
-    xfail_on_talos(request, robot, "x2 falls at 16.42 s" if scale == 2.0 else None)
+def test_131_01_walk_four_steps(robot, scale):
     """The walking part of 131_01 (4.13-6.9 s of the recording) played 2-4x slower (QP): its four single
     supports (right, left, right, left stance) are all stepped and landed on contact, each foot lifted > 2 cm
     twice, no fall over the whole part. (x2 fell after 2 steps without the foot damping, x3 on its last step
-    with a 5-cm swing apex.)"""
+    with a 5-cm swing apex; TALOS x2 fell at 16.42 s before its swing followed the human's.)"""
     ref = load_reference(robot, mocap_file("131_01.bvh"), 500.0, time_scale=scale, start=4.13, stop=6.9)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics

@@ -79,6 +79,24 @@ def test_nominal_unknown_joint(tmp_path):
         load_config(path)
 
 
+def test_stepping_defaults_per_robot_and_their_errors(tmp_path):
+    """[stepping] swing_follow_human: off in the G1's TOML, on (the default) for TALOS; a bad value or key names
+    the file, what was wrong and the valid choice."""
+    assert load_config("g1").swing_follow_human is False
+    assert load_config("talos").swing_follow_human is True
+    path = _variant(tmp_path, "swing_follow_human = false", "swing_follow_human = 1")
+    with pytest.raises(
+        ConfigError, match=r"variant\.toml: \[stepping\] swing_follow_human must be true or false, got 1$"
+    ):
+        load_config(path)
+    path = _variant(tmp_path, "swing_follow_human = false", "swing_follow = false")
+    with pytest.raises(
+        ConfigError,
+        match=r"variant\.toml: unknown key\(s\) in \[stepping\]: swing_follow; valid: swing_follow_human$",
+    ):
+        load_config(path)
+
+
 def test_invalid_toml(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text("name = ")

@@ -51,6 +51,7 @@ def _cmd_stand(args: argparse.Namespace) -> int:
 def _imitation_config(args: argparse.Namespace, controller: str):
     from wbc.balance import SteppingConfig
     from wbc.closed_loop import ImitationConfig
+    from wbc.config import load_config
 
     return ImitationConfig(
         controller=controller,
@@ -63,7 +64,11 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         stepping=SteppingConfig(
             min_single_support=args.min_single_support,
             balance_plan=args.balance_plan,
-            swing_follow_human=args.swing_follow_human,
+            swing_follow_human=(
+                load_config(args.robot).swing_follow_human
+                if args.swing_follow_human is None
+                else args.swing_follow_human
+            ),
         ),
         zmp_source=args.zmp_source,
     )
@@ -242,10 +247,12 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     )
     p.add_argument(
         "--swing-follow-human",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=None,
         help="a reactive step's swing sole rises to the human's sole height (above the 7-cm step) as balance "
-        "allows, by 1 - λⁿ (QP controllers): a kick's foot goes up with the human's (off by default: the G1 "
-        "fell with it on a quick walk, see the CHANGELOG)",
+        "allows, by 1 - λⁿ (QP controllers), and is down by the end of the planned single support: a kick's "
+        "foot goes up with the human's (default: the robot's [stepping] in its TOML: on for TALOS, off for the "
+        "G1, whose 6-cm sole rolled with it)",
     )
     p.add_argument(
         "--zmp-source",

@@ -340,7 +340,7 @@ class ClosedLoop:
             self.preview is None
             and self.stepper is not None
             and isinstance(controller, QPController)
-            and cfg.stepping.swing_follow_human
+            and cfg.stepping.follows_human(robot)
             and theta is not None
         ):
             self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
@@ -548,8 +548,19 @@ class ClosedLoop:
                 else:
                     self._swing_lift = None
             swing_human = None
-            if self._swing_human is not None and code != 0 and swing_height is not None and not hold:
+            if (
+                self._swing_human is not None
+                and stepper is not None
+                and sample.index is not None
+                and code != 0
+                and swing_height is not None
+                and not hold
+            ):
                 rel = float(self._swing_human[sample.index])  # (a planned single support: finite)
+                left = (
+                    int(stepper.last[sample.index]) - sample.index
+                ) * stepper.dt  # [s] of the single support
+                rel = min(rel, stepper.cfg.swing_follow_land_speed * max(left, 0.0))
                 stance_z = float(controller.contact_targets()[PHASES[code]].translation[2])
                 swing_human = stance_z + max(rel, 0.0)
             # 5. controller

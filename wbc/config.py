@@ -86,6 +86,8 @@ class RobotConfig:
     # [roles]: per side, the joint that plays each role the stabilizers and the stepper use
     roles: dict[str, dict[str, str]] = field(default_factory=dict)
     unitree: UnitreeConfig | None = None  # [unitree]: the unitree_hg low-level link, if the robot has one
+    # [stepping] swing_follow_human: the default of `SteppingConfig.swing_follow_human` for this robot
+    swing_follow_human: bool = True
 
     def role(self, side: str, name: str) -> str:
         """The joint of `side` ("left"/"right") with role `name` (one of `ROLES`)."""
@@ -124,6 +126,21 @@ def _share_dir(package: str, source: Path) -> Path:
     if not (share / package).is_dir():
         raise ModelError(f"{source}: package {package!r} has no folder {share / package}")
     return share
+
+
+def _stepping(table: Any, source: Path) -> bool:
+    """[stepping]: the robot's stepping defaults; today one, `swing_follow_human` (a bool, default true)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [stepping] must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - {"swing_follow_human"})
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key(s) in [stepping]: {', '.join(unknown)}; valid: swing_follow_human"
+        )
+    value = table.get("swing_follow_human", True)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{source}: [stepping] swing_follow_human must be true or false, got {value!r}")
+    return value
 
 
 def _require(table: dict[str, Any], key: str, source: Path, where: str) -> Any:
@@ -283,6 +300,7 @@ def load_config(robot: str | Path) -> RobotConfig:
 
     return RobotConfig(
         unitree=_unitree(raw["unitree"], joints, path) if "unitree" in raw else None,
+        swing_follow_human=_stepping(raw.get("stepping", {}), path),
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),
         source=path,

@@ -34,9 +34,13 @@ class SteppingConfig:
     point are `lift_margin` inside the stance sole, measured as a robot does (`lift_measured`: the
     stabilizer's estimates on the commanded stance sole) rather than the simulator's CoG, for at most
     `lift_timeout`. `swing_height`: the swing sole's apex, or the human's sole height above the stance sole
-    where that is higher (`swing_follow_human`, opt-in, with the QP controllers; the excess yields to balance
-    by 1 − λⁿ, Eq. 16, as the preview's swing does; off by default: the G1 fell with it on 131_01's walk at
-    `min_single_support` 0.25, CHANGELOG); it rises without moving forwards or turning until
+    where that is higher (`swing_follow_human`, with the QP controllers; None: the robot's `[stepping]
+    swing_follow_human` in its TOML, on for TALOS, off for the G1; the excess yields to balance by
+    1 − λⁿ, Eq. 16, as the preview's swing does, and is at most `swing_follow_land_speed` [m/s] times the time
+    left in the planned single support, so the sole is down at its end even where the human's is not: TALOS
+    fell on 131_01, whose human sole is still 15 cm up when the plan lands it; the G1 fell with it on 131_01's
+    walk played 4x slower, CHANGELOG); it rises without
+    moving forwards or turning until
     its lowest sensor is `swing_clear_height` above the stance sole's (0: off), then x and yaw go to θ_K over
     `swing_release_seconds`. Touch-down when the swing sole carries `land_force` of the weight, tilted less
     than `land_max_tilt` [deg]; not down at the end, it descends at `land_speed` for at most `land_timeout`.
@@ -71,7 +75,14 @@ class SteppingConfig:
     swing_reach: float = 0.8
     max_step_length: float = 0.3
     max_step_out: float = 0.1
-    swing_follow_human: bool = False
+    swing_follow_human: bool | None = None
+    swing_follow_land_speed: float = 1.5
+
+    def follows_human(self, robot: RobotModel) -> bool:
+        """`swing_follow_human`, None resolved to the robot's choice (its TOML's `[stepping]`)."""
+        if self.swing_follow_human is None:
+            return robot.config.swing_follow_human
+        return bool(self.swing_follow_human)
 
     def __post_init__(self) -> None:
         if not self.min_single_support > 0.0:
@@ -79,6 +90,10 @@ class SteppingConfig:
         if self.balance_plan not in BALANCE_PLANS:
             raise ConfigError(
                 f"unknown balance_plan {self.balance_plan!r}; valid: {', '.join(BALANCE_PLANS)}"
+            )
+        if not self.swing_follow_land_speed > 0.0:
+            raise ConfigError(
+                f"swing_follow_land_speed must be > 0 [m/s], got {self.swing_follow_land_speed}"
             )
         if not self.zmp_transition_seconds > 0.0:
             raise ConfigError(f"zmp_transition_seconds must be > 0 [s], got {self.zmp_transition_seconds}")
