@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wbc.balance import SupportPolygon, convex_hull, plan_support
-from wbc.errors import WbcError
+from wbc.balance import SupportPolygon, ZMPLead, convex_hull, plan_support
+from wbc.errors import ConfigError, WbcError
 
 
 def test_square():
@@ -105,3 +105,53 @@ def test_the_live_plan_equals_the_offline_plan_over_closed_runs():
     assert np.all(plan.planned[100:150] == 1) and np.all(plan.shift[40:100] == 1) and plan.last[100] == 149
     plan.extend(np.full(30, 1))
     assert plan.last[100] == 179 and plan.first[179] == 100
+
+
+def test_zmp_lead_predicts_a_moving_zmp_and_forgets_at_a_jump():
+    """`ZMPLead`: a ZMP moving at a constant rate is predicted τ ahead once the rate filter has settled; a
+    resting ZMP is itself; after `forget` the next tick has rate 0 (no spike from the jump between soles);
+    bad settings are refused with what was wrong."""
+    dt, tau = 0.002, 0.1
+    lead = ZMPLead(tau, 10.0, dt)
+    p0, v = np.array([0.01, -0.02]), np.array([0.05, -0.03])  # [m], [m/s]
+    for k in range(400):
+        p = p0 + v * k * dt
+        out = lead.update(p)
+    np.testing.assert_allclose(out, p + tau * v, atol=1e-12)
+    early = ZMPLead(tau, 10.0, dt)
+    early.update(p0)
+    assert np.linalg.norm(early.update(p0 + v * dt) - (p0 + v * dt)) < 0.2 * tau * np.linalg.norm(v)
+    lead.forget()
+    np.testing.assert_allclose(lead.update(np.array([0.3, 0.1])), [0.3, 0.1])
+    np.testing.assert_allclose(lead.update(np.array([0.3, 0.1])), [0.3, 0.1])
+    with pytest.raises(
+        ConfigError,
+        match=r"^ZMPLead needs lead > 0 \[s\], cutoff > 0 \[Hz\], dt > 0 \[s\]; got 0.0, 10.0, 0.002$",
+    ):
+        ZMPLead(0.0, 10.0, dt)
+
+
+def test_lambda_lead_settings_are_checked():
+    from wbc.controller import QPConfig
+    from wbc.reference import AnalyticConfig
+
+    with pytest.raises(
+        ConfigError,
+        match=r"^lambda_lead must be a finite number >= 0 \[s\] \(0: λ at the measured ZMP\), got -0.1$",
+    ):
+        QPConfig(lambda_lead=-0.1)
+    with pytest.raises(
+        ConfigError, match=r"^lambda_lead_cutoff must be a finite number > 0 \[Hz\], got nan$"
+    ):
+        AnalyticConfig(lambda_lead_cutoff=float("nan"))
+    from wbc.closed_loop import ImitationConfig, make_controller, with_options
+    from wbc.model import RobotModel
+
+    assert AnalyticConfig().lambda_lead == 0.0
+    robot = RobotModel("talos")
+    reactive = make_controller(robot, ImitationConfig(controller="qp"))
+    preview = make_controller(
+        robot, with_options(ImitationConfig(controller="qp"), {"stepping.balance_plan": "preview"})
+    )
+    assert reactive.zmp_lead is not None and reactive.zmp_lead.lead == 0.1
+    assert preview.zmp_lead is None

@@ -125,13 +125,18 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
 def test_bend_stands_with_the_soles_flat(robot):
     """The MSR bend (a13, whole clip, qp, default options): no fall in double support (it fell at 2.69 s on
     the G1 before the CoG stabilizer was engaged on both feet), the measured ZMP < 5 mm from the polygon's
-    edge on 8.2 % of the ticks on G1, 3.0 % on TALOS (10.5 % and 3.8 % before the angular-momentum damping,
-    49.9 % and 49.4 % before the stabilizer, 13.3 % and 6.5 % before the foot damping on both feet, which lowers
-    it: measured here with it only while stepping)."""
+    edge on 2.25 % of the ticks on G1, 1.95 % on TALOS: λ (Eq. 16) also at the ZMP 0.1 s ahead
+    (`QPConfig.lambda_lead`; 8.2 % and 3.0 % at the measured ZMP alone, 10.5 % and 3.8 % before the
+    angular-momentum damping, 49.9 % and 49.4 % before the stabilizer, 13.3 % and 6.5 % before the foot damping
+    on both feet, which lowers it: measured here with it only while stepping)."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
     metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
-    assert metrics["zmp_edge_fraction"] < 0.2
+    assert metrics["zmp_edge_fraction"] < 0.025
+    no_lead, _ = run_imitation(
+        robot, ref, with_options(ImitationConfig(controller="qp"), {"qp.lambda_lead": 0.0})
+    )
+    assert metrics["zmp_edge_fraction"] < 0.7 * no_lead["zmp_edge_fraction"]
     cfg = with_options(ImitationConfig(controller="qp"), {"stabilizer.ankle_when": "stepping"})
     stepping_only, _ = run_imitation(robot, ref, cfg)
     assert metrics["zmp_edge_fraction"] < stepping_only["zmp_edge_fraction"]

@@ -181,6 +181,8 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | A
         )
         if qp.w_angular_momentum is None and cfg.stepping.balance_plan == "preview":
             qp = dataclasses.replace(qp, w_angular_momentum=0.0)  # (see QPConfig.w_angular_momentum)
+        if qp.lambda_lead is None and cfg.stepping.balance_plan == "preview":
+            qp = dataclasses.replace(qp, lambda_lead=0.0)  # (see QPConfig.lambda_lead)
         return QPController(robot, qp)
     if cfg.controller in ("analytic", "analytic-eq19"):
         an = dataclasses.replace(

@@ -45,7 +45,7 @@ from wbc.balance import BalanceConfig
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.qp import MODES, QPSolver, TaskStack, check_backend
-from wbc.reference import ControllerBase, Reference, yaw_only
+from wbc.reference import LAMBDA_LEAD, ControllerBase, Reference, check_lambda_lead, yaw_only
 from wbc.state import KinematicState
 
 log = logging.getLogger(__name__)
@@ -63,6 +63,14 @@ class QPConfig:
     backend: str = "daqp"  # "daqp", "proxqp", "osqp" (through qpsolvers), or "placo" (weighted only)
     n: float = 3.0
     d_min: float = 0.02  # [m]
+    # λ (Eq. 16) at the nearer of the measured ZMP and the ZMP this far ahead [s] (`wbc.balance.ZMPLead`, its
+    # rate low-passed at lambda_lead_cutoff [Hz]): imitation yields while the ZMP heads for the edge, before a
+    # sole rolls (0.1 s, under the LIPM's 0.25-0.3 s time constant; 0.05 and 0.15 s measured: CHANGELOG); 0: at
+    # the measured ZMP (the paper). The swing height's yield keeps the measured ZMP's λ (it is low-passed).
+    # None: LAMBDA_LEAD, and 0 under `stepping.balance_plan = "preview"` (`make_controller`: the G1's preview
+    # side kick rose to an apex ratio of 0.28 with it, 0.54 without)
+    lambda_lead: float | None = None
+    lambda_lead_cutoff: float = 10.0
     posture_gain: float = 10.0
     cog_gain: float = 10.0
     foot_gain: float = 200.0
@@ -111,6 +119,9 @@ class QPConfig:
             raise ConfigError(f"w_angular_momentum must be a number >= 0 (or None: the default), got {w!r}")
         if not (math.isfinite(self.torque_ratio) and 0.0 < self.torque_ratio <= 1.0):
             raise ConfigError(f"torque_ratio must be in (0, 1], got {self.torque_ratio}")
+        check_lambda_lead(
+            LAMBDA_LEAD if self.lambda_lead is None else self.lambda_lead, self.lambda_lead_cutoff
+        )
         if self.backend == "placo" and self.mode != "weighted":
             raise ConfigError("the placo backend has no strict priorities; use mode='weighted'")
 
@@ -285,13 +296,15 @@ class QPController(ControllerBase):
                     if ref.swing_target is None and ref.swing_human is not None:
                         # a reactive step: the sole rises towards the human's as far as balance allows (Eq. 16,
                         # as the planned swing's height below): a kick's foot goes up as the human's does
-                        p[2] += self._swing_yield(lam) * max(ref.swing_human - ref.swing_height, 0.0)
+                        p[2] += self._swing_yield(self.lam_measured) * max(
+                            ref.swing_human - ref.swing_height, 0.0
+                        )
                     if ref.swing_target is not None:  # a planned swing (stepping with the ZMP preview)
                         # the swing's height yields to balance as imitation does (Eq. 16): the human's far from
                         # the polygon's edge (λ = 0), the clearance at the edge (λ = 1); the step itself (x, y,
                         # yaw) does not, the CoG being already on its way to where the sole is planned to land
                         goal = ref.swing_target
-                        share = self._swing_yield(lam)
+                        share = self._swing_yield(self.lam_measured)
                         z = ref.swing_height + share * max(float(goal.translation[2]) - ref.swing_height, 0.0)
                         goal = pin.SE3(goal.rotation, np.r_[goal.translation[:2], z])
                         self.swing_foot_clear[side].set_target(goal)

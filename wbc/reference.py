@@ -21,6 +21,7 @@ vertical CoG velocity into large arm motions (measured on the shared clips). The
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,12 +30,13 @@ from scipy.linalg.lapack import dgesv
 
 from tasks.base import Task
 from tasks.kinematic import CoGTask, FootContactTask, FrameTask, PostureTask
-from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, blend_lambda
+from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, ZMPLead, blend_lambda
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
 
 SUPPORTS = ("double", "left", "right")
+LAMBDA_LEAD = 0.1  # [s] the QP controllers' λ lead by default (see `wbc.controller.QPConfig.lambda_lead`)
 MODES = ("eq15", "eq19", "eq13")
 # the analytic swing sole's task rows after it cleared the floor (local axes: linear xyz, angular xyz): height,
 # roll and pitch (all six before)
@@ -181,6 +183,10 @@ class AnalyticConfig:
     mode: str = "eq15"  # "eq15" (Eq. 14 with Eq. 15), "eq19" (Eq. 14 with Eq. 19), "eq13" (whole body)
     n: float = 3.0  # exponent of λ (Eq. 15)
     d_min: float = 0.02  # [m] distance to the polygon edge below which λ = 1 (Eq. 16)
+    # [s] λ also at the ZMP this far ahead (`QPConfig.lambda_lead`); 0, the default: the paper's λ, exact (with
+    # 0.1 TALOS fell on Boxing_Toes at 10.3 s and on cmu-13_26 at 5.1 s instead of 12.8, CHANGELOG)
+    lambda_lead: float = 0.0
+    lambda_lead_cutoff: float = 10.0  # [Hz]
     posture_gain: float = 10.0  # K of θ̇_K = K(θ_K − θ) + θ̇_K,ref
     cog_gain: float = 10.0
     foot_gain: float = 200.0
@@ -201,6 +207,17 @@ class AnalyticConfig:
             raise ConfigError(f"unknown analytic mode {self.mode!r}; valid: {', '.join(MODES)}")
         if self.damping < 0 or self.n <= 0 or self.dt <= 0:
             raise ConfigError("damping must be >= 0, n > 0 and dt > 0")
+        check_lambda_lead(self.lambda_lead, self.lambda_lead_cutoff)
+
+
+def check_lambda_lead(lead: float, cutoff: float) -> None:
+    """`lambda_lead` [s] ≥ 0 and `lambda_lead_cutoff` [Hz] > 0, finite; else `ConfigError`."""
+    if not (math.isfinite(lead) and lead >= 0.0):
+        raise ConfigError(
+            f"lambda_lead must be a finite number >= 0 [s] (0: λ at the measured ZMP), got {lead}"
+        )
+    if not (math.isfinite(cutoff) and cutoff > 0.0):
+        raise ConfigError(f"lambda_lead_cutoff must be a finite number > 0 [Hz], got {cutoff}")
 
 
 class ControllerBase:
@@ -238,12 +255,19 @@ class ControllerBase:
         self._polygon: SupportPolygon | None = None
         self._polygon_key: str | None = None
         self._target_polygon: SupportPolygon | None = None
+        self.lam_measured = 0.0  # this tick's λ at the measured ZMP alone (`prepare`)
+        lead = getattr(cfg, "lambda_lead", 0.0)
+        if lead is None:  # (QPConfig: its default)
+            lead = LAMBDA_LEAD
+        self.zmp_lead = ZMPLead(lead, cfg.lambda_lead_cutoff, cfg.dt) if lead > 0.0 else None
 
     def reset(self) -> None:
         """Forget the support phase and the balance reference (the next step re-initializes both)."""
         self._support = None
         self._polygon_key = None
         self.balance.initialized = False
+        if self.zmp_lead is not None:
+            self.zmp_lead.forget()
 
     # -- per-tick pieces shared with the QP controller ---------------------------------------------
 
@@ -283,6 +307,8 @@ class ControllerBase:
                 self.contacts["left" if self._support == "right" else "right"].hold(state)
             self._support = ref.support
             self._polygon = self.polygon(state, ref.support)  # the held feet do not move: computed on change
+            if self.zmp_lead is not None:
+                self.zmp_lead.forget()
         if shift != self._polygon_key:  # the weight shift's goal: one foot's polygon
             self._target_polygon = None if shift is None else self.polygon(state, shift)
             self._polygon_key = shift
@@ -310,9 +336,16 @@ class ControllerBase:
         if self.uses_posture:
             self.posture.set_target(ref.theta_K, ref.theta_dot_K)
         if ref.lam is None:
-            lam = blend_lambda(polygon.distance(zmp), polygon.centre_depth, self.config.d_min)
+            d = polygon.distance(zmp)
+            self.lam_measured = blend_lambda(d, polygon.centre_depth, self.config.d_min)
+            if self.zmp_lead is not None:
+                if ref.zmp is None:  # (no measured ZMP: the CoG stands in, and has no rate to lead by)
+                    self.zmp_lead.forget()
+                else:
+                    d = min(d, polygon.distance(self.zmp_lead.update(zmp)))
+            lam = blend_lambda(d, polygon.centre_depth, self.config.d_min)
         else:
-            lam = float(np.clip(ref.lam, 0.0, 1.0))
+            lam = self.lam_measured = float(np.clip(ref.lam, 0.0, 1.0))
         return polygon, zmp, lam
 
     def main_foot(self, ref: Reference) -> str:

@@ -5,7 +5,7 @@ Each part is given the data it needs (a polygon, what the robot measures, the pl
 closed loop (`wbc.closed_loop`) passes on; none reads a controller's internals.
 """
 
-from wbc.balance.polygon import MeasuredPolygon, SupportPolygon, blend_lambda, convex_hull
+from wbc.balance.polygon import MeasuredPolygon, SupportPolygon, ZMPLead, blend_lambda, convex_hull
 from wbc.balance.preview import SupportPreview, ZMPPreview
 from wbc.balance.reference import BalanceConfig, BalanceReference, zmp_from_model
 from wbc.balance.stabilizers import (
@@ -31,6 +31,7 @@ __all__ = [
     "SteppingConfig",
     "SupportPolygon",
     "SupportPreview",
+    "ZMPLead",
     "ZMPPreview",
     "blend_lambda",
     "convex_hull",

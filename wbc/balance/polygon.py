@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from wbc.errors import WbcError
+from wbc.errors import ConfigError, WbcError
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -211,3 +211,32 @@ def blend_lambda(d: float, d_center: float, d_min: float) -> float:
     if d_center <= d_min:
         return 1.0
     return float(min(max((d_center - d) / (d_center - d_min), 0.0), 1.0))
+
+
+class ZMPLead:
+    """The measured ZMP `lead` seconds ahead, x + τ ẋ, its rate ẋ low-passed at `cutoff` [Hz] (first order,
+    period `dt` [s]): λ (Eq. 16) taken at the nearer of x and this point yields imitation while the ZMP is on
+    its way to the edge, before the sole starts to roll. `forget()` at a support change (the measured ZMP
+    jumps between the soles there) or a tick without a measured ZMP; the next tick starts at rate 0."""
+
+    def __init__(self, lead: float, cutoff: float, dt: float):
+        if not (math.isfinite(lead) and lead > 0.0 and math.isfinite(cutoff) and cutoff > 0.0 and dt > 0.0):
+            raise ConfigError(
+                f"ZMPLead needs lead > 0 [s], cutoff > 0 [Hz], dt > 0 [s]; got {lead}, {cutoff}, {dt}"
+            )
+        self.lead, self.dt = lead, dt
+        self.alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff))
+        self.p_prev: np.ndarray | None = None
+        self.rate = np.zeros(2)
+
+    def forget(self) -> None:
+        self.p_prev = None
+        self.rate = np.zeros(2)
+
+    def update(self, p_world_zmp: np.ndarray) -> np.ndarray:
+        """This tick's measured ZMP (2,) [m] in, the point `lead` ahead (2,) [m] out."""
+        p = np.asarray(p_world_zmp, dtype=float)[:2]
+        if self.p_prev is not None:
+            self.rate += self.alpha * ((p - self.p_prev) / self.dt - self.rate)
+        self.p_prev = p.copy()
+        return p + self.lead * self.rate

@@ -38,8 +38,8 @@ class SteppingConfig:
     swing_follow_human` in its TOML, on for TALOS, off for the G1; the excess yields to balance by
     1 − λⁿ, Eq. 16, as the preview's swing does, and is at most `swing_follow_land_speed` [m/s] times the time
     left in the planned single support, so the sole is down at its end even where the human's is not: TALOS
-    fell on 131_01, whose human sole is still 15 cm up when the plan lands it; the G1 fell with it on 131_01's
-    walk played 4x slower, CHANGELOG); it rises without
+    fell on 131_01, whose human sole is still 15 cm up when the plan lands it; the G1's soles roll with it,
+    robots/g1.toml); it rises without
     moving forwards or turning until
     its lowest sensor is `swing_clear_height` above the stance sole's (0: off), then x and yaw go to θ_K over
     `swing_release_seconds`. Touch-down when the swing sole carries `land_force` of the weight, tilted less
