@@ -102,7 +102,7 @@ class SupportPolygon:
         """x_P: the area centroid (2,) [m]."""
         return self._centre
 
-    def distance(self, x: np.ndarray) -> float:
+    def distance(self, x: np.ndarray | tuple[float, float]) -> float:
         """d(x): signed distance [m] of x (2,) to the boundary, > 0 inside, < 0 outside."""
         x0, x1 = float(x[0]), float(x[1])
         last = self._last
@@ -217,7 +217,9 @@ class ZMPLead:
     """The measured ZMP `lead` seconds ahead, x + τ ẋ, its rate ẋ low-passed at `cutoff` [Hz] (first order,
     period `dt` [s]): λ (Eq. 16) taken at the nearer of x and this point yields imitation while the ZMP is on
     its way to the edge, before the sole starts to roll. `forget()` at a support change (the measured ZMP
-    jumps between the soles there) or a tick without a measured ZMP; the next tick starts at rate 0."""
+    jumps between the soles there) or a tick without a measured ZMP; the next tick starts at rate 0.
+
+    On Python floats (a tick's hot path: numpy's per-call cost is most of a 2-vector's arithmetic)."""
 
     def __init__(self, lead: float, cutoff: float, dt: float):
         if not (math.isfinite(lead) and lead > 0.0 and math.isfinite(cutoff) and cutoff > 0.0 and dt > 0.0):
@@ -226,17 +228,26 @@ class ZMPLead:
             )
         self.lead, self.dt = lead, dt
         self.alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff))
-        self.p_prev: np.ndarray | None = None
-        self.rate = np.zeros(2)
+        self._prev: tuple[float, float] | None = None
+        self._rate = (0.0, 0.0)
+
+    @property
+    def rate(self) -> np.ndarray:
+        """The low-passed ZMP rate (2,) [m/s]."""
+        return np.array(self._rate)
 
     def forget(self) -> None:
-        self.p_prev = None
-        self.rate = np.zeros(2)
+        self._prev = None
+        self._rate = (0.0, 0.0)
 
-    def update(self, p_world_zmp: np.ndarray) -> np.ndarray:
-        """This tick's measured ZMP (2,) [m] in, the point `lead` ahead (2,) [m] out."""
-        p = np.asarray(p_world_zmp, dtype=float)[:2]
-        if self.p_prev is not None:
-            self.rate += self.alpha * ((p - self.p_prev) / self.dt - self.rate)
-        self.p_prev = p.copy()
-        return p + self.lead * self.rate
+    def update(self, p_world_zmp: np.ndarray) -> tuple[float, float]:
+        """This tick's measured ZMP (2,) [m] in, the point `lead` ahead (x, y) [m] out."""
+        x, y = float(p_world_zmp[0]), float(p_world_zmp[1])
+        rx, ry = self._rate
+        if self._prev is not None:
+            a, dt = self.alpha, self.dt
+            rx += a * ((x - self._prev[0]) / dt - rx)
+            ry += a * ((y - self._prev[1]) / dt - ry)
+            self._rate = (rx, ry)
+        self._prev = (x, y)
+        return x + self.lead * rx, y + self.lead * ry
