@@ -92,9 +92,8 @@ def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path, name):
 
     args = ["imitate", "--robot", name, "--motion", str(mocap_file("a15_s01_e01_skeleton3D.txt"))]
     default = name == "talos"
-    for k, (flag, want) in enumerate(
-        (([], default), (["--no-swing-follow-human"], False), (["--swing-follow-human"], True))
-    ):
+    other = "--no-swing-follow-human" if default else "--swing-follow-human"
+    for k, (flag, want) in enumerate((([], default), ([other], not default))):
         out = tmp_path / str(k)
         assert main([*args, "--seconds", "0.2", *flag, "--no-video", "--out", str(out)]) == 0
         assert (
