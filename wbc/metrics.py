@@ -236,11 +236,13 @@ def swing_apex_metrics(robot, motion, runlog: RunLog) -> dict:
     """``swing_apex_ratio`` (the minimum over the run's lifted steps) and ``swing_apex_ratio_median``: per
     lifted planned single support, the swing sole's highest point above the stance sole in the run (the soles'
     sensor centres, world heights) over the same in the retargeted reference (forward kinematics of θ_K over
-    the planned single support, in the stance sole's frame); null without a lifted step."""
+    the planned single support, in the stance sole's frame; live with a look-ahead, the ticks that played it:
+    `motion.t_played`); null without a lifted step."""
     steps = [st for st in getattr(runlog, "steps", []) if st.get("lifted") and "lift_tick" in st]
     pts = getattr(runlog, "sole_points", [])
     theta = np.asarray(getattr(motion, "theta", ()))
     times = np.asarray(getattr(motion, "t", ()))
+    played = getattr(motion, "t_played", None)  # a live look-ahead's motion time per tick (θ per tick)
     if not steps or not pts or not len(theta):
         return {"swing_apex_ratio": None, "swing_apex_ratio_median": None}
     import pinocchio as pin
@@ -256,7 +258,11 @@ def swing_apex_metrics(robot, motion, runlog: RunLog) -> dict:
         down = np.flatnonzero(phase[a:] == 0)
         b = a + int(down[0]) if len(down) else len(phase)
         run_apex = float((centre[a:b, 1 - stance] - centre[a:b, stance]).max()) if b > a else 0.0
-        lo, hi = np.searchsorted(times, [st["t_plan"], st["t_plan"] + st["planned_s"]])
+        if played is None:
+            lo, hi = np.searchsorted(times, [st["t_plan"], st["t_plan"] + st["planned_s"]])
+        else:  # the motion stood still while the lift waited: the single support is where it was played
+            t0 = played[min(int(np.searchsorted(times, st["t_plan"])), len(played) - 1)]
+            lo, hi = np.searchsorted(played, [t0, t0 + st["planned_s"]])
         apex = 0.0
         f_st = robot.sole_frame_id["left" if stance == 0 else "right"]
         f_sw = robot.sole_frame_id["right" if stance == 0 else "left"]

@@ -524,7 +524,11 @@ def test_lookahead_steps_a_streamed_kick(robot) -> None:
     assert m["steps_planned"] >= 2 and m["steps_lifted"] == m["steps_planned"], res.runlog.steps
     assert m["lookahead_phases_decided"] > 70
     assert m["latency_ms_p50"] >= 2000.0 and m["motion_delay_ms_p50"] >= 2000.0
-    assert m["swing_apex_ratio"] is not None and m["human_single_supports"] >= 2
+    assert m["human_single_supports"] >= 2
+    # the reference's apex where the kick was played (3.3 on the G1 when taken on the run clock: its first lift
+    # waits 1.5 s, longer than the single support, so the window held the foot on the floor); the stepper's
+    # 7-cm swing against the human's 43-cm kick: ~0.12-0.15 (offline 0.135 / 0.14)
+    assert 0.05 < m["swing_apex_ratio"] <= m["swing_apex_ratio_median"] < 1.0
     # played to the last frame decided (the first second calibrates; phases lag 0.3 s), then held
     t_motion = np.asarray(res.runlog.t_motion)
     assert t_motion.max() >= 2 * period - cfg.calibrate_seconds - cfg.support_lag - 0.2

@@ -971,6 +971,9 @@ class LiveMotion:
     phase: np.ndarray
     t_mocap: np.ndarray
     theta_mocap: np.ndarray
+    # with a look-ahead: the motion time each tick played [s] (held while the stepper holds the motion); the
+    # plan's single supports are found in θ by it, not by the run clock (`wbc.metrics.swing_apex_metrics`)
+    t_played: np.ndarray | None = None
 
 
 @dataclass
@@ -1335,6 +1338,7 @@ def run_live(  # noqa: C901
         else np.zeros(len(t_ticks), dtype=np.int8),
         t_mocap=np.array([s.recv_time - t0 for s in in_run]),
         theta_mocap=np.asarray([s.theta for s in in_run]).reshape(-1, robot.nj),
+        t_played=np.asarray(runlog.t_motion, dtype=float) if look is not None else None,
     )
     if k:
         metrics = compute_metrics(robot, motion, runlog, fall_time, wall, k * dt, controller)
