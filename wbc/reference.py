@@ -336,14 +336,13 @@ class ControllerBase:
         if self.uses_posture:
             self.posture.set_target(ref.theta_K, ref.theta_dot_K)
         if ref.lam is None:
-            d = polygon.distance(zmp)
-            self.lam_measured = blend_lambda(d, polygon.centre_depth, self.config.d_min)
+            depth, d_min = polygon.centre_depth, self.config.d_min
+            lam = self.lam_measured = blend_lambda(polygon.distance(zmp), depth, d_min)
             if self.zmp_lead is not None:
                 if ref.zmp is None:  # (no measured ZMP: the CoG stands in, and has no rate to lead by)
                     self.zmp_lead.forget()
-                else:
-                    d = min(d, polygon.distance(self.zmp_lead.update(zmp)))
-            lam = blend_lambda(d, polygon.centre_depth, self.config.d_min)
+                else:  # λ is non-increasing in d: the nearer of the two points gives the larger
+                    lam = max(lam, blend_lambda(polygon.distance(self.zmp_lead.update(zmp)), depth, d_min))
         else:
             lam = self.lam_measured = float(np.clip(ref.lam, 0.0, 1.0))
         return polygon, zmp, lam

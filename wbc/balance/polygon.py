@@ -231,11 +231,6 @@ class ZMPLead:
         self._prev: tuple[float, float] | None = None
         self._rate = (0.0, 0.0)
 
-    @property
-    def rate(self) -> np.ndarray:
-        """The low-passed ZMP rate (2,) [m/s]."""
-        return np.array(self._rate)
-
     def forget(self) -> None:
         self._prev = None
         self._rate = (0.0, 0.0)
