@@ -28,6 +28,8 @@ from wbc.live.unitree import UnitreeG1
 from wbc.model import RobotModel
 from wbc.state import RobotState
 
+pytestmark = pytest.mark.realtime
+
 PEER = Path(__file__).with_name("unitree_peer.py")
 TALOS_MOTOR_LAW = (
     "TALOS over the DDS link (the motor law with its servos' gains and the static feed-forward) may fall on the "

@@ -30,6 +30,8 @@ from wbc.live.loop import (
 from wbc.mocap.prepare import StandingHeight
 from wbc.sim import Plant
 
+pytestmark = pytest.mark.realtime
+
 ELBOW = "left_elbow"  # the retarget chain whose joint the fake feed moves
 
 

@@ -25,6 +25,8 @@ from live_procs import Proc, procs_fixture  # noqa: F401 - the fixture
 
 from wbc.config import load_config
 
+pytestmark = pytest.mark.realtime
+
 CLIP = "cmu-13_26.bvh"
 #: The robot and the controller run with real-time scheduling where permitted (as on a robot's computer);
 #: without it, other load on the 2 cores delays the robot's states past the 3-period watchdog.

@@ -22,6 +22,8 @@ from wbc.live.protocol import (
 )
 from wbc.live.udp_robot import UdpRobot
 
+pytestmark = pytest.mark.realtime
+
 NAMES = tuple(f"j{i}" for i in range(5))
 NJ = len(NAMES)
 L = StateLayout(NJ)
