@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from tasks import kernels
 from tasks.base import Task
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
@@ -95,11 +96,15 @@ class FrameTask(Task):
         # Jlog6 makes J the exact derivative of the log6 error; at zero error Jlog6 = I, so a task held at
         # its target (a contact) may skip it (log_jacobian=False) and use the local frame Jacobian.
         self.log_jacobian = log_jacobian
-        self.T_des = pin.SE3.Identity()
+        # the rows come from one compiled kernel over data.J (`tasks.kernels`)
+        self._columns = kernels.supporting_columns(robot.model, robot.model.frames[self.frame_id].parentJoint)
+        self.set_target(pin.SE3.Identity())
         self.set_mask(np.ones(6, dtype=bool))
 
     def set_target(self, T_des: pin.SE3) -> None:
         self.T_des = pin.SE3(T_des)
+        self._R_des = np.ascontiguousarray(self.T_des.rotation)
+        self._p_des = np.array(self.T_des.translation)
 
     def hold(self, state: KinematicState) -> None:
         """Target = where the frame is now."""
@@ -120,6 +125,12 @@ class FrameTask(Task):
 
     def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         fid = self.frame_id
+        if kernels.AVAILABLE:
+            R, p = state.frame_views(fid)
+            J, b = kernels.frame_rows_local(
+                R, p, self._R_des, self._p_des, state.J_world, self._columns, self.gain, self.log_jacobian
+            )
+            return (J, b) if self._all else (J[self._rows], b[self._rows])
         delta = self.T_des.actInv(state.oMf[fid])  # (`_delta`, inlined) once for both e and J
         J = pin.getFrameJacobian(state.model, state.data, fid, LOCAL)
         if self.log_jacobian:

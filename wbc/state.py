@@ -17,8 +17,9 @@ class KinematicState:
     """Kinematics of `robot` at q. `update(q)` is the only pinocchio pass of a tick.
 
     After `update`: `q` (nq,), `p_world_com` (3,) [m], `J_com` (3, nv) [m/rad] (world frame, free-flyer
-    model), `T_world_sole[side]` (pin.SE3), `R_world_base` (3, 3), `p_world_base` (3,). Frame Jacobians
-    are computed on demand and cached until the next `update`.
+    model), `J_world` (6, nv) (the joint Jacobians, world frame at its origin), `T_world_sole[side]` (pin.SE3),
+    `R_world_base` (3, 3), `p_world_base` (3,). Frame Jacobians are computed on demand and cached until the next
+    `update`.
     """
 
     def __init__(self, robot: RobotModel):
@@ -28,6 +29,8 @@ class KinematicState:
         self.q = robot.q_nominal.copy()
         self._jac: dict[tuple[int, pin.ReferenceFrame], np.ndarray] = {}
         self.oMf = self.data.oMf  # the frame placements (a view into data, valid as long as it lives)
+        self.J_world = self.data.J  # (6, nv) the joint Jacobians, world frame at its origin (a view, as oMf)
+        self._frame_views: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.zmp_measured: np.ndarray | None = None  # (2,) [m], set by the plant interface when known
         self.tick = 0  # incremented by every update; tasks key their per-tick caches on it
         self._A_G_tick = -1
@@ -61,6 +64,15 @@ class KinematicState:
 
     def T_world_frame(self, frame_id: int) -> pin.SE3:
         return self.oMf[frame_id]
+
+    def frame_views(self, frame_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_world_frame (3, 3), p_world_frame (3,)) [m]: views into the frame's placement, current after every
+        `update` (for compiled kernels: no pinocchio object made per tick)."""
+        views = self._frame_views.get(frame_id)
+        if views is None:
+            M = self.oMf[frame_id]
+            views = self._frame_views[frame_id] = (M.rotation, M.translation)
+        return views
 
     def T_world_sole(self, side: str) -> pin.SE3:
         return self.oMf[self.robot.sole_frame_id[side]]
