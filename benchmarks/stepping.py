@@ -1,7 +1,7 @@
 """Support changes at the human's pace: walks, kicks, a bend and upper-body clips, per robot and controller.
 
     python benchmarks/stepping.py [--json OUT.json] [--robots g1,talos] [--controllers qp,qp-strict,analytic]
-        [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...]
+        [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...] [--perturb K [--perturb-rad E]]
 
 Each run is `wbc imitate`'s closed loop with default options at time scale 1 (qp-strict with the Section II
 stack, `--qp-stack eq13`, the one that stands), whole clips. Per run: fell and the fall time, the balance
@@ -12,6 +12,12 @@ and lifted, `swing_apex_ratio` (minimum over the steps of the swing sole's apex 
 (`static_effort_over_fraction`). The clips (``../shared/mocap`` or ``$WBC_MOCAP_DIR``): two walks (CMU 131_01,
 LAFAN1 walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving and boxing BVHs, the UTKinect take, the
 MSR high arm wave (a01) and the NTU RGB+D take (S002): every recording in ``../shared/mocap``.
+
+`--perturb K` runs each row K more times with the reference's joint angles θ_K moved by Gaussian noise of
+`--perturb-rad` (default 1e-9 rad, seeds 0..K−1): the closed loop amplifies differences of that size (a
+change of rounding moved TALOS's edge share on cmu-13_26 by 0.4 points), so a figure near its target is judged
+by its spread. Each row then has `perturbed`: the runs, how many fell, and [min, median, max] of the edge share,
+the apex ratio, the tempo ratio and Δ_KIN over the K runs; a second table prints them.
 """
 
 from __future__ import annotations
@@ -22,12 +28,15 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"  # one core, set before numpy is imported
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -67,8 +76,30 @@ KEYS = (
 )
 
 
+PERTURBED = ("zmp_edge_fraction", "swing_apex_ratio", "tempo_ratio", "delta_kin")
+
+
 def _fmt(v) -> str:
     return format_cell(v, 3)
+
+
+def _spread(values: list) -> list | None:
+    """[min, median, max] of the values that are not None, or None when none is."""
+    v = sorted(x for x in values if x is not None)
+    return [v[0], float(np.median(v)), v[-1]] if v else None
+
+
+def perturbed(robot, ref, cfg, runs: int, rad: float) -> dict:
+    """The row's metrics over `runs` runs with θ_K moved by N(0, rad²) (seeds 0..runs−1)."""
+    out: dict[str, list] = {k: [] for k in ("fell", *PERTURBED)}
+    for seed in range(runs):
+        noise = np.random.default_rng(seed).normal(scale=rad, size=ref.theta.shape)
+        metrics, _ = run_imitation(robot, dataclasses.replace(ref, theta=ref.theta + noise), cfg)
+        for k in out:
+            out[k].append(metrics.get(k))
+    return {"runs": runs, "rad": rad, "fell": sum(bool(f) for f in out["fell"])} | {
+        k: _spread(out[k]) for k in PERTURBED
+    }
 
 
 def main() -> int:
@@ -81,7 +112,11 @@ def main() -> int:
     ap.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="ImitationConfig option"
     )
+    ap.add_argument("--perturb", type=int, default=0, metavar="K", help="K more runs per row, θ_K perturbed")
+    ap.add_argument("--perturb-rad", type=float, default=1e-9, metavar="E", help="the perturbation's σ [rad]")
     args = ap.parse_args()
+    if args.perturb < 0 or not args.perturb_rad > 0:
+        ap.error(f"--perturb must be >= 0 and --perturb-rad > 0, got {args.perturb} and {args.perturb_rad}")
     overrides = {k: json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
@@ -103,6 +138,8 @@ def main() -> int:
                 wall = time.perf_counter() - t0
                 row = {"robot": name, "controller": controller, "clip": clip, "wall_s": wall}
                 row.update({k: metrics.get(k) for k in KEYS})
+                if args.perturb:
+                    row["perturbed"] = perturbed(robot, ref, cfg, args.perturb, args.perturb_rad)
                 rows.append(row)
                 print(
                     f"| {controller} | {clip} | "
@@ -110,6 +147,20 @@ def main() -> int:
                     + f" | {wall:.0f} |",
                     flush=True,
                 )
+    if args.perturb:
+        print(
+            f"\n## over {args.perturb} runs with θ_K perturbed by {args.perturb_rad:g} rad: fell, then [min, median, max]\n"
+        )
+        print("| robot | controller | clip | fell | " + " | ".join(PERTURBED) + " |")
+        print("|---|---|---|---:|" + "---|" * len(PERTURBED))
+        for row in rows:
+            p = row["perturbed"]
+            cells = ["–" if p[k] is None else " / ".join(_fmt(x) for x in p[k]) for k in PERTURBED]
+            print(
+                f"| {row['robot']} | {row['controller']} | {row['clip']} | {p['fell']} of {p['runs']} | "
+                + " | ".join(cells)
+                + " |"
+            )
     if args.json:
         args.json.write_text(dumps(rows, indent=2))
         print(f"\nwrote {args.json}")
