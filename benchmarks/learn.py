@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/learn.py [--motion clips|synthetic] [--iterations 50] [--rollouts 10] [--seconds 5]
                                [--workers 2] [--regression trajectory|lwr|ls] [--out /tmp/wbc-learn-bench]
-                               [--json OUT]
+                               [--json OUT] [--skip-throughput | --throughput-only]
 
 Learning runs (on G1, QP imitation, upper-body DoFs learned): cmu-13_26 (waving) with gamma large (0.9,
 stability favoured) and small (0.1), Boxing_Toes with gamma small (fidelity favoured) and large; with
@@ -238,12 +238,18 @@ def main() -> int:
     p.add_argument("--out", default="/tmp/wbc-learn-bench")
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--skip-throughput", action="store_true")
+    p.add_argument(
+        "--throughput-only", action="store_true", help="only the rollout throughput (no learning runs)"
+    )
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     robot = RobotModel("g1")
-    results = {"config": vars(args), "runs": learning_runs(args, robot, out)}
+    if args.throughput_only and args.skip_throughput:
+        p.error("--throughput-only and --skip-throughput leave nothing to run")
+    results: dict = {"config": vars(args)}
+    results["runs"] = [] if args.throughput_only else learning_runs(args, robot, out)
     if not args.skip_throughput:
         results["throughput"] = throughput(robot, out)
     if args.json:
