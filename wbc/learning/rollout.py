@@ -328,6 +328,10 @@ class Rollout:
         self._y_free, self._y_unit = self._superposition_basis()
         self._sensor_sites = np.concatenate([self.plant.sensor_site[s] for s in SIDES])
         self._sensor_adr = np.concatenate([self.plant.sensor_adr[s] for s in SIDES])
+        # the sensors of the loaded feet, per (left loaded, right loaded)
+        self._loaded_masks = {
+            (a, b): np.repeat(np.array((a, b)), 4) for a in (False, True) for b in (False, True)
+        }
         self._qpos_dofs = self.plant.map.qpos_index[self.dofs]
         self._badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         self._d_center0: float | None = None
@@ -406,7 +410,6 @@ class Rollout:
         data = plant.data
         z0 = self._settle()
         polygon: SupportPolygon | None = None
-        loaded_ref = np.zeros(self._sensor_sites.size, dtype=bool)
         pts_ref = np.zeros((self._sensor_sites.size, 2))
         n = self.t.size
         q_meas = np.empty((n, self.dofs.size))
@@ -417,6 +420,10 @@ class Rollout:
         left_time: float | None = None
         rec = _Record() if record else None
         n_done = 0
+        adr, sites = self._sensor_adr, self._sensor_sites
+        masks = self._loaded_masks
+        key_ref: tuple[bool, bool] = (False, False)
+        warning = data.warning[self._badqacc]  # a view: `.number` reads the live count
         for i in range(n):
             plant.set_targets(targets[i])
             plant.step(self.n_sub)
@@ -424,17 +431,30 @@ class Rollout:
             q_meas[i] = data.qpos[self._qpos_dofs]
             # support polygon: hull of the sensor points of the feet carrying load, re-computed only when
             # that set of feet changes or one of its points moves (a foot lifts, lands, slips or tilts)
-            loaded = np.repeat(data.sensordata[self._sensor_adr].reshape(len(SIDES), 4).sum(axis=1) > 0.0, 4)
-            pts = data.site_xpos[self._sensor_sites, :2]
-            if not np.array_equal(loaded, loaded_ref) or (
-                loaded.any() and np.max(np.abs(pts[loaded] - pts_ref[loaded])) > POLYGON_RECOMPUTE_M
-            ):
-                loaded_ref, pts_ref = loaded, pts
-                polygon = _hull(pts_ref[loaded])
-            zmp = plant.cop()
+            forces = data.sensordata[adr]
+            f = forces.tolist()
+            key = (f[0] + f[1] + f[2] + f[3] > 0.0, f[4] + f[5] + f[6] + f[7] > 0.0)
+            pts = data.site_xpos[sites, :2]
+            if key != key_ref:
+                stale = True
+            elif not (key[0] or key[1]):
+                stale = False
+            else:  # the largest move of a loaded foot's points
+                d = pts - pts_ref
+                np.abs(d, out=d)
+                stale = (
+                    float((d if key[0] and key[1] else d[:4] if key[0] else d[4:]).max())
+                    > POLYGON_RECOMPUTE_M
+                )
+            if stale:
+                key_ref, pts_ref = key, pts
+                polygon = _hull(pts_ref[masks[key]])
+            total = float(forces.sum())  # the CoP of Eq. 1, as `Plant.cop` computes it
+            zmp = None if total <= 1e-6 else forces @ pts / total
             margin = -math.inf
             if zmp is not None and polygon is not None:
                 margin = polygon.distance(zmp)
+                loaded = masks[key_ref]
                 if margin < POLYGON_RECOMPUTE_M and not np.array_equal(pts[loaded], pts_ref[loaded]):
                     # near the edge the cached polygon's error (< 1 mm) matters: use the exact one
                     pts_ref = pts
@@ -453,7 +473,7 @@ class Rollout:
             min_margin = min(min_margin, margin)
             if rec is not None:
                 self._record(rec, i, targets[i], zmp, margin, polygon)
-            diverged = data.warning[self._badqacc].number > 0
+            diverged = warning.number > 0
             if fall_time is None and (
                 diverged
                 or data.qpos[2] < spec.fall_height_fraction * z0
