@@ -14,7 +14,7 @@ LAFAN1 walk1_subject1), MSR Action3D bend and kicks (a13, a14, a15), the waving 
 MSR high arm wave (a01) and the NTU RGB+D take (S002): every recording in ``../shared/mocap``.
 
 `--perturb K` runs each row K more times with the reference's joint angles θ_K moved by Gaussian noise of
-`--perturb-rad` (default 1e-9 rad, seeds 0..K−1): the closed loop amplifies differences of that size (a
+`--perturb-rad` (default 1e-9 rad, seeds 0..K−1; clipped into the joint limits): the closed loop amplifies differences of that size (a
 change of rounding moved TALOS's edge share on cmu-13_26 by 0.4 points), so a figure near its target is judged
 by its spread. Each row then has `perturbed`: the runs, how many fell, and [min, median, max] of the edge share,
 the apex ratio, the tempo ratio and Δ_KIN over the K runs; a second table prints them.
@@ -94,7 +94,10 @@ def perturbed(robot, ref, cfg, runs: int, rad: float) -> dict:
     out: dict[str, list] = {k: [] for k in ("fell", *PERTURBED)}
     for seed in range(runs):
         noise = np.random.default_rng(seed).normal(scale=rad, size=ref.theta.shape)
-        metrics, _ = run_imitation(robot, dataclasses.replace(ref, theta=ref.theta + noise), cfg)
+        # kept within the joint limits: a retargeted angle clamped to its limit stays there (pushed past it, the
+        # joint's bound turns active in the QP, a change of path rather than of rounding)
+        theta = np.clip(ref.theta + noise, robot.q_lower, robot.q_upper)
+        metrics, _ = run_imitation(robot, dataclasses.replace(ref, theta=theta), cfg)
         for k in out:
             out[k].append(metrics.get(k))
     return {"runs": runs, "rad": rad, "fell": sum(bool(f) for f in out["fell"])} | {
