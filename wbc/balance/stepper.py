@@ -57,7 +57,9 @@ class SteppingConfig:
 
     min_single_support: float = 0.5
     weight_shift_seconds: float = 1.6
-    lift_margin: float = 0.01
+    # 1.5 cm: on the G1's 5.5-cm sole a lift 1 cm inside the inner edge left the CoG 1.6 cm off the sole's centre,
+    # the sole rolled ~1° onto that edge and the ZMP stayed there for most of the swing (CHANGELOG)
+    lift_margin: float = 0.015
     lift_measured: bool = True
     lift_timeout: float = 4.0
     swing_height: float = 0.07
