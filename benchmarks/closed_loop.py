@@ -37,6 +37,7 @@ sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
 from wbc import balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc.balance import stabilizers, stepper  # noqa: E402
 from wbc.closed_loop import with_options  # noqa: E402
 from wbc.live import inproc  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
@@ -56,6 +57,12 @@ STAGES = (  # (owner, attribute, label)
     (inproc.InProcessRobot, "_sample", "robot state (in-process read of the plant)"),
     (closed_loop.ClosedLoop, "_measure", "measure: sole sensors, ZMP (Eq. 1)"),
     (balance.MeasuredPolygon, "update", "measured support polygon"),
+    (stabilizers.CoGStabilizer, "update", "CoG stabilizer (measured CoG, DCM, admittance)"),
+    (stabilizers.AnkleDamping, "offsets", "foot damping (ankle offsets)"),
+    (stabilizers.ServoDeflection, "offsets", "servo deflection (while stepping)"),
+    (stepper.Stepper, "decide", "support decision (stepper)"),
+    (sim.Plant, "set_targets", "servo targets to the plant"),
+    (closed_loop.ClosedLoop, "log_tick", "run log (one tick's record)"),
 )
 
 
