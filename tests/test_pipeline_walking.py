@@ -9,7 +9,8 @@ import pinocchio as pin
 import pytest
 from conftest import mocap_file, xfail_on_talos
 
-from wbc.balance import BalanceReference, CoGStabilizer
+from wbc import jit
+from wbc.balance import AnkleDamping, BalanceReference, CoGStabilizer, stabilizers
 from wbc.closed_loop import ImitationConfig, with_options
 from wbc.metrics import foot_lifts
 from wbc.mocap.prepare import load_reference
@@ -243,3 +244,30 @@ def test_stabilizer_law():
     for _ in range(5000):
         stab.update(None, None, None, balance, None, 0.002, engaged=False)
     assert not stab.running and not stab.offset.any()
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+def test_compiled_stabilizers_equal_the_python_path(robot, monkeypatch):
+    """The CoG stabilizer and the foot damping as compiled calls give the Python path's numbers: a closed
+    run through a weight shift, a lift and a single support (131_01's first 3 s) on both paths."""
+    ref = load_reference(robot, mocap_file("131_01.bvh"), 500.0)
+    cfg = ImitationConfig(controller="qp", seconds=3.0)
+    made = []
+    for cls in (CoGStabilizer, AnkleDamping):
+
+        def spy(self, *a, _init=cls.__init__, **k):
+            _init(self, *a, **k)
+            made.append(self)
+
+        monkeypatch.setattr(cls, "__init__", spy)
+    _, fast = run_imitation(robot, ref, cfg)
+    monkeypatch.setattr(stabilizers, "AVAILABLE", False)
+    _, slow = run_imitation(robot, ref, cfg)
+    assert [type(s).__name__ for s in made] == ["CoGStabilizer", "AnkleDamping"] * 2
+    assert [s.compiled for s in made] == [True, True, False, False]
+    assert fast.steps and fast.steps[0]["lifted"]  # (the run has a single support)
+    assert len(fast.t) == len(slow.t)
+    for name in ("q", "cog_offset", "cog_error", "zmp"):
+        np.testing.assert_allclose(
+            np.array(getattr(fast, name)), np.array(getattr(slow, name)), rtol=0, atol=1e-12, err_msg=name
+        )

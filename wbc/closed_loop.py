@@ -599,7 +599,8 @@ class ClosedLoop:
         if self.ankle is not None:
             engaged = active or (self._ankle_always and not sample.settling)
             if engaged or self.ankle.active:
-                target = np.clip(target + self.ankle.offsets(feet, dt, engaged), robot.q_lower, robot.q_upper)
+                target = target + self.ankle.offsets(feet, dt, engaged)  # (a new array: q_cmd is left alone)
+                np.minimum(np.maximum(target, robot.q_lower, out=target), robot.q_upper, out=target)
         if stepper is not None and not sample.settling and not sample.tail:
             stepper.wait = stepper.wait + dt if hold else 0.0
         self.info = controller.info if controller is not None else {}

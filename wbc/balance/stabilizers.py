@@ -13,6 +13,7 @@ import pinocchio as pin
 from wbc.balance.polygon import SupportPolygon
 from wbc.balance.reference import BalanceReference
 from wbc.config import SIDES
+from wbc.jit import AVAILABLE, njit
 from wbc.model import RobotModel
 from wbc.state import KinematicState
 
@@ -183,7 +184,12 @@ class CoGStabilizer:
     of the desired one means the real CoG accelerates backwards more than planned, and a forward acceleration
     of the commanded CoG moves the ZMP back. At rest this is integral action on the CoG error,
     ȯ ≈ −(A k_ξ/ω)(c_m − p_ref).
+
+    `compiled` (with numba): `update` in one compiled call after pinocchio's CoG and sole placements at the
+    measured q; the Python path is the reference it is tested against (`tests/test_balance.py`).
     """
+
+    compiled = False
 
     def __init__(
         self,
@@ -195,6 +201,7 @@ class CoGStabilizer:
         velocity_cutoff: float = 0.02,
         zmp_cutoff: float = 0.01,
         g: float = 9.81,
+        compiled: bool = True,
     ):
         self.robot = robot
         self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
@@ -211,6 +218,18 @@ class CoGStabilizer:
         self.z_m: np.ndarray | None = None
         self.z_d = np.zeros(2)
         self.running = False  # engaged, or its offset still decaying
+        self.compiled = compiled and AVAILABLE
+        if self.compiled:
+            # the kernel's state: c_m (3), v_m (3), xi_m (2), z_m (2), z_d (2), offset (3), rate (3), error (3);
+            # flags: c_m known, z_m known, running
+            self._buf = np.zeros(21)
+            self._flags = np.zeros(3, dtype=np.int64)
+            self._sensor_points = np.array(self._points)  # (2, 4, 3) in the sole frames
+            self._limits = np.array(
+                (self.gain, self.admittance, self.max_offset, self.leak, self.tau, self.tau_z, self.g)
+            )
+            self._views: tuple | None = None
+            self._no_rows = (np.zeros((0, 2)), np.zeros(0), np.zeros(2))
 
     def measure(
         self, q_meas: np.ndarray, state: KinematicState, feet
@@ -258,6 +277,8 @@ class CoGStabilizer:
         """The offset (3,) [m] and its rate (3,) [m/s] for this tick, from the measured q (nq,), the commanded
         kinematic state, the soles' readings, the controller's balance reference (its pendulum and commanded
         ZMP) and the support polygon the commanded ZMP is clamped into."""
+        if self.compiled:
+            return self._update_compiled(q_meas, state, feet, balance, polygon, dt, engaged)
         c_m, z_m = self.measure(q_meas, state, feet)
         cx, cy, cz = c_m.tolist()
         if self.c_m is None:
@@ -311,6 +332,160 @@ class CoGStabilizer:
             self.running = True
         return self.offset, self.rate
 
+    def _update_compiled(self, q_meas, state, feet, balance, polygon, dt, engaged):
+        """`update` as one compiled call (`_stabilizer_tick`): the same arithmetic in the same order."""
+        model, data = self.robot.model, self.data
+        pin.centerOfMass(model, data, q_meas, False)
+        for fid in self.frames:
+            pin.updateFramePlacement(model, data, fid)
+        views = self._views
+        if views is None or views[0] is not state:
+            # views into pinocchio's data, current after each call above (measured) and each state.update
+            # (commanded): no pinocchio object per tick
+            mL, mR = (data.oMf[f].translation for f in self.frames)
+            (RL, pL), (RR, pR) = (state.frame_views(f) for f in self.frames)
+            views = self._views = (state, data.com[0], mL, mR, RL, pL, RR, pR)
+        _, c_meas, mL, mR, RL, pL, RR, pR = views
+        if polygon is None:
+            normals, offsets, centre = self._no_rows
+            has_polygon = False
+        else:
+            normals, offsets, centre = polygon.normals, polygon.offsets, polygon.centre
+            has_polygon = True
+        buf, flags = self._buf, self._flags
+        _stabilizer_tick(
+            c_meas, mL, mR, state.p_world_com, RL, pL, RR, pR, feet[0].forces, feet[1].forces,
+            self._sensor_points, self._limits, dt, engaged, balance.initialized, balance.p, balance.v,
+            balance.z_cmd, normals, offsets, centre, has_polygon, buf, flags,
+        )  # fmt: skip
+        self.c_m = buf[0:3].copy() if flags[0] else None
+        self.v_m = buf[3:6].copy()
+        self.xi_m = buf[6:8].copy()
+        self.z_m = buf[8:10].copy() if flags[1] else None
+        self.z_d = buf[10:12].copy()
+        self.offset = buf[12:15].copy()
+        self.rate = buf[15:18].copy()
+        self.error = buf[18:21].copy()
+        self.running = bool(flags[2])
+        return self.offset, self.rate
+
+
+@njit
+def _clamp_xy(x0, x1, normals, offsets, centre):
+    """`SupportPolygon.clamp_xy` with margin 0 on the polygon's arrays."""
+    inside = True
+    for k in range(normals.shape[0]):
+        if not normals[k, 0] * x0 + normals[k, 1] * x1 - offsets[k] - 0.0 >= 0.0:
+            inside = False
+            break
+    if inside:
+        return x0, x1
+    c0, c1 = centre[0], centre[1]
+    d0, d1 = x0 - c0, x1 - c1
+    reach = 1.0
+    for k in range(normals.shape[0]):
+        slack = normals[k, 0] * c0 + normals[k, 1] * c1 - offsets[k] - 0.0
+        if slack <= 0.0:
+            return c0, c1
+        rate = normals[k, 0] * d0 + normals[k, 1] * d1
+        if rate < 0.0:
+            reach = min(reach, slack / -rate)
+    return c0 + reach * d0, c1 + reach * d1
+
+
+@njit
+def _sole_cop(f, pts):
+    """`sole_cop` of one sole: f (4,) [N], pts (4, 3) [m] -> (x, y, z) [m]."""
+    load = 0.0 + f[0] + f[1] + f[2] + f[3]
+    x = (f[0] * pts[0, 0] + f[1] * pts[1, 0] + f[2] * pts[2, 0] + f[3] * pts[3, 0]) / load
+    y = (f[0] * pts[0, 1] + f[1] * pts[1, 1] + f[2] * pts[2, 1] + f[3] * pts[3, 1]) / load
+    z = (f[0] * pts[0, 2] + f[1] * pts[1, 2] + f[2] * pts[2, 2] + f[3] * pts[3, 2]) / load
+    return x, y, z
+
+
+@njit
+def _stabilizer_tick(
+    c_meas, mL, mR, c_cmd, RL, pL, RR, pR, fL, fR, pts, limits, dt, engaged, initialized, bp, bv, zc,
+    normals, offsets, centre, has_polygon, buf, flags,
+):  # fmt: skip
+    """`CoGStabilizer.measure` then `update` on arrays; the state in `buf` and `flags` (see `__init__`)."""
+    gain, admittance, max_offset, leak, tau, tau_z, g = (
+        limits[0], limits[1], limits[2], limits[3], limits[4], limits[5], limits[6],
+    )  # fmt: skip
+    # measure: c_m and z_m in the commanded model's frame
+    cx, cy, cz = c_meas[0], c_meas[1], c_meas[2]
+    loadL = 0.0 + fL[0] + fL[1] + fL[2] + fL[3]
+    loadR = 0.0 + fR[0] + fR[1] + fR[2] + fR[3]
+    total = loadL + loadR
+    qx, qy, qz = c_cmd[0], c_cmd[1], c_cmd[2]
+    has_z = total > 1e-6
+    zmx = zmy = 0.0
+    if has_z:
+        ex = ey = ez = zx = zy = 0.0
+        for k in range(2):
+            load = loadL if k == 0 else loadR
+            if load <= 0.0:
+                continue
+            w = load / total
+            m = mL if k == 0 else mR
+            R = RL if k == 0 else RR
+            t = pL if k == 0 else pR
+            tx, ty, tz = t[0], t[1], t[2]
+            ex += w * ((cx - m[0]) - (qx - tx))
+            ey += w * ((cy - m[1]) - (qy - ty))
+            ez += w * ((cz - m[2]) - (qz - tz))
+            px, py, pz = _sole_cop(fL if k == 0 else fR, pts[k])
+            zx += w * (tx + R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz)
+            zy += w * (ty + R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz)
+        buf[18], buf[19], buf[20] = ex, ey, ez
+        zmx, zmy = zx, zy
+    cx, cy, cz = qx + buf[18], qy + buf[19], qz + buf[20]
+    # update
+    if flags[0] == 0:
+        vx = vy = vz = 0.0
+    else:
+        a = min(dt / tau, 1.0)
+        vx, vy, vz = buf[3], buf[4], buf[5]
+        vx += ((cx - buf[0]) / dt - vx) * a
+        vy += ((cy - buf[1]) / dt - vy) * a
+        vz += ((cz - buf[2]) / dt - vz) * a
+    buf[3], buf[4], buf[5] = vx, vy, vz
+    buf[0], buf[1], buf[2] = cx, cy, cz
+    flags[0] = 1
+    if has_z:
+        if flags[1] == 0:
+            buf[8], buf[9] = zmx, zmy
+            flags[1] = 1
+        else:
+            a = min(dt / tau_z, 1.0)
+            zx, zy = buf[8], buf[9]
+            buf[8], buf[9] = zx + (zmx - zx) * a, zy + (zmy - zy) * a
+    omega = math.sqrt(g / max(cz, 1e-3))
+    xx, xy = cx + vx / omega, cy + vy / omega
+    buf[6], buf[7] = xx, xy
+    ox, oy, oz = buf[12], buf[13], buf[14]
+    rx, ry = -leak * ox, -leak * oy
+    if engaged and initialized and flags[1] != 0:
+        k = 1.0 + gain / omega
+        zdx = zc[0] + k * (xx - bp[0] - bv[0] / omega)
+        zdy = zc[1] + k * (xy - bp[1] - bv[1] / omega)
+        if has_polygon:
+            zdx, zdy = _clamp_xy(zdx, zdy, normals, offsets, centre)
+        buf[10], buf[11] = zdx, zdy
+        rx += admittance * (buf[8] - zdx)
+        ry += admittance * (buf[9] - zdy)
+    nx, ny = ox + rx * dt, oy + ry * dt
+    n = math.hypot(nx, ny)
+    if n > max_offset:
+        nx, ny = nx * max_offset / n, ny * max_offset / n
+    buf[15], buf[16], buf[17] = (nx - ox) / dt, (ny - oy) / dt, 0.0
+    buf[12], buf[13], buf[14] = nx, ny, oz
+    if not engaged and n < 1e-4:
+        buf[12:18] = 0.0
+        flags[0] = flags[1] = flags[2] = 0
+    else:
+        flags[2] = 1
+
 
 class AnkleDamping:
     """Foot damping (after Kajita et al. 2010, "Biped walking stabilization based on linear inverted pendulum
@@ -328,6 +503,7 @@ class AnkleDamping:
         deadband: float = 0.5,
         leak: float = 2.0,
         max_offset: float = 0.1,
+        compiled: bool = True,
     ):
         self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
         self.max_offset = max_offset
@@ -344,9 +520,25 @@ class AnkleDamping:
         self.theta = [[0.0, 0.0], [0.0, 0.0]]  # per sole: (pitch, roll) [rad]
         self.active = False  # some offset is not zero (still decaying)
         self.out = np.zeros(robot.nj)
+        self.compiled = compiled and AVAILABLE
+        if self.compiled:  # the same per-sole numbers as arrays, and θ as one (2, 2) array
+            self._arrays = (
+                np.array(self.points), np.array(self.centre), np.array(self.band), np.array(self.signs),
+                np.array(self.joints, dtype=np.int64),
+            )  # fmt: skip
+            self._theta = np.zeros((2, 2))
 
     def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
         """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
+        if self.compiled:  # (one compiled call, the same arithmetic: `_ankle_tick`)
+            pts, centre, band, signs, joints = self._arrays
+            theta = self._theta
+            self.active = _ankle_tick(
+                feet[0].forces, feet[1].forces, pts, centre, band, signs, joints, theta, self.out,
+                self.gain, 1.0 - self.leak * dt, self.max_offset, dt, engaged,
+            )  # fmt: skip
+            self.theta = theta.tolist()
+            return self.out
         m, decay = self.max_offset, 1.0 - self.leak * dt
         for k, foot in enumerate(feet):
             th = self.theta[k]
@@ -368,3 +560,27 @@ class AnkleDamping:
             self.out[self.joints[k]] = th
         self.active = any(v != 0.0 for th in self.theta for v in th)
         return self.out
+
+
+@njit
+def _ankle_tick(fL, fR, pts, centre, band, signs, joints, theta, out, gain, decay, m, dt, engaged):
+    """`AnkleDamping.offsets` on arrays: θ (2, 2) and `out` (nj,) updated in place; whether some offset is not 0."""
+    active = False
+    for k in range(2):
+        f = fL if k == 0 else fR
+        pitch, roll = theta[k, 0] * decay, theta[k, 1] * decay
+        load = f[0] + f[1] + f[2] + f[3]
+        if engaged and load > 1e-3:
+            px, py, _ = _sole_cop(f, pts[k])
+            ex, ey = px - centre[k, 0], py - centre[k, 1]
+            bx, by = band[k, 0], band[k, 1]
+            ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)
+            ey = max(ey - by, 0.0) + min(ey + by, 0.0)
+            pitch -= signs[k, 0] * gain * ex * dt
+            roll += signs[k, 1] * gain * ey * dt
+        if abs(pitch) < 1e-9 and abs(roll) < 1e-9:
+            pitch = roll = 0.0
+        theta[k, 0], theta[k, 1] = min(max(pitch, -m), m), min(max(roll, -m), m)
+        out[joints[k, 0]], out[joints[k, 1]] = theta[k, 0], theta[k, 1]
+        active = active or theta[k, 0] != 0.0 or theta[k, 1] != 0.0
+    return active
