@@ -266,6 +266,8 @@ def test_compiled_stabilizers_equal_the_python_path(robot, monkeypatch):
     assert [type(s).__name__ for s in made] == ["CoGStabilizer", "AnkleDamping"] * 2
     assert [s.compiled for s in made] == [True, True, False, False]
     assert fast.steps and fast.steps[0]["lifted"]  # (the run has a single support)
+    # loaded at construction for the types the tick passes (with and without a polygon): no tick compiles
+    assert len(stabilizers._stabilizer_tick.signatures) == len(stabilizers._ankle_tick.signatures) == 1
     assert len(fast.t) == len(slow.t)
     for name in ("q", "cog_offset", "cog_error", "zmp"):
         np.testing.assert_allclose(

@@ -17,6 +17,8 @@ from wbc.jit import AVAILABLE, njit
 from wbc.model import RobotModel
 from wbc.state import KinematicState
 
+_WARM: set[str] = set()  # the kernels loaded in this process
+
 DCM_WHEN = ("auto", "stepping", "always")
 
 
@@ -229,7 +231,11 @@ class CoGStabilizer:
                 (self.gain, self.admittance, self.max_offset, self.leak, self.tau, self.tau_z, self.g)
             )
             self._views: tuple | None = None
-            self._no_rows = (np.zeros((0, 2)), np.zeros(0), np.zeros(2))
+            # no polygon: arrays laid out as a polygon's (column views of one (K, 3) array), so that the
+            # kernel has one compiled signature; the kernel does not read them
+            rows = np.zeros((2, 3))
+            self._no_rows = (rows[:, :2], rows[:, 2], np.zeros(2))
+            self._warm_up()
 
     def measure(
         self, q_meas: np.ndarray, state: KinematicState, feet
@@ -331,6 +337,25 @@ class CoGStabilizer:
         else:
             self.running = True
         return self.offset, self.rate
+
+    def _warm_up(self) -> None:
+        """Load `_stabilizer_tick` from numba's cache (~0.15 s; compiled on a machine's first run) for the
+        argument types `update` passes, on scratch arrays, so that no control tick pays for it."""
+        if "stabilizer" in _WARM:
+            return
+        model = self.robot.model
+        data = model.createData()
+        q = self.robot.q_nominal
+        pin.centerOfMass(model, data, q, False)
+        pin.framesForwardKinematics(model, data, q)
+        (RL, pL), (RR, pR) = ((data.oMf[f].rotation, data.oMf[f].translation) for f in self.frames)
+        z3, z4 = np.zeros(3), np.zeros(4)
+        normals, offsets, centre = self._no_rows
+        _stabilizer_tick(
+            data.com[0], pL, pR, z3, RL, pL, RR, pR, z4, z4, self._sensor_points, self._limits, 0.002, True,
+            True, z3, z3, np.zeros(2), normals, offsets, centre, False, np.zeros(21), np.zeros(3, dtype=np.int64),
+        )  # fmt: skip
+        _WARM.add("stabilizer")
 
     def _update_compiled(self, q_meas, state, feet, balance, polygon, dt, engaged):
         """`update` as one compiled call (`_stabilizer_tick`): the same arithmetic in the same order."""
@@ -527,6 +552,12 @@ class AnkleDamping:
                 np.array(self.joints, dtype=np.int64),
             )  # fmt: skip
             self._theta = np.zeros((2, 2))
+            if "ankle" not in _WARM:  # (loaded from numba's cache now, not in a control tick)
+                _ankle_tick(
+                    np.zeros(4), np.zeros(4), *self._arrays, np.zeros((2, 2)), np.zeros(robot.nj),
+                    gain, 1.0, max_offset, 0.002, True,
+                )  # fmt: skip
+                _WARM.add("ankle")
 
     def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
         """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
