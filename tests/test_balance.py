@@ -153,5 +153,5 @@ def test_lambda_lead_settings_are_checked():
     preview = make_controller(
         robot, with_options(ImitationConfig(controller="qp"), {"stepping.balance_plan": "preview"})
     )
-    assert reactive.zmp_lead is not None and reactive.zmp_lead.lead == 0.1
+    assert reactive.zmp_lead is not None and reactive.zmp_lead.lead == 0.15
     assert preview.zmp_lead is None

@@ -96,9 +96,9 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
     xfail_on_talos(
         request, robot, "qp-strict on cmu-13_26 (3 s) has no tick without a ZMP to count (0 ticks)"
     )
-    """qp-strict (eq19) on the first 3 s of cmu-13_26 has one tick with no sole loaded (t = 2.59 s): it counts
-    as outside the polygon and in zmp_missing_ticks; the least margin is over the ticks with a ZMP, and
-    metrics.json is strict JSON (it held -Infinity)."""
+    """qp-strict (eq19) on the first 3 s of cmu-13_26 has ticks with no sole loaded (it falls: 43 such ticks
+    at 1.21-1.30 s on the G1): they count as outside the polygon and in zmp_missing_ticks; the least margin is
+    over the ticks with a ZMP, and metrics.json is strict JSON (it held -Infinity)."""
     import json
 
     from wbc.pipeline import imitate
@@ -113,7 +113,9 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
     assert metrics["zmp_missing_ticks"] >= 1  # (the case under test; a controller change may remove it)
     n = round(metrics["motion_seconds"] * 500) + 1
     assert metrics["zmp_inside_fraction"] <= 1.0 - metrics["zmp_missing_ticks"] / n + 1e-12
-    assert np.isfinite(metrics["min_zmp_margin_m"]) and -0.05 < metrics["min_zmp_margin_m"] < 0.0
+    margin = np.load(tmp_path / "trajectories.npz")["margin"]
+    assert np.sum(margin == -np.inf) == metrics["zmp_missing_ticks"]
+    assert metrics["min_zmp_margin_m"] == np.min(margin[np.isfinite(margin)]) < 0.0
 
     def refuse(name):
         raise ValueError(name)
@@ -125,14 +127,15 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
 def test_bend_stands_with_the_soles_flat(robot):
     """The MSR bend (a13, whole clip, qp, default options): no fall in double support (it fell at 2.69 s on
     the G1 before the CoG stabilizer was engaged on both feet), the measured ZMP < 5 mm from the polygon's
-    edge on 2.25 % of the ticks on G1, 1.95 % on TALOS: λ (Eq. 16) also at the ZMP 0.1 s ahead
-    (`QPConfig.lambda_lead`; 8.2 % and 3.0 % at the measured ZMP alone, 10.5 % and 3.8 % before the
+    edge on 0.23 % of the ticks on G1, 0.30 % on TALOS: λ (Eq. 16) also at the ZMP 0.15 s ahead
+    (`QPConfig.lambda_lead`; 2.32 % and 1.87 % 0.1 s ahead, 8.2 % and 3.0 % at the measured ZMP alone
+    when the lead came, 10.5 % and 3.8 % before the
     angular-momentum damping, 49.9 % and 49.4 % before the stabilizer, 13.3 % and 6.5 % before the foot damping
     on both feet, which lowers it: measured here with it only while stepping)."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
     metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
-    assert metrics["zmp_edge_fraction"] < 0.025
+    assert metrics["zmp_edge_fraction"] < 0.015  # (θ_K perturbed by 1e-9 rad: at most 0.75 %, 0.45 %)
     no_lead, _ = run_imitation(
         robot, ref, with_options(ImitationConfig(controller="qp"), {"qp.lambda_lead": 0.0})
     )

@@ -65,7 +65,7 @@ class QPConfig:
     d_min: float = 0.02  # [m]
     # λ (Eq. 16) at the nearer of the measured ZMP and the ZMP this far ahead [s] (`wbc.balance.ZMPLead`, its
     # rate low-passed at lambda_lead_cutoff [Hz]): imitation yields while the ZMP heads for the edge, before a
-    # sole rolls (0.1 s, under the LIPM's 0.25-0.3 s time constant; 0.05 and 0.15 s measured: CHANGELOG); 0: at
+    # sole rolls (0.15 s, under the LIPM's 0.25-0.3 s time constant; 0.05 and 0.1 s measured: CHANGELOG); 0: at
     # the measured ZMP (the paper). The swing height's yield keeps the measured ZMP's λ (it is low-passed).
     # None: LAMBDA_LEAD, and 0 under `stepping.balance_plan = "preview"` (`make_controller`: the G1's preview
     # side kick rose to an apex ratio of 0.28 with it, 0.54 without)

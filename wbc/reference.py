@@ -36,7 +36,7 @@ from wbc.model import RobotModel
 from wbc.state import KinematicState
 
 SUPPORTS = ("double", "left", "right")
-LAMBDA_LEAD = 0.1  # [s] the QP controllers' λ lead by default (see `wbc.controller.QPConfig.lambda_lead`)
+LAMBDA_LEAD = 0.15  # [s] the QP controllers' λ lead by default (see `wbc.controller.QPConfig.lambda_lead`)
 MODES = ("eq15", "eq19", "eq13")
 # the analytic swing sole's task rows after it cleared the floor (local axes: linear xyz, angular xyz): height,
 # roll and pitch (all six before)
