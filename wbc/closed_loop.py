@@ -346,6 +346,17 @@ class ClosedLoop:
             and theta is not None
         ):
             self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
+        # a stream's plan (no θ_K ahead of time): the same height from each single-support tick's θ_K
+        self._swing_data = None
+        if (
+            self._swing_human is None
+            and plan is not None
+            and self.preview is None
+            and self.stepper is not None
+            and isinstance(controller, QPController)
+            and cfg.stepping.follows_human(robot)
+        ):
+            self._swing_data = robot.model.createData()
         self._anchored = False
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
@@ -551,14 +562,19 @@ class ClosedLoop:
                     self._swing_lift = None
             swing_human = None
             if (
-                self._swing_human is not None
+                (self._swing_human is not None or self._swing_data is not None)
                 and stepper is not None
                 and sample.index is not None
                 and code != 0
                 and swing_height is not None
                 and not hold
             ):
-                rel = float(self._swing_human[sample.index])  # (a planned single support: finite)
+                if self._swing_human is not None:
+                    rel = float(self._swing_human[sample.index])  # (a planned single support: finite)
+                else:
+                    codes = np.array([code])
+                    theta_now = np.asarray(th_K, dtype=float)[None]
+                    rel = float(human_swing(robot, codes, theta_now, data=self._swing_data)[0, 2])
                 left = (
                     int(stepper.last[sample.index]) - sample.index
                 ) * stepper.dt  # [s] of the single support

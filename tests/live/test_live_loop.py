@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import chain_joint, xfail_on_talos
 
-from wbc.closed_loop import CommandLimiter
+from wbc.closed_loop import CommandLimiter, ImitationConfig
 from wbc.errors import ConfigError, StreamError
 from wbc.live.inproc import InProcessRobot
 from wbc.live.interface import RobotState, Ticker
@@ -528,9 +528,13 @@ def test_lookahead_steps_a_streamed_kick(robot) -> None:
     assert m["latency_ms_p50"] >= 2000.0 and m["motion_delay_ms_p50"] >= 2000.0
     assert m["human_single_supports"] >= 2
     # the reference's apex where the kick was played (3.3 on the G1 when taken on the run clock: its first lift
-    # waits 1.5 s, longer than the single support, so the window held the foot on the floor); the stepper's
-    # 7-cm swing against the human's 43-cm kick: ~0.12-0.15 (offline 0.135 / 0.14)
+    # waits 1.5 s, longer than the single support, so the window held the foot on the floor); the G1: the
+    # stepper's 7-cm swing against the human's 43-cm kick, ~0.12-0.15 (offline 0.135); TALOS's swing follows
+    # the human's (its default), from each tick's θ_K on a stream: min / median 0.38 / 0.56 (0.125 / 0.13
+    # when only offline runs followed it)
     assert 0.05 < m["swing_apex_ratio"] <= m["swing_apex_ratio_median"] < 1.0
+    if ImitationConfig().stepping.follows_human(robot):
+        assert m["swing_apex_ratio"] > 0.25 and m["swing_apex_ratio_median"] > 0.4
     # played to the last frame decided (the first second calibrates; phases lag 0.3 s), then held
     t_motion = np.asarray(res.runlog.t_motion)
     assert t_motion.max() >= 2 * period - cfg.calibrate_seconds - cfg.support_lag - 0.2

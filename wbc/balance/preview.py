@@ -114,25 +114,31 @@ def _planar(T: pin.SE3) -> tuple[float, float, float]:
     return float(T.translation[0]), float(T.translation[1]), float(math.atan2(R[1, 0], R[0, 0]))
 
 
-def human_swing(robot, planned: np.ndarray, theta_K: np.ndarray, samples=None, at=None) -> np.ndarray:
+def human_swing(
+    robot, planned: np.ndarray, theta_K: np.ndarray, samples=None, at=None, data=None
+) -> np.ndarray:
     """The human's swing sole in the stance sole's frame, (x, y, z, yaw) [m, rad], by forward kinematics of θ_K
     (N, nj): for every sample of a planned single support (`planned` (N,) `plan_support` codes; NaN elsewhere),
-    or only at `samples` with θ_K taken at `at` (same length: e.g. the landings after each single support)."""
+    or only at `samples` with θ_K taken at `at` (same length: e.g. the landings after each single support).
+    `data`: pinocchio data of `robot.model` to work in (made here if None)."""
     planned = np.asarray(planned, dtype=int)
     out = np.full((len(planned), 4), np.nan)
     theta = np.asarray(theta_K, dtype=float)
     if not len(theta):
         return out
     model = robot.model
-    data = model.createData()
+    data = model.createData() if data is None else data
     q = pin.neutral(model)
     rows = np.flatnonzero(planned != 0) if samples is None else np.asarray(samples, dtype=int)
     cols = rows if at is None else np.asarray(at, dtype=int)
     for i, k in zip(rows.tolist(), cols.tolist(), strict=True):
         stance, swing = PHASES[int(planned[i])], SIDES[2 - int(planned[i])]
         q[7:] = theta[min(k, len(theta) - 1)]
-        pin.framesForwardKinematics(model, data, q)
-        rel = data.oMf[robot.sole_frame_id[stance]].actInv(data.oMf[robot.sole_frame_id[swing]])
+        pin.forwardKinematics(model, data, q)
+        f_stance, f_swing = robot.sole_frame_id[stance], robot.sole_frame_id[swing]
+        rel = pin.updateFramePlacement(model, data, f_stance).actInv(
+            pin.updateFramePlacement(model, data, f_swing)
+        )
         x, y, yaw = _planar(rel)
         out[i] = (x, y, float(rel.translation[2]), yaw)
     return out
