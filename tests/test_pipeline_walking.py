@@ -110,7 +110,7 @@ def test_walk1_all_three_steps(robot):
 def test_walks_step_at_the_humans_pace_by_default(robot, clip):
     """The two walks at time scale 1, default options (QP, the reactive plan): every step the plan keeps is
     lifted and lands on contact, no fall, and the motion is held little for the weight shifts: tempo_ratio
-    1.07 / 1.10 on G1, 1.05 / 1.05 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11). TALOS's
+    1.11 / 1.13 on G1, 1.04 / 1.06 on TALOS (with a 0.6-s weight shift: 1.39 / 1.30 and 1.13 / 1.11). TALOS's
     swing follows the human's: on 131_01 it fell at 8.1 s before the followed height was bounded by the time
     left in the single support (`swing_follow_land_speed`)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
