@@ -336,27 +336,20 @@ class ClosedLoop:
                 cfg.stepping.max_step_length,
                 cfg.stepping.max_step_out,
             )
-        # reactive steps of a QP controller: the human's swing sole height above the stance sole per sample
+        # reactive steps of a QP controller: the human's swing sole height above the stance sole, per sample of
+        # the recording, or (a stream's plan: no θ_K ahead of time) from each single-support tick's θ_K
         self._swing_human: np.ndarray | None = None
+        self._swing_data = None
         if (
             self.preview is None
             and self.stepper is not None
             and isinstance(controller, QPController)
             and cfg.stepping.follows_human(robot)
-            and theta is not None
         ):
-            self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
-        # a stream's plan (no θ_K ahead of time): the same height from each single-support tick's θ_K
-        self._swing_data = None
-        if (
-            self._swing_human is None
-            and plan is not None
-            and self.preview is None
-            and self.stepper is not None
-            and isinstance(controller, QPController)
-            and cfg.stepping.follows_human(robot)
-        ):
-            self._swing_data = robot.model.createData()
+            if theta is not None:
+                self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
+            elif plan is not None:
+                self._swing_data = robot.model.createData()
         self._anchored = False
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer

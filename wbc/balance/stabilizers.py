@@ -343,8 +343,7 @@ class CoGStabilizer:
         argument types `update` passes, on scratch arrays, so that no control tick pays for it."""
         if "stabilizer" in _WARM:
             return
-        model = self.robot.model
-        data = model.createData()
+        model, data = self.robot.model, self.data  # (`update` recomputes all it reads from data)
         q = self.robot.q_nominal
         pin.centerOfMass(model, data, q, False)
         pin.framesForwardKinematics(model, data, q)
