@@ -86,7 +86,8 @@ def _breakdown(robot, ref, cfg) -> dict[str, float]:
     finally:
         for owner, name, fn in saved:
             setattr(owner, name, fn)
-    ticks = len(log.t) + round((cfg.settle_seconds + cfg.end_hold_seconds) * cfg.rate)
+    settle = closed_loop.settle_ticks(cfg, robot.q_nominal[7:], ref.theta[0])
+    ticks = len(log.t) + settle + round(cfg.end_hold_seconds * cfg.rate)
     out = {}
     for _, _, label in STAGES:
         times = sorted(spent.get(label, []))

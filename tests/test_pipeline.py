@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from conftest import chain_joint, part_joint, role_joint
 
-from wbc.closed_loop import ImitationConfig
+from wbc.closed_loop import ImitationConfig, settle_ticks
 from wbc.errors import ConfigError
 from wbc.metrics import METRIC_KEYS
 from wbc.pipeline import compare, imitate, run_imitation
@@ -92,6 +93,41 @@ def test_unknown_controller_lists_the_valid_ones():
 def test_rate_must_divide_the_physics_step():
     with pytest.raises(ConfigError, match="whole number of physics steps"):
         ImitationConfig(rate=300.0)
+
+
+def test_settle_is_bounded_in_rate():
+    """The blend to the first frame is `settle_seconds` long, or longer when the cosine blend would move a
+    joint faster than `settle_rate` (its peak rate π/2 · Δθ / T)."""
+    cfg = ImitationConfig()
+    near, far = np.zeros(3), np.array([0.1, -1.5, 0.0])
+    assert settle_ticks(cfg, near, near + 0.1) == round(cfg.settle_seconds * cfg.rate)
+    n = settle_ticks(cfg, near, far)
+    s = 0.5 - 0.5 * np.cos(np.pi * np.arange(n + 1) / n)
+    peak = np.max(np.abs(np.diff(s)[:, None] * (far - near))) * cfg.rate
+    assert cfg.settle_rate * 0.99 < peak <= cfg.settle_rate
+    assert settle_ticks(ImitationConfig(settle_rate=float("inf")), near, far) == round(
+        cfg.settle_seconds * cfg.rate
+    )
+    with pytest.raises(ConfigError, match=r"settle_rate must be > 0 \[rad/s\] \(inf: no bound\), got 0.0"):
+        ImitationConfig(settle_rate=0.0)
+    with pytest.raises(ConfigError, match="settle_seconds must be a finite number >= 0, got -1"):
+        ImitationConfig(settle_seconds=-1)
+
+
+def test_a_far_first_frame_settles_longer(robot):
+    """A run whose first frame is 1.2 rad from the nominal pose at one joint settles for π/2 · 1.2 / 2.5 s
+    (0.75 s, not 0.5): the simulated time counts it."""
+    motion = _wave(robot, seconds=0.4)
+    elbow = chain_joint(robot, "right_elbow")
+    motion.theta[:, elbow] = robot.q_nominal[7 + elbow] + 1.2
+    motion.theta_dot[:] = 0.0
+    cfg = ImitationConfig(controller="direct")
+    metrics, log = run_imitation(robot, motion, cfg)
+    assert not metrics["fell"]
+    settle = settle_ticks(cfg, robot.q_nominal[7:], motion.theta[0])
+    assert settle == math.ceil(0.5 * np.pi * 1.2 / 2.5 * cfg.rate)
+    ticks = settle + len(log.t) + round(cfg.end_hold_seconds * cfg.rate)
+    assert metrics["simulated_seconds"] == pytest.approx(ticks / cfg.rate)
 
 
 def test_a_fall_after_the_clip_ends_is_a_fall(robot):

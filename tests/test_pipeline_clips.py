@@ -127,11 +127,12 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
 def test_bend_stands_with_the_soles_flat(robot):
     """The MSR bend (a13, whole clip, qp, default options): no fall in double support (it fell at 2.69 s on
     the G1 before the CoG stabilizer was engaged on both feet), the measured ZMP < 5 mm from the polygon's
-    edge on 0.23 % of the ticks on G1, 0.30 % on TALOS: λ (Eq. 16) also at the ZMP 0.15 s ahead
+    edge on 0.30 % of the ticks on G1, 0.22 % on TALOS (0.22 % and 0.30 % before the settle was bounded in
+    rate): λ (Eq. 16) also at the ZMP 0.15 s ahead
     (`QPConfig.lambda_lead`; 2.32 % and 1.87 % 0.1 s ahead, 8.2 % and 3.0 % at the measured ZMP alone
     when the lead came, 10.5 % and 3.8 % before the
     angular-momentum damping, 49.9 % and 49.4 % before the stabilizer, 13.3 % and 6.5 % before the foot damping
-    on both feet, which lowers it: measured here with it only while stepping)."""
+    on both feet, `test_foot_damping_on_both_feet_keeps_the_soles_flatter`)."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
     metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics["fall_time_s"]
@@ -140,9 +141,23 @@ def test_bend_stands_with_the_soles_flat(robot):
         robot, ref, with_options(ImitationConfig(controller="qp"), {"qp.lambda_lead": 0.0})
     )
     assert metrics["zmp_edge_fraction"] < 0.7 * no_lead["zmp_edge_fraction"]
+
+
+# where the foot damping on both feet shows (qp, whole clips, edge share with it / only while stepping): the G1's
+# bend 0.30 / 1.27 %, TALOS's cmu-13_26 2.25 / 3.18 % (TALOS's bend 0.22 / 0 %: it stands flat either way since
+# the settle is bounded in rate)
+_FOOT_DAMPING_CLIP = {"g1": "a13_s01_e01_skeleton3D.txt", "talos": "cmu-13_26.bvh"}
+
+
+def test_foot_damping_on_both_feet_keeps_the_soles_flatter(robot):
+    """The ankle damping engaged on both feet too (`stabilizer.ankle_when` "auto"): a lower edge share than with
+    it only in a step, no fall either way."""
+    ref = load_reference(robot, mocap_file(_FOOT_DAMPING_CLIP[robot.config.name]), 500.0)
+    metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     cfg = with_options(ImitationConfig(controller="qp"), {"stabilizer.ankle_when": "stepping"})
     stepping_only, _ = run_imitation(robot, ref, cfg)
-    assert metrics["zmp_edge_fraction"] < stepping_only["zmp_edge_fraction"]
+    assert not metrics["fell"] and not stepping_only["fell"]
+    assert metrics["zmp_edge_fraction"] < 0.85 * stepping_only["zmp_edge_fraction"]
 
 
 def test_stabilizer_when_choices() -> None:

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import mocap_file, xfail_on_talos
+from conftest import mocap_file
 
 from wbc import jit
 from wbc.balance import AnkleDamping, BalanceReference, CoGStabilizer, stabilizers
@@ -196,17 +196,12 @@ def test_strict_qp_walk1_all_three_steps(robot):
 
 
 @pytest.mark.parametrize("scale", [2.0, 3.0, 4.0])
-def test_131_01_walk_four_steps(request, robot, scale):
-    xfail_on_talos(
-        request,
-        robot,
-        "x2 falls at 18.37 s (16.42 s before its swing followed the human's)" if scale == 2.0 else None,
-    )
+def test_131_01_walk_four_steps(robot, scale):
     """The walking part of 131_01 (4.13-6.9 s of the recording) played 2-4x slower (QP): its four single
     supports (right, left, right, left stance) are all stepped and landed on contact, each foot lifted > 2 cm
     twice, no fall over the whole part. (x2 fell after 2 steps without the foot damping, x3 on its last step
-    with a 5-cm swing apex; TALOS x2 stood with its swing following the human's until λ was taken ahead of the
-    ZMP.)"""
+    with a 5-cm swing apex; TALOS x2 fell at 16.42 s when its swing first followed the human's, and at 18.37 s
+    when λ was first taken ahead of the ZMP; it stands on main since e8d3615 at least.)"""
     ref = load_reference(robot, mocap_file("131_01.bvh"), 500.0, time_scale=scale, start=4.13, stop=6.9)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="qp"))
     assert not metrics["fell"], metrics

@@ -87,6 +87,9 @@ class ImitationConfig:
     physics_dt: float = 0.002
     seconds: float | None = None  # truncate the motion
     settle_seconds: float = 0.5  # blend from the nominal pose to the first θ_K before the motion starts
+    # [rad/s] the blend's peak joint rate at most: a first frame far from the nominal pose takes longer
+    # (`settle_ticks`); inf: `settle_seconds` whatever the distance
+    settle_rate: float = 2.5
     fall_height_fraction: float = 0.6  # fell when the base is below this fraction of its start height
     fall_tilt_deg: float = 45.0  # or the base tilts more than this [deg]
     stop_on_fall: bool = True
@@ -118,6 +121,10 @@ class ImitationConfig:
             raise ConfigError(
                 f"seconds must be a finite number > 0 (or None for the whole motion), got {self.seconds}"
             )
+        if not (math.isfinite(self.settle_seconds) and self.settle_seconds >= 0.0):
+            raise ConfigError(f"settle_seconds must be a finite number >= 0, got {self.settle_seconds}")
+        if not (self.settle_rate > 0.0):  # (inf allowed: no bound)
+            raise ConfigError(f"settle_rate must be > 0 [rad/s] (inf: no bound), got {self.settle_rate}")
         if self.zmp_source not in ZMP_SOURCES:
             raise ConfigError(f"unknown zmp_source {self.zmp_source!r}; valid: {', '.join(ZMP_SOURCES)}")
         if self.qp_stack not in ("eq19", "eq13"):
@@ -127,6 +134,15 @@ class ImitationConfig:
             raise ConfigError(
                 f"the control period 1/{self.rate} s must be a whole number of physics steps of {self.physics_dt} s"
             )
+
+
+def settle_ticks(cfg: ImitationConfig, theta_from: np.ndarray, theta_to: np.ndarray) -> int:
+    """The settle's length in control ticks: `settle_seconds`, or longer so that the cosine blend from
+    `theta_from` to `theta_to` (nj,) [rad] moves no joint faster than `settle_rate` (its peak rate is
+    π/2 · |Δθ| / T)."""
+    reach = float(np.max(np.abs(np.asarray(theta_to) - np.asarray(theta_from)), initial=0.0))
+    seconds = max(cfg.settle_seconds, 0.5 * math.pi * reach / cfg.settle_rate)
+    return math.ceil(seconds * cfg.rate - 1e-9)
 
 
 def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConfig:

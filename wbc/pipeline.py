@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbc.closed_loop import CONTROLLERS, ClosedLoop, ImitationConfig, MotionSample
+from wbc.closed_loop import CONTROLLERS, ClosedLoop, ImitationConfig, MotionSample, settle_ticks
 from wbc.errors import ConfigError
 from wbc.jsonio import dumps
 from wbc.live.inproc import InProcessRobot
@@ -61,8 +61,8 @@ def run_imitation(
     n_motion = len(motion.t)
     if cfg.seconds is not None:
         n_motion = min(n_motion, int(round(cfg.seconds * cfg.rate)) + 1)
-    n_settle = int(round(cfg.settle_seconds * cfg.rate))
     theta0 = robot.q_nominal[7:]
+    n_settle = settle_ticks(cfg, theta0, motion.theta[0]) if n_motion else 0
     z0 = plant.base_height()
     heights = cog_heights(robot, motion.theta[:n_motion])
     # the robot crouches with the human, but not to the floor (Boxing_Toes goes down to the canvas)
