@@ -143,21 +143,28 @@ def test_bend_stands_with_the_soles_flat(robot):
     assert metrics["zmp_edge_fraction"] < 0.7 * no_lead["zmp_edge_fraction"]
 
 
-# where the foot damping on both feet shows (qp, whole clips, edge share with it / only while stepping): the G1's
-# bend 0.30 / 1.27 %, TALOS's cmu-13_26 2.25 / 3.18 % (TALOS's bend 0.22 / 0 %: it stands flat either way since
-# the settle is bounded in rate)
+# where the foot damping on both feet shows (qp, whole clips, edge share with the default gains / at the step's
+# gain on both feet too (`ankle_damping_both_feet` 5) / only while stepping): the G1's bend 0.15 / 0.30 / 1.27 %,
+# TALOS's cmu-13_26 1.46 / 2.25 / 3.18 % (TALOS's bend 0.07 / 0.22 / 0 %: it stands flat either way since the
+# settle is bounded in rate)
 _FOOT_DAMPING_CLIP = {"g1": "a13_s01_e01_skeleton3D.txt", "talos": "cmu-13_26.bvh"}
 
 
 def test_foot_damping_on_both_feet_keeps_the_soles_flatter(robot):
-    """The ankle damping engaged on both feet too (`stabilizer.ankle_when` "auto"): a lower edge share than with
-    it only in a step, no fall either way."""
+    """The ankle damping engaged on both feet too (`stabilizer.ankle_when` "auto"), at its both-feet gain: a
+    lower edge share than at the step's gain, and than with it only in a step; no fall in any."""
     ref = load_reference(robot, mocap_file(_FOOT_DAMPING_CLIP[robot.config.name]), 500.0)
-    metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
-    cfg = with_options(ImitationConfig(controller="qp"), {"stabilizer.ankle_when": "stepping"})
-    stepping_only, _ = run_imitation(robot, ref, cfg)
-    assert not metrics["fell"] and not stepping_only["fell"]
-    assert metrics["zmp_edge_fraction"] < 0.85 * stepping_only["zmp_edge_fraction"]
+    runs = [
+        run_imitation(robot, ref, with_options(ImitationConfig(controller="qp"), options))[0]
+        for options in (
+            {},
+            {"stabilizer.ankle_damping_both_feet": 5.0},
+            {"stabilizer.ankle_when": "stepping"},
+        )
+    ]
+    assert not any(m["fell"] for m in runs)
+    default, step_gain, stepping_only = (m["zmp_edge_fraction"] for m in runs)
+    assert default < 0.85 * step_gain and step_gain < stepping_only
 
 
 def test_stabilizer_when_choices() -> None:
@@ -169,6 +176,21 @@ def test_stabilizer_when_choices() -> None:
     assert not StabilizerConfig(dcm_when="stepping").dcm_always("qp")
     with pytest.raises(ConfigError, match=r"ankle_when must be one of auto, stepping, always; got 'flat'"):
         StabilizerConfig(ankle_when="flat")
+
+
+def test_foot_damping_gain_per_phase_and_controller() -> None:
+    """The QP controllers' foot damping is `ankle_damping_both_feet` with no step under way and `ankle_damping` in
+    one; the analytic ones take `ankle_damping` throughout; a bad gain is named."""
+    st = StabilizerConfig()
+    assert (
+        st.ankle_gain("qp", False) == st.ankle_gain("qp-strict", False) == st.ankle_damping_both_feet == 11.0
+    )
+    assert st.ankle_gain("qp", True) == st.ankle_gain("analytic", False) == st.ankle_damping == 5.0
+    assert st.ankle_gain("analytic-eq19", True) == 5.0
+    with pytest.raises(
+        ConfigError, match=r"ankle_damping_both_feet must be a finite number >= 0 \[rad/\(s·m\)\]; got -1.0"
+    ):
+        StabilizerConfig(ankle_damping_both_feet=-1.0)
 
 
 def test_stabilizer_admittance_per_controller() -> None:

@@ -371,6 +371,8 @@ class ClosedLoop:
         st = cfg.stabilizer
         self._dcm_always = st.dcm_always(cfg.controller)
         self._ankle_always = st.ankle_always(cfg.controller)
+        # the foot damping's gain with no step under way ([False]) and in one ([True])
+        self._ankle_gain = (st.ankle_gain(cfg.controller, False), st.ankle_gain(cfg.controller, True))
         self.deflection = (
             ServoDeflection(robot, st.deflection_roles)
             if st.deflection_roles and controller is not None
@@ -390,7 +392,9 @@ class ClosedLoop:
         )
         self.ankle = (
             AnkleDamping(robot, st.ankle_damping, st.ankle_deadband)
-            if st.ankle_damping > 0.0 and controller is not None and (stepping or self._ankle_always)
+            if max(st.ankle_damping, st.ankle_gain(cfg.controller, False)) > 0.0
+            and controller is not None
+            and (stepping or self._ankle_always)
             else None
         )
         self.balance = getattr(controller, "balance", None)
@@ -623,6 +627,7 @@ class ClosedLoop:
             target = np.clip(target + self.deflection.offsets(q_meas, feet), robot.q_lower, robot.q_upper)
         if self.ankle is not None:
             engaged = active or (self._ankle_always and not sample.settling)
+            self.ankle.gain = self._ankle_gain[active]
             if engaged or self.ankle.active:
                 target = target + self.ankle.offsets(feet, dt, engaged)  # (a new array: q_cmd is left alone)
                 np.minimum(np.maximum(target, robot.q_lower, out=target), robot.q_upper, out=target)

@@ -59,6 +59,11 @@ class StabilizerConfig:
     dcm_zmp_cutoff: float = 0.01
     dcm_when: str = "auto"
     ankle_damping: float = 5.0
+    # [rad/(s·m)] the QP controllers' foot damping on both feet with no step under way (upper-body motion); in a
+    # step, and under the analytic controllers, `ankle_damping`. Whole clips, qp, edge share at 5 → 11: G1
+    # 131_01 1.05 → 0.69 %, TALOS cmu-13_26 2.25 → 1.46 %; at 11 in a step too, the 131_01 walk played 2-4x
+    # slower fell (G1 x4, TALOS x2 and x3), and under analytic TALOS fell on cmu-13_26 (CHANGELOG)
+    ankle_damping_both_feet: float = 11.0
     ankle_deadband: float = 0.5
     ankle_when: str = "auto"
     deflection_roles: tuple[str, ...] = ("hip_abduction",)
@@ -74,6 +79,11 @@ class StabilizerConfig:
             raise ConfigError(
                 f"analytic_admittance_scale must be a finite number >= 0; got {self.analytic_admittance_scale!r}"
             )
+        for name in ("ankle_damping", "ankle_damping_both_feet"):
+            if not (getattr(self, name) >= 0.0 and math.isfinite(getattr(self, name))):
+                raise ConfigError(
+                    f"{name} must be a finite number >= 0 [rad/(s·m)]; got {getattr(self, name)!r}"
+                )
         unknown = [r for r in self.deflection_roles if r not in ROLES]
         if unknown:
             raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
@@ -87,6 +97,11 @@ class StabilizerConfig:
         """A [1/s] under `controller` (`zmp_admittance`, times `analytic_admittance_scale` under the analytic
         controllers)."""
         return self.zmp_admittance * (1.0 if controller in _QP else self.analytic_admittance_scale)
+
+    def ankle_gain(self, controller: str, stepping: bool) -> float:
+        """The foot damping's gain [rad/(s·m)] under `controller`, in a step or not: `ankle_damping_both_feet`
+        for the QP controllers with no step under way, else `ankle_damping`."""
+        return self.ankle_damping if stepping or controller not in _QP else self.ankle_damping_both_feet
 
     def ankle_always(self, controller: str) -> bool:
         """Whether the foot damping is engaged on both feet too (`ankle_when`, as `dcm_when`)."""
