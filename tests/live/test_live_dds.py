@@ -39,7 +39,10 @@ TALOS_MOTOR_LAW = (
 
 
 def _domain() -> int:
-    return random.SystemRandom().randint(100, 230)
+    # cyclonedds binds UDP ports 7400 + 250·domain + small offsets: up to domain 99 they stay below Linux's
+    # ephemeral range (32768-60999), where any socket of another process may hold one (a CI run failed to bind
+    # 60900, domain 214); 0 and 1 are left to real robots
+    return random.SystemRandom().randint(2, 99)
 
 
 def _live(procs, tmp_path: Path, domain: int, *extra: str):
