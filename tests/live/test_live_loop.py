@@ -213,8 +213,10 @@ def test_robot_stall_holds_and_resumes(robot) -> None:
     (ev,) = m["robot_stalls"]
     t_frozen = res.runlog.t[link.frozen_at]
     # the robot's share of the 50-ms gap: this process's own hold-ups during it are not counted (by design),
-    # which a loaded machine adds (46.1 and 48.9 ms in one CI run beside another live loop)
-    assert 35.0 < ev["gap_ms"] < 53.0 and 0.005 < ev["t_s"] - t_frozen < 0.009  # held from 3 periods on
+    # which a loaded machine adds (46.1 and 48.9 ms in one CI run beside another live loop); held from 3 periods
+    # of the robot's on, so later on the wall clock by this process's own lateness (10.6 ms in one CI run)
+    held_after = ev["t_s"] - t_frozen
+    assert 35.0 < ev["gap_ms"] < 53.0 and 0.005 < held_after < 0.009 + late, (ev, held_after, late)
     assert 35.0 < m["robot_state_gap_ms_max"] < 53.0
     idx = np.flatnonzero(stale)
     th = np.array([c[0] for c in link.commands])
