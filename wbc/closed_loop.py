@@ -371,8 +371,6 @@ class ClosedLoop:
         st = cfg.stabilizer
         self._dcm_always = st.dcm_always(cfg.controller)
         self._ankle_always = st.ankle_always(cfg.controller)
-        # the foot damping's gain with no step under way ([False]) and in one ([True])
-        self._ankle_gain = (st.ankle_gain(cfg.controller, False), st.ankle_gain(cfg.controller, True))
         self.deflection = (
             ServoDeflection(robot, st.deflection_roles)
             if st.deflection_roles and controller is not None
@@ -390,11 +388,10 @@ class ClosedLoop:
             if st.zmp_admittance > 0.0 and controller is not None and (stepping or self._dcm_always)
             else None
         )
+        gain_step, gain_both = st.ankle_gain(cfg.controller, True), st.ankle_gain(cfg.controller, False)
         self.ankle = (
-            AnkleDamping(robot, st.ankle_damping, st.ankle_deadband)
-            if max(st.ankle_damping, st.ankle_gain(cfg.controller, False)) > 0.0
-            and controller is not None
-            and (stepping or self._ankle_always)
+            AnkleDamping(robot, gain_step, st.ankle_deadband, gain_both_feet=gain_both)
+            if max(gain_step, gain_both) > 0.0 and controller is not None and (stepping or self._ankle_always)
             else None
         )
         self.balance = getattr(controller, "balance", None)
@@ -627,9 +624,9 @@ class ClosedLoop:
             target = np.clip(target + self.deflection.offsets(q_meas, feet), robot.q_lower, robot.q_upper)
         if self.ankle is not None:
             engaged = active or (self._ankle_always and not sample.settling)
-            self.ankle.gain = self._ankle_gain[active]
             if engaged or self.ankle.active:
-                target = target + self.ankle.offsets(feet, dt, engaged)  # (a new array: q_cmd is left alone)
+                # (a new array: q_cmd is left alone)
+                target = target + self.ankle.offsets(feet, dt, engaged, active)
                 np.minimum(np.maximum(target, robot.q_lower, out=target), robot.q_upper, out=target)
         if stepper is not None and not sample.settling and not sample.tail:
             stepper.wait = stepper.wait + dt if hold else 0.0

@@ -533,7 +533,8 @@ class AnkleDamping:
     sole, with e the CoP's excess beyond `deadband` (a fraction of the half length/width, from the sole's
     centre): θ̇_pitch = −k e_x, θ̇_roll = +k e_y (on the G1 a positive ankle pitch puts the toe down, a
     positive roll lifts the sole's left edge), minus `leak`·θ, |θ| ≤ `max_offset` [rad]. Pressing the toe
-    less moves the CoP back. The commanded model does not see these offsets (as `ServoDeflection`'s)."""
+    less moves the CoP back. k is `gain` in a step and `gain_both_feet` (default `gain`) with no step under
+    way. The commanded model does not see these offsets (as `ServoDeflection`'s)."""
 
     def __init__(
         self,
@@ -543,8 +544,10 @@ class AnkleDamping:
         leak: float = 2.0,
         max_offset: float = 0.1,
         compiled: bool = True,
+        gain_both_feet: float | None = None,
     ):
         self.robot, self.gain, self.deadband, self.leak = robot, gain, deadband, leak
+        self.gain_both_feet = gain if gain_both_feet is None else gain_both_feet
         self.max_offset = max_offset
         cfg = robot.config
         self.joints = [
@@ -573,14 +576,16 @@ class AnkleDamping:
                 )  # fmt: skip
                 _WARM.add("ankle")
 
-    def offsets(self, feet, dt: float, engaged: bool) -> np.ndarray:
-        """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll)."""
+    def offsets(self, feet, dt: float, engaged: bool, stepping: bool = True) -> np.ndarray:
+        """The servo-target offsets (nj,) [rad] for this tick (zero but for the ankles' pitch and roll);
+        `stepping`: a step is under way (the gain `gain`, else `gain_both_feet`)."""
+        gain = self.gain if stepping else self.gain_both_feet
         if self.compiled:  # (one compiled call, the same arithmetic: `_ankle_tick`)
             pts, centre, band, signs, joints = self._arrays
             theta = self._theta
             self.active = _ankle_tick(
                 feet[0].forces, feet[1].forces, pts, centre, band, signs, joints, theta, self.out,
-                self.gain, 1.0 - self.leak * dt, self.max_offset, dt, engaged,
+                gain, 1.0 - self.leak * dt, self.max_offset, dt, engaged,
             )  # fmt: skip
             self.theta = theta.tolist()
             return self.out
@@ -597,8 +602,8 @@ class AnkleDamping:
                 ex = max(ex - bx, 0.0) + min(ex + bx, 0.0)  # the excess beyond the dead band
                 ey = max(ey - by, 0.0) + min(ey + by, 0.0)
                 sp, sr = self.signs[k]
-                pitch -= sp * self.gain * ex * dt
-                roll += sr * self.gain * ey * dt
+                pitch -= sp * gain * ex * dt
+                roll += sr * gain * ey * dt
             if abs(pitch) < 1e-9 and abs(roll) < 1e-9:
                 pitch = roll = 0.0
             th[0], th[1] = min(max(pitch, -m), m), min(max(roll, -m), m)
