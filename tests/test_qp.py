@@ -472,6 +472,56 @@ def test_compiled_regularized_level_equals_its_kkt_solution():
             assert np.abs(A @ v - np.r_[e0, e] if eliminate else E @ v - e).max() < 1e-9
 
 
+def test_compiled_levels_in_one_call_equal_the_python_hierarchy(robot):
+    """`fastqp.solve_levels` (every strict level in one compiled call) gives the Python path's optimum on a
+    stack whose first level is an upper-body CoG task (joint columns) that the next level's upper-body
+    posture fixes entirely (so its held rows are dropped as implied), with the joints' position and rate
+    bounds on, at random configurations in double and single support (< 1e-8, as the level-by-level path)."""
+    from tasks.kinematic import CoGTask, FootContactTask, PostureTask
+    from tasks.limits import JointPositionLimits, JointVelocityLimits
+    from wbc.qp import QPSolver, TaskStack
+
+    upper = robot.indices(robot.config.upper_body)
+    state = KinematicState(robot)
+    compiled_ticks, worst = 0, 0.0
+    for support in ("double", "left"):
+        feet = [FootContactTask(robot, s) for s in (("left", "right") if support == "double" else ("left",))]
+        upper_cog = CoGTask(gain=50.0, joints=upper, axes=(0, 1))
+        upper_posture = PostureTask(robot, robot.config.upper_body, gain=20.0)
+        cog = CoGTask(gain=50.0)
+        lower_posture = PostureTask(robot, robot.config.lower_body, gain=20.0)
+        solvers = []
+        for compiled in (True, False):
+            stack = TaskStack(bounds=[JointPositionLimits(robot, 0.002), JointVelocityLimits(robot)])
+            stack.hard_contacts = list(feet)
+            stack.add(upper_cog, level=1, weight=1.0)
+            stack.add(upper_posture, level=2, weight=1.0)
+            stack.add(cog, level=3, weight=10.0)
+            stack.add(lower_posture, level=4, weight=1.0)
+            solvers.append(QPSolver(stack, mode="strict", compiled=compiled))
+        rng = np.random.default_rng(5)
+        for q, th, thd in _cases(robot, n=15, seed=8):
+            state.update(q)
+            for task in feet:
+                task.hold(state)
+            upper_cog.set_target(state.p_world_com + rng.normal(scale=0.02, size=3))
+            cog.set_target(state.p_world_com + rng.normal(scale=0.02, size=3))
+            upper_posture.set_target(th, thd)
+            lower_posture.set_target(th, thd)
+            v_fast, v_slow = (s.solve(state) for s in solvers)
+            assert not solvers[1].info.compiled
+            compiled_ticks += solvers[0].info.compiled
+            worst = max(worst, float(np.abs(v_fast - v_slow).max()))
+            for task in feet:
+                A, b = task.residual(state)
+                assert np.abs(A @ v_fast - b).max() < 1e-9
+            # the upper body follows its posture level exactly (its CoG level's rows were implied)
+            np.testing.assert_allclose(v_fast[6 + upper], v_slow[6 + upper], atol=1e-8, rtol=0)
+    # random configurations: some QPs need the backend (measured: G1 30 of 30 compiled, TALOS 16)
+    assert compiled_ticks >= 15, compiled_ticks
+    assert worst < 1e-8, worst
+
+
 def test_strict_keeps_the_levels_above_when_a_lower_level_fails(g1, caplog):
     """Far-off targets in single support with the limits on: a strict level below the first may be
     unsolvable by the backend; the tick then keeps the optimum of the levels above (contacts held, every

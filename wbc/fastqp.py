@@ -17,7 +17,8 @@ regularization, no diagonal term) is solved in the range of its rows and equalit
 (k+m)-square system (`_min_norm`). Joint rates fixed by the levels above (`fixed`) are eliminated too. This is
 the Python path of `wbc.qp.QPSolver` (`_kkt`, `_box_active_set`) fused into one compiled call, which removes
 the per-call cost of some 40 small numpy operations per tick. `solve_tasks` takes the objective as the
-tasks' own rows and weights (fewer Python calls to stack them) and calls `solve`.
+tasks' own rows and weights (fewer Python calls to stack them) and calls `solve`; `solve_levels` does the
+same for every level of a strict hierarchy in one call, holding each level's optimum below it.
 
 `solve` returns (status, iterations, equality residual, bound violation), the last two measured on the
 answer: status 0 equality-only optimum feasible, 1 active set converged, −1 not converged within
@@ -485,6 +486,147 @@ def solve_tasks(
 
 
 @_njit
+def solve_levels(
+    A,
+    b,
+    w_task,
+    rows_task,
+    level_task,
+    cols_task,
+    has_cols,
+    mu,
+    sel_idx,
+    sel_b,
+    w2_task,
+    len_task,
+    sel_level,
+    n_levels,
+    J0,
+    e0,
+    E,
+    e,
+    lb,
+    ub,
+    tol,
+    slack,
+    max_iter,
+    v,
+):
+    """A strict hierarchy in one call: `solve` per level, in order, each level's optimum held below it.
+
+    The arguments are `solve_tasks`'s over every level at once, tasks sorted by level (0 .. n_levels−1):
+    `level_task` and `sel_level` give each dense and selection task's level; `cols_task[t]` (nj, bool) the
+    joint columns of dense task t when `has_cols[t]` (else it acts on all of v). A level above the last is
+    solved with the 1e-12 regularization and no damping, the last with damping `mu`. A solved level's
+    selection tasks become fixed joint rates; its dense rows become equalities at their solved values,
+    dropped once every one of their columns is a fixed joint (then implied by the fixed rates). Returns
+    (ok, equality-only optima, active-set optima, largest equality residual, largest bound violation); ok
+    False when a level's active set did not settle or its residuals exceed `slack` (v is then unusable); the
+    residuals are those of the levels that settled."""
+    nv = A.shape[1]
+    nj = lb.shape[0]
+    n_dense = w_task.shape[0]
+    n_sel = w2_task.shape[0]
+    fixed = np.zeros(nj, np.bool_)
+    theta_fixed = np.zeros(nj)
+    alive = np.zeros(n_dense, np.bool_)  # dense tasks held as equalities
+    held_b = np.empty(A.shape[0])  # their rows' solved values
+    row0 = np.empty(n_dense + 1, np.int64)
+    row0[0] = 0
+    for t in range(n_dense):
+        row0[t + 1] = row0[t] + rows_task[t]
+    sel0 = np.empty(n_sel + 1, np.int64)
+    sel0[0] = 0
+    for t in range(n_sel):
+        sel0[t + 1] = sel0[t] + len_task[t]
+    m0 = E.shape[0]
+    n_eq, n_as = 0, 0
+    eq_max, viol_max = 0.0, 0.0
+    n_solved = max(n_levels, 1)  # no task: the damping alone, subject to the contacts and bounds
+    for lev in range(n_solved):
+        last = lev == n_solved - 1
+        k = 0
+        for t in range(n_dense):
+            if level_task[t] == lev:
+                k += rows_task[t]
+        M = np.empty((k, nv))
+        r = np.empty(k)
+        i = 0
+        for t in range(n_dense):
+            if level_task[t] == lev:
+                w = w_task[t]
+                for a in range(row0[t], row0[t + 1]):
+                    for j in range(nv):
+                        M[i, j] = w * A[a, j]
+                    r[i] = w * b[a]
+                    i += 1
+        d = np.full(nv, mu if last else 0.0)
+        fd = np.zeros(nv)
+        for t in range(n_sel):
+            if sel_level[t] == lev:
+                w2 = w2_task[t]
+                for a in range(sel0[t], sel0[t + 1]):
+                    j = sel_idx[a]
+                    d[j] += w2
+                    fd[j] -= w2 * sel_b[a]
+        m = m0
+        for t in range(n_dense):
+            if alive[t]:
+                m += rows_task[t]
+        Ek = np.empty((m, nv))
+        ek = np.empty(m)
+        for p in range(m0):
+            for j in range(nv):
+                Ek[p, j] = E[p, j]
+            ek[p] = e[p]
+        p = m0
+        for t in range(n_dense):
+            if alive[t]:
+                for a in range(row0[t], row0[t + 1]):
+                    for j in range(nv):
+                        Ek[p, j] = A[a, j]
+                    ek[p] = held_b[a]
+                    p += 1
+        reg = 0.0 if last else 1e-12
+        status, _, eq_res, viol = solve(
+            M, r, d, fd, J0, e0, Ek, ek, lb, ub, fixed, theta_fixed, reg, tol, max_iter, v
+        )
+        if status < 0:
+            return False, n_eq, n_as, eq_max, viol_max
+        if not eq_res <= eq_max:
+            eq_max = eq_res
+        if not viol <= viol_max:
+            viol_max = viol
+        if not (eq_res <= slack and viol <= slack):
+            return False, n_eq, n_as, eq_max, viol_max
+        n_eq += status == 0
+        n_as += status == 1
+        if last:
+            break
+        for t in range(n_sel):
+            if sel_level[t] == lev:
+                for a in range(sel0[t], sel0[t + 1]):
+                    j = sel_idx[a] - 6
+                    fixed[j] = True
+                    theta_fixed[j] = v[6 + j]
+        for t in range(n_dense):
+            if level_task[t] == lev:
+                alive[t] = True
+                # (BLAS, as numpy's A @ v: the held values to the bit of the level-by-level path)
+                held_b[row0[t] : row0[t + 1]] = np.dot(A[row0[t] : row0[t + 1]], v)
+        for t in range(n_dense):
+            if alive[t] and has_cols[t]:
+                implied = True
+                for j in range(nj):
+                    if cols_task[t, j] and not fixed[j]:
+                        implied = False
+                        break
+                if implied:
+                    alive[t] = False
+    return True, n_eq, n_as, eq_max, viol_max
+
+
+@_njit
 def _solve_reduced(Mx, rx, Ex, ex, d, fd, Sb, sb, nb, elim, lbx, ubx, fx, xf, reg_rel, tol, max_iter, x):
     """The reduced QP over x: its Hessian and gradient, then the equality + bound active set."""
     k, n = Mx.shape
@@ -595,6 +737,14 @@ def warm_up() -> None:
             30,
             np.empty(nv),
         )
+    one = np.ones(1, dtype=np.int64)
+    solve_levels(
+        *(np.zeros((2, nv)), np.zeros(2), np.ones(2), np.ones(2, dtype=np.int64), np.arange(2)),
+        *(np.ones((2, nj), dtype=np.bool_), np.array([True, False]), 1e-6),
+        *(np.arange(6, nv, dtype=np.int64), np.zeros(nj), np.ones(1), np.full(1, nj, dtype=np.int64)),
+        *(2 * one, 3, J0, np.zeros(6), np.zeros((0, nv)), np.zeros(0), -np.ones(nj), np.ones(nj)),
+        *(1e-9, 1e-6, 30, np.empty(nv)),
+    )
     from tasks.limits import _rate_bounds  # (the joint-rate bounds' kernel, compiled here too)
 
     ones = np.ones(nj)

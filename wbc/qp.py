@@ -48,6 +48,16 @@ MODES = ("weighted", "strict")
 _INF = 1e20
 
 
+def _fresh_rows(arrays: list[np.ndarray]) -> np.ndarray:
+    """The arrays stacked along their first axis for a compiled kernel: a single one as it is when it is already
+    C-ordered, writeable float64 (numba compiles one signature per layout and per read-only flag), else a copy."""
+    if len(arrays) == 1:
+        a = arrays[0]
+        if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+            return a
+    return np.concatenate(arrays).astype(np.float64, copy=False)
+
+
 def available_backends() -> list[str]:
     mods = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
     return [b for b in BACKENDS if importlib.util.find_spec(mods[b]) is not None]
@@ -153,6 +163,7 @@ class QPSolver:
         self._sel_struct: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # selection tasks' stacked indices
         self._row_plans: dict[tuple, tuple] = {}  # per set of entries (ids): see _task_rows_unheld
         self._row_counts: dict[tuple, np.ndarray] = {}  # the dense tasks' row counts as an array (read only)
+        self._level_plans: dict[tuple, tuple] = {}  # strict: per set of (entry, level), see _level_rows
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -274,8 +285,8 @@ class QPSolver:
         info = self.info
         v = np.empty(nv)
         iters = self.max_active_set_iterations
-        fixed, theta_fixed = self._no_fixed(nj)
         if self.mode == "weighted":
+            fixed, theta_fixed = self._no_fixed(nj)
             rows, _ = self._task_rows(state, self.stack.active(), damping=True, held=False)
             status, _, eq_res, viol = fastqp.solve_tasks(  # type: ignore[call-arg]
                 *rows, J0, e0, E, e, lb, ub, fixed, theta_fixed, 0.0, self.tol, iters, v
@@ -285,6 +296,18 @@ class QPSolver:
             info.shortcut_hits += status == 0
             info.active_set_hits += status == 1
             return v
+        if J0.shape[0] == 6:  # every level in one compiled call
+            ok, n_eq, n_as, eq_res, viol = fastqp.solve_levels(  # type: ignore[call-arg]
+                *self._level_rows(state), J0, e0, E, e, lb, ub, self.tol, self._slack, iters, v
+            )
+            info.max_eq_residual = max(info.max_eq_residual, eq_res)
+            info.max_bound_violation = max(info.max_bound_violation, viol)
+            if not ok:
+                return None
+            info.shortcut_hits += n_eq
+            info.active_set_hits += n_as
+            return v
+        fixed, theta_fixed = self._no_fixed(nj)
         levels = self.stack.levels()
         held: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = []  # (rows, joint columns, values)
         owned = False
@@ -335,13 +358,85 @@ class QPSolver:
                     E_k, e_k = E, e
         return v
 
+    @property
+    def _slack(self) -> float:
+        """A compiled QP's largest accepted equality residual and bound violation."""
+        return max(1e-6, 1e3 * self.tol)
+
     def _accept(self, eq_res: float, viol: float) -> bool:
         """Record a compiled QP's measured residuals (the tick's largest); False if out of tolerance."""
         info = self.info
         info.max_eq_residual = max(info.max_eq_residual, eq_res)
         info.max_bound_violation = max(info.max_bound_violation, viol)
-        slack = max(1e-6, 1e3 * self.tol)
+        slack = self._slack
         return eq_res <= slack and viol <= slack  # also False for NaN
+
+    def _level_rows(self, state: KinematicState) -> tuple:
+        """The strict hierarchy's objective as `fastqp.solve_levels` takes it: `_task_rows_unheld`'s arrays
+        over every level, tasks sorted by level (numbered from 0), with each task's level and each dense
+        task's joint columns; the sorting is kept per set of (entry, level)."""
+        active = self.stack.active()
+        key = (*map(id, active), *(en.level for en in active))
+        plan = self._level_plans.get(key)
+        if plan is None:
+            plan = self._level_plans[key] = self._level_plan(state.robot.nj, active)
+        dense, sel, level_t, cols_t, has_cols, sel_idx, sel_len, sel_level, n_levels, ws, w2s = plan
+        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s)
+        return (
+            *(A_all, b_all, ws, ns, level_t, cols_t, has_cols, self.damping),
+            *(sel_idx, sel_b, w2s, sel_len, sel_level, n_levels),
+        )
+
+    def _stacked(
+        self, state: KinematicState, dense: list, sel: list, ws: np.ndarray, w2s: np.ndarray
+    ) -> tuple:
+        """(A, b, rows per task) of the dense tasks and the selection tasks' values, stacked for a compiled
+        kernel; their weights (and squared weights) written into the plan's `ws` and `w2s`, which the kernel
+        reads only during the call."""
+        rows = [en.task.residual(state) for en in dense]
+        if rows:
+            A_all = _fresh_rows([r[0] for r in rows])
+            b_all = _fresh_rows([r[1] for r in rows])
+        else:
+            A_all, b_all = self._empty_rows(state.robot.nv)
+        counts = tuple([r[0].shape[0] for r in rows])
+        ns = self._row_counts.get(counts)
+        if ns is None:
+            ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
+        for i, en in enumerate(dense):
+            ws[i] = en.weight
+        sel_b = _fresh_rows([en.task.residual(state)[1] for en in sel]) if sel else self._empty_rows(0)[1]
+        for i, en in enumerate(sel):
+            w2s[i] = en.weight * en.weight
+        return A_all, b_all, ns, sel_b
+
+    def _level_plan(self, nj: int, active: list[StackEntry]) -> tuple:
+        levels = sorted({en.level for en in active})
+        number = {lev: i for i, lev in enumerate(levels)}
+        ordered = sorted(active, key=lambda en: number[en.level])  # stable: the stack's order within a level
+        dense = [en for en in ordered if en.task.selection is None]
+        sel = [en for en in ordered if en.task.selection is not None]
+        cols_t = np.zeros((len(dense), nj), dtype=np.bool_)
+        has_cols = np.zeros(len(dense), dtype=np.bool_)
+        for t, en in enumerate(dense):
+            cols = getattr(en.task, "columns", None)
+            if cols is not None:
+                has_cols[t] = True
+                cols_t[t, np.asarray(cols, dtype=int) - 6] = True
+        idx = [self._selection_slot(en.task)[0].astype(np.int64) for en in sel]
+        return (
+            dense,
+            sel,
+            np.array([number[en.level] for en in dense], dtype=np.int64),
+            cols_t,
+            has_cols,
+            np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64),
+            np.array([len(i) for i in idx], dtype=np.int64),
+            np.array([number[en.level] for en in sel], dtype=np.int64),
+            len(levels),
+            np.empty(len(dense)),  # weights, written each tick
+            np.empty(len(sel)),  # squared weights, written each tick
+        )
 
     def _no_fixed(self, nj: int) -> tuple[np.ndarray, np.ndarray]:
         t = self._fixed_template.get(nj)
@@ -445,24 +540,11 @@ class QPSolver:
                 sel,
                 np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64),
                 np.array([len(i) for i in idx], dtype=np.int64),
+                np.empty(len(dense)),
+                np.empty(len(sel)),
             )
-        dense, sel, sel_idx, sel_len = plan
-        rows = [en.task.residual(state) for en in dense]
-        if rows:  # a fresh C-ordered array even for one task (one compiled signature)
-            A_all = np.concatenate([r[0] for r in rows])
-            b_all = np.concatenate([r[1] for r in rows])
-        else:
-            A_all, b_all = self._empty_rows(state.robot.nv)
-        ws = np.array([en.weight for en in dense], dtype=float)
-        counts = tuple([r[0].shape[0] for r in rows])
-        ns = self._row_counts.get(counts)
-        if ns is None:
-            ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
-        if len(sel) == 1:  # (read only by the compiled QP: no copy needed)
-            sel_b = np.ascontiguousarray(sel[0].task.residual(state)[1], dtype=float)
-        else:
-            sel_b = np.concatenate([en.task.residual(state)[1] for en in sel]) if sel else np.zeros(0)
-        w2s = np.array([en.weight * en.weight for en in sel], dtype=float)
+        dense, sel, sel_idx, sel_len, ws, w2s = plan
+        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s)
         return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
 
     # -- Python path ---------------------------------------------------------------------------
