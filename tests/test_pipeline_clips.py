@@ -212,5 +212,11 @@ def test_qp_and_analytic_options_apply_to_the_default_configs(robot) -> None:
     assert [type(c).__name__ for c in ctrl.stack.inequalities] == ["GravityTorqueLimits"]
     an = with_options(ImitationConfig(controller="analytic"), {"analytic.damping": 0.05})
     assert an.analytic is not None and an.analytic.damping == 0.05
+    # set together, a top-level option the nested default depends on counts (the order of the keys not)
+    for options in ({"qp_stack": "eq13", "qp.w_balance": 300.0}, {"qp.w_balance": 300.0, "qp_stack": "eq13"}):
+        both = with_options(ImitationConfig(controller="qp-strict"), options)
+        assert both.qp is not None and (both.qp.stack, both.qp.w_balance) == ("eq13", 300.0), options
+    analytic = with_options(ImitationConfig(), {"analytic_damping": 0.07, "analytic.n": 2.0})
+    assert analytic.analytic is not None and analytic.analytic.damping == 0.07
     with pytest.raises(ConfigError, match=r"^unknown option 'qp.torque'; valid qp\.\*: .*torque_limits"):
         with_options(ImitationConfig(), {"qp.torque": 1})

@@ -167,9 +167,9 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
             nested.setdefault(head, {})[rest] = value
         else:
             top[key] = value
-    for head, values in nested.items():
-        top[head] = dataclasses.replace(_nested_config(cfg, head), **values)
-    return dataclasses.replace(cfg, **top)
+    cfg = dataclasses.replace(cfg, **top)  # first: a nested config left unset follows them (`qp_stack`)
+    replaced = {head: dataclasses.replace(_nested_config(cfg, head), **values) for head, values in nested.items()}
+    return dataclasses.replace(cfg, **replaced)
 
 
 def _nested_config(cfg: ImitationConfig, head: str) -> Any:
