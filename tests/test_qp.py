@@ -147,6 +147,41 @@ def test_where_the_angular_momentum_task_is(g1):
             QPConfig(w_angular_momentum=bad)
 
 
+def test_swing_height_yields_by_its_own_lambda(robot):
+    """A reactive swing's height above the clearance yields by 1 − λⁿ (Eq. 16, low-passed); with
+    `swing_yield_d_min` its λ reaches 1 that far from the stance sole's edge instead of at `d_min`: with the
+    measured ZMP 15 mm from the edge, 2 cm (d_min) holds the sole at the clearance, 1 cm lets it rise by the
+    share λ predicts; None takes the robot's TOML value (TALOS 1.5 cm, the G1 none: d_min). A value that is not a
+    number >= 0 is refused."""
+    state = KinematicState(robot)
+    state.update(robot.q_nominal)
+    clearance, human = 0.07, 0.30
+    rises = {}
+    for d_min in (0.02, 0.01, None):
+        ctrl = QPController(robot, QPConfig(swing_yield_d_min=d_min))
+        polygon = ctrl.polygon(state, "left")
+        depth = polygon.centre_depth
+        zmp = polygon.centre + np.array([0.0, -(depth - 0.015)])  # towards the inner (right) edge
+        d = polygon.distance(zmp)
+        assert d == pytest.approx(0.015, abs=5e-4)
+        th = robot.q_nominal[7:].copy()
+        ref = Reference(theta_K=th, support="left", zmp=zmp, swing_height=clearance, swing_human=human)
+        for _ in range(400):  # (a state held still: the share's low-pass settles, 0.8 s over its 0.15 s)
+            ctrl.step(state, ref)
+            assert not ctrl.info["fallback"]
+        z = ctrl.swing_foot["right"].T_des.translation[2]
+        rises[d_min] = (z - clearance) / (human - clearance)
+        own = robot.config.swing_yield_d_min if d_min is None else d_min
+        lam = 1.0 if own is None or d <= own else (depth - d) / (depth - own)
+        assert rises[d_min] == pytest.approx(1.0 - lam**ctrl.config.n, abs=0.01), (d_min, rises)
+    assert rises[0.02] < 0.01 < 0.2 < rises[0.01], rises
+    for bad in (-0.01, float("nan"), "0.01"):
+        with pytest.raises(
+            ConfigError, match=r"swing_yield_d_min must be a number >= 0 \[m\] \(or None: d_min\), got"
+        ):
+            QPConfig(swing_yield_d_min=bad)
+
+
 def test_weighted_converges_to_strict(g1):
     """Error × weight ratio (Hessian) roughly constant over ratios 1e2, 1e4, 1e6."""
     state = KinematicState(g1)

@@ -80,10 +80,19 @@ def test_nominal_unknown_joint(tmp_path):
 
 
 def test_stepping_defaults_per_robot_and_their_errors(tmp_path):
-    """[stepping] swing_follow_human: off in the G1's TOML, on (the default) for TALOS; a bad value or key names
-    the file, what was wrong and the valid choice."""
+    """[stepping] swing_follow_human: off in the G1's TOML, on (the default) for TALOS; swing_yield_d_min: none
+    for the G1 (d_min), 1.5 cm for TALOS; a bad value or key names the file, what was wrong and the valid choice."""
     assert load_config("g1").swing_follow_human is False
     assert load_config("talos").swing_follow_human is True
+    assert load_config("g1").swing_yield_d_min is None
+    assert load_config("talos").swing_yield_d_min == 0.015
+    for bad in ("-0.01", "true", '"1cm"'):
+        path = _variant(tmp_path, "swing_follow_human = false", f"swing_yield_d_min = {bad}")
+        with pytest.raises(
+            ConfigError,
+            match=r"variant\.toml: \[stepping\] swing_yield_d_min must be a number >= 0 \[m\], got",
+        ):
+            load_config(path)
     path = _variant(tmp_path, "swing_follow_human = false", "swing_follow_human = 1")
     with pytest.raises(
         ConfigError, match=r"variant\.toml: \[stepping\] swing_follow_human must be true or false, got 1$"
@@ -92,7 +101,10 @@ def test_stepping_defaults_per_robot_and_their_errors(tmp_path):
     path = _variant(tmp_path, "swing_follow_human = false", "swing_follow = false")
     with pytest.raises(
         ConfigError,
-        match=r"variant\.toml: unknown key\(s\) in \[stepping\]: swing_follow; valid: swing_follow_human$",
+        match=(
+            r"variant\.toml: unknown key\(s\) in \[stepping\]: swing_follow; "
+            r"valid: swing_follow_human, swing_yield_d_min$"
+        ),
     ):
         load_config(path)
 

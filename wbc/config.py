@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fnmatch
 import importlib.metadata
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +89,8 @@ class RobotConfig:
     unitree: UnitreeConfig | None = None  # [unitree]: the unitree_hg low-level link, if the robot has one
     # [stepping] swing_follow_human: the default of `SteppingConfig.swing_follow_human` for this robot
     swing_follow_human: bool = True
+    # [stepping] swing_yield_d_min [m]: the default of `QPConfig.swing_yield_d_min` for this robot (None: d_min)
+    swing_yield_d_min: float | None = None
 
     def role(self, side: str, name: str) -> str:
         """The joint of `side` ("left"/"right") with role `name` (one of `ROLES`)."""
@@ -128,19 +131,26 @@ def _share_dir(package: str, source: Path) -> Path:
     return share
 
 
-def _stepping(table: Any, source: Path) -> bool:
-    """[stepping]: the robot's stepping defaults; today one, `swing_follow_human` (a bool, default true)."""
+def _stepping(table: Any, source: Path) -> dict[str, Any]:
+    """[stepping]: the robot's stepping defaults, `swing_follow_human` (a bool, default true) and
+    `swing_yield_d_min` (a number >= 0 [m], default: none, the controller's d_min)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [stepping] must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - {"swing_follow_human"})
+    unknown = sorted(set(table) - {"swing_follow_human", "swing_yield_d_min"})
     if unknown:
         raise ConfigError(
-            f"{source}: unknown key(s) in [stepping]: {', '.join(unknown)}; valid: swing_follow_human"
+            f"{source}: unknown key(s) in [stepping]: {', '.join(unknown)}; "
+            "valid: swing_follow_human, swing_yield_d_min"
         )
     value = table.get("swing_follow_human", True)
     if not isinstance(value, bool):
         raise ConfigError(f"{source}: [stepping] swing_follow_human must be true or false, got {value!r}")
-    return value
+    d = table.get("swing_yield_d_min")
+    if d is not None and (
+        isinstance(d, bool) or not isinstance(d, int | float) or not (math.isfinite(d) and d >= 0)
+    ):
+        raise ConfigError(f"{source}: [stepping] swing_yield_d_min must be a number >= 0 [m], got {d!r}")
+    return {"swing_follow_human": value, "swing_yield_d_min": None if d is None else float(d)}
 
 
 def _require(table: dict[str, Any], key: str, source: Path, where: str) -> Any:
@@ -300,7 +310,7 @@ def load_config(robot: str | Path) -> RobotConfig:
 
     return RobotConfig(
         unitree=_unitree(raw["unitree"], joints, path) if "unitree" in raw else None,
-        swing_follow_human=_stepping(raw.get("stepping", {}), path),
+        **_stepping(raw.get("stepping", {}), path),
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),
         source=path,

@@ -41,7 +41,7 @@ import pinocchio as pin
 
 from tasks.kinematic import CoGTask
 from tasks.limits import CoGInPolygon, GravityTorqueLimits, JointPositionLimits, JointVelocityLimits
-from wbc.balance import BalanceConfig
+from wbc.balance import BalanceConfig, blend_lambda
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.qp import MODES, QPSolver, TaskStack, check_backend
@@ -92,6 +92,9 @@ class QPConfig:
     # a planned swing's height above the clearance yields to balance as imitation does (Eq. 16), by 1 − λⁿ
     # low-passed over this time [s] (λ changes tick by tick: a goal that followed it would shake the leg); 0: never
     swing_yield_seconds: float = 0.15
+    # the distance to the polygon's edge [m] at which the swing height's λ reaches 1 (its yield's Eq. 16);
+    # None: the robot's `[stepping] swing_yield_d_min` (TALOS 0.015), else d_min, as imitation's
+    swing_yield_d_min: float | None = None
     w_balance: float = 100.0
     w_upper: float = 10.0
     w_posture: float = 1.0
@@ -117,6 +120,9 @@ class QPConfig:
         w = self.w_angular_momentum
         if w is not None and not (isinstance(w, int | float) and math.isfinite(w) and w >= 0.0):
             raise ConfigError(f"w_angular_momentum must be a number >= 0 (or None: the default), got {w!r}")
+        d = self.swing_yield_d_min
+        if d is not None and not (isinstance(d, int | float) and math.isfinite(d) and d >= 0.0):
+            raise ConfigError(f"swing_yield_d_min must be a number >= 0 [m] (or None: d_min), got {d!r}")
         if not (math.isfinite(self.torque_ratio) and 0.0 < self.torque_ratio <= 1.0):
             raise ConfigError(f"torque_ratio must be in (0, 1], got {self.torque_ratio}")
         check_lambda_lead(
@@ -246,12 +252,21 @@ class QPController(ControllerBase):
         self._swing_share += a * (1.0 - lam**cfg.n - self._swing_share)
         return self._swing_share
 
+    def _lam_swing(self, polygon, zmp: np.ndarray, ref: Reference) -> float:
+        """λ for the swing height's yield: at the measured ZMP, reaching 1 at `swing_yield_d_min` from the edge."""
+        d_min = self.config.swing_yield_d_min
+        if d_min is None:
+            d_min = self.robot.config.swing_yield_d_min
+        if d_min is None or ref.lam is not None:
+            return self.lam_measured
+        return blend_lambda(polygon.distance(zmp), polygon.centre_depth, d_min)
+
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
         try:
             if not math.isfinite(float(state.q @ state.q)):  # NaN, inf (or absurd: |q| > 1e154)
                 raise SolverError("the robot state q is not finite")
-            polygon, _, lam = self.prepare(state, ref)
+            polygon, zmp, lam = self.prepare(state, ref)
             F = self.main_foot(ref)
             stack = self.stack
             if ref.support == "double":
@@ -296,7 +311,7 @@ class QPController(ControllerBase):
                     if ref.swing_target is None and ref.swing_human is not None:
                         # a reactive step: the sole rises towards the human's as far as balance allows (Eq. 16,
                         # as the planned swing's height below): a kick's foot goes up as the human's does
-                        p[2] += self._swing_yield(self.lam_measured) * max(
+                        p[2] += self._swing_yield(self._lam_swing(polygon, zmp, ref)) * max(
                             ref.swing_human - ref.swing_height, 0.0
                         )
                     if ref.swing_target is not None:  # a planned swing (stepping with the ZMP preview)
@@ -304,7 +319,7 @@ class QPController(ControllerBase):
                         # the polygon's edge (λ = 0), the clearance at the edge (λ = 1); the step itself (x, y,
                         # yaw) does not, the CoG being already on its way to where the sole is planned to land
                         goal = ref.swing_target
-                        share = self._swing_yield(self.lam_measured)
+                        share = self._swing_yield(self._lam_swing(polygon, zmp, ref))
                         z = ref.swing_height + share * max(float(goal.translation[2]) - ref.swing_height, 0.0)
                         goal = pin.SE3(goal.rotation, np.r_[goal.translation[:2], z])
                         self.swing_foot_clear[side].set_target(goal)
