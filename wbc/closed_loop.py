@@ -168,7 +168,9 @@ def with_options(cfg: ImitationConfig, options: dict[str, Any]) -> ImitationConf
         else:
             top[key] = value
     cfg = dataclasses.replace(cfg, **top)  # first: a nested config left unset follows them (`qp_stack`)
-    replaced = {head: dataclasses.replace(_nested_config(cfg, head), **values) for head, values in nested.items()}
+    replaced = {
+        head: dataclasses.replace(_nested_config(cfg, head), **values) for head, values in nested.items()
+    }
     return dataclasses.replace(cfg, **replaced)
 
 
