@@ -248,7 +248,7 @@ class QPSolver:
         info.status, info.backend_calls, info.shortcut_hits, info.kkt_residual = "ok", 0, 0, None
         info.active_set_hits, info.compiled = 0, False
         info.max_eq_residual = info.max_bound_violation = 0.0
-        ineq_rows = self._inequality_rows(state)
+        ineq_rows = self._inequality_rows(state) if self.stack.inequalities else []
         if self.compiled and self.shortcut:
             try:
                 v = self._solve_compiled(state)
@@ -256,7 +256,7 @@ class QPSolver:
                 log.debug("compiled QP: %s; solving on the Python path", exc)
                 v = None
             # an optimum without the inequalities that meets them is the optimum with them (at every level)
-            if v is not None and all(np.all(G @ v <= h + self.tol) for G, h in ineq_rows):
+            if v is not None and (not ineq_rows or all(np.all(G @ v <= h + self.tol) for G, h in ineq_rows)):
                 info.compiled = True
                 return v
             info.shortcut_hits = info.active_set_hits = 0
