@@ -343,7 +343,10 @@ def test_robot_process_stalls_hold_then_a_long_one_stops_commanding(procs, tmp_p
     assert rc == 3, err
     assert m["stop_reason"] == "robot_state_lost" and m["exit_code"] == 3
     assert "no robot state for" in err and "the robot link is down; stopped commanding" in err
-    assert 250.0 < m["fault"]["state_age_ms"] < 262.0  # the first ticks past the limit
+    # the first ticks past the limit, which counts the robot's silence only: this process's own hold-ups in it
+    # (`controller_held_up_ms`) come on top on the wall clock (266.4 ms against 262 in one run, a slow phase of the VM)
+    age, held_up = m["fault"]["state_age_ms"], m["fault"]["controller_held_up_ms"]
+    assert 250.0 + held_up < age < 262.0 + held_up, (age, held_up)
     assert not m["fell"]
     # the short stall: held and counted, no fault; the controller's state-gap figure saw it
     (ev,) = [e for e in m["robot_stalls"] if 0.04 < e["gap_ms"] * 1e-3 < short + 0.03]
