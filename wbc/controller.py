@@ -146,6 +146,8 @@ class QPController(ControllerBase):
     def __init__(self, robot: RobotModel, config: QPConfig | None = None):
         super().__init__(robot, config or QPConfig())
         cfg = self.config
+        d = cfg.swing_yield_d_min
+        self._swing_d_min = robot.config.swing_yield_d_min if d is None else d  # None: λ as imitation's
         # 3 CoG rows (the paper) or the horizontal ones, as in the analytic path (see wbc.reference)
         axes = (0, 1, 2)[: cfg.upper_cog_rows]
         self.upper_cog = CoGTask(gain=cfg.cog_gain, axes=axes, joints=self.idx_upper, name="upper_cog")
@@ -252,21 +254,18 @@ class QPController(ControllerBase):
         self._swing_share += a * (1.0 - lam**cfg.n - self._swing_share)
         return self._swing_share
 
-    def _lam_swing(self, polygon, zmp: np.ndarray, ref: Reference) -> float:
+    def _lam_swing(self, polygon) -> float:
         """λ for the swing height's yield: at the measured ZMP, reaching 1 at `swing_yield_d_min` from the edge."""
-        d_min = self.config.swing_yield_d_min
-        if d_min is None:
-            d_min = self.robot.config.swing_yield_d_min
-        if d_min is None or ref.lam is not None:
+        if self._swing_d_min is None or self.zmp_distance is None:
             return self.lam_measured
-        return blend_lambda(polygon.distance(zmp), polygon.centre_depth, d_min)
+        return blend_lambda(self.zmp_distance, polygon.centre_depth, self._swing_d_min)
 
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
         try:
             if not math.isfinite(float(state.q @ state.q)):  # NaN, inf (or absurd: |q| > 1e154)
                 raise SolverError("the robot state q is not finite")
-            polygon, zmp, lam = self.prepare(state, ref)
+            polygon, _, lam = self.prepare(state, ref)
             F = self.main_foot(ref)
             stack = self.stack
             if ref.support == "double":
@@ -311,7 +310,7 @@ class QPController(ControllerBase):
                     if ref.swing_target is None and ref.swing_human is not None:
                         # a reactive step: the sole rises towards the human's as far as balance allows (Eq. 16,
                         # as the planned swing's height below): a kick's foot goes up as the human's does
-                        p[2] += self._swing_yield(self._lam_swing(polygon, zmp, ref)) * max(
+                        p[2] += self._swing_yield(self._lam_swing(polygon)) * max(
                             ref.swing_human - ref.swing_height, 0.0
                         )
                     if ref.swing_target is not None:  # a planned swing (stepping with the ZMP preview)
@@ -319,7 +318,7 @@ class QPController(ControllerBase):
                         # the polygon's edge (λ = 0), the clearance at the edge (λ = 1); the step itself (x, y,
                         # yaw) does not, the CoG being already on its way to where the sole is planned to land
                         goal = ref.swing_target
-                        share = self._swing_yield(self._lam_swing(polygon, zmp, ref))
+                        share = self._swing_yield(self._lam_swing(polygon))
                         z = ref.swing_height + share * max(float(goal.translation[2]) - ref.swing_height, 0.0)
                         goal = pin.SE3(goal.rotation, np.r_[goal.translation[:2], z])
                         self.swing_foot_clear[side].set_target(goal)

@@ -256,6 +256,7 @@ class ControllerBase:
         self._polygon_key: str | None = None
         self._target_polygon: SupportPolygon | None = None
         self.lam_measured = 0.0  # this tick's λ at the measured ZMP alone (`prepare`)
+        self.zmp_distance: float | None = None  # [m] the measured ZMP's to the polygon's edge (None: λ given)
         lead = getattr(cfg, "lambda_lead", 0.0)
         if lead is None:  # (QPConfig: its default)
             lead = LAMBDA_LEAD
@@ -337,13 +338,15 @@ class ControllerBase:
             self.posture.set_target(ref.theta_K, ref.theta_dot_K)
         if ref.lam is None:
             depth, d_min = polygon.centre_depth, self.config.d_min
-            lam = self.lam_measured = blend_lambda(polygon.distance(zmp), depth, d_min)
+            self.zmp_distance = polygon.distance(zmp)
+            lam = self.lam_measured = blend_lambda(self.zmp_distance, depth, d_min)
             if self.zmp_lead is not None:
                 if ref.zmp is None:  # (no measured ZMP: the CoG stands in, and has no rate to lead by)
                     self.zmp_lead.forget()
                 else:  # λ is non-increasing in d: the nearer of the two points gives the larger
                     lam = max(lam, blend_lambda(polygon.distance(self.zmp_lead.update(zmp)), depth, d_min))
         else:
+            self.zmp_distance = None
             lam = self.lam_measured = float(np.clip(ref.lam, 0.0, 1.0))
         return polygon, zmp, lam
 
