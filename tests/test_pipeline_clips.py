@@ -143,6 +143,21 @@ def test_bend_stands_with_the_soles_flat(robot):
     assert metrics["zmp_edge_fraction"] < 0.7 * no_lead["zmp_edge_fraction"]
 
 
+def test_analytic_bend_damps_the_upper_bodys_spin(robot):
+    """The MSR bend (a13, whole clip) under the analytic controller: with the upper body's angular momentum damped
+    as imitation yields (`AnalyticConfig.w_angular_momentum`, the robot's `[analytic]` weight) the measured ZMP is
+    < 5 mm from the polygon's edge on 1.80 % of the G1's ticks and 0.67 % of TALOS's; with Eq. 14 exactly (w 0)
+    on 9.22 % and 10.6 % (TALOS's feet leave the floor for 30 ms in its rocking); no fall either way."""
+    ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
+    damped, _ = run_imitation(robot, ref, ImitationConfig(controller="analytic"))
+    exact, _ = run_imitation(
+        robot, ref, with_options(ImitationConfig(controller="analytic"), {"analytic.w_angular_momentum": 0.0})
+    )
+    assert not damped["fell"] and not exact["fell"], (damped["fall_time_s"], exact["fall_time_s"])
+    assert damped["zmp_edge_fraction"] < 0.025
+    assert damped["zmp_edge_fraction"] < 0.3 * exact["zmp_edge_fraction"]
+
+
 # where the foot damping on both feet shows (qp, whole clips, edge share with the default gains / at the step's
 # gain on both feet too (`ankle_damping_both_feet` 5) / only while stepping): the G1's bend 0.15 / 0.30 / 1.27 %,
 # TALOS's cmu-13_26 1.46 / 2.25 / 3.18 % (TALOS's bend 0.07 / 0.22 / 0 %: it stands flat either way since the

@@ -9,6 +9,7 @@ import pytest
 
 from tasks.kinematic import CoGTask, FootContactTask, PostureTask
 from wbc.balance import SupportPolygon, blend_lambda
+from wbc.errors import ConfigError
 from wbc.reference import (
     AnalyticConfig,
     AnalyticController,
@@ -343,3 +344,52 @@ def test_the_centroidal_map_leaves_the_state_as_it_was(robot):
     np.testing.assert_array_equal(pin.getFrameJacobian(state.model, state.data, fid, pin.LOCAL), J)
     np.testing.assert_array_equal(state.T_world_frame(fid).homogeneous, T)
     np.testing.assert_allclose(state.p_world_com, com, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("support", ["double", "left"])
+def test_angular_momentum_damping_keeps_balance_first(robot, support):
+    """The upper body's angular momentum damped in Eq. 14 (`AnalyticConfig.w_angular_momentum`, at λ = 1): the
+    body's centroidal angular momentum below 0.7 of Eq. 14's exact answer for the same upper-body rates (G1, w 30:
+    0.55-0.61; TALOS, w 100: 0.16-0.17), while the
+    CoG rows and the held soles are met as exactly as without it (balance strictly first); the damping's weight
+    is w²·λⁿ's peak, released over `angular_momentum_hold`; w = 0 is Eq. 14."""
+    state = KinematicState(robot)
+    state.update(robot.q_nominal.copy())
+    th = robot.q_nominal[7:].copy()
+    thd = np.zeros(robot.nj)
+    U = robot.indices(robot.config.upper_body)
+    thd[U] = np.where(np.arange(len(U)) % 2, 1.0, -1.0)  # every upper-body joint at 1 rad/s
+    w = robot.config.analytic_w_angular_momentum
+    assert w > 0.0
+    out = {}
+    for name, cfg in (("exact", AnalyticConfig(w_angular_momentum=0.0)), ("damped", AnalyticConfig())):
+        ctrl = AnalyticController(robot, cfg)
+        v = ctrl.step(state, Reference(theta_K=th, theta_dot_K=thd, lam=1.0, support=support))
+        J_cog, b_cog = ctrl.cog.residual(state)
+        assert np.abs(J_cog @ v - b_cog).max() < 1e-9, name
+        stance = ("left", "right") if support == "double" else (support,)
+        for side in stance:
+            J_F, b_F = ctrl.contacts[side].residual(state)
+            assert np.abs(J_F @ v - b_F).max() < 1e-9, (name, side)
+        out[name] = (v, ctrl)
+    v0, c0 = out["exact"]
+    v1, c1 = out["damped"]
+    assert c0.info["angular_momentum_damping"] == 0.0
+    assert c1.info["angular_momentum_damping"] == pytest.approx(w**2)
+    L0, L1 = (np.linalg.norm(state.A_G[3:] @ v) for v in (v0, v1))
+    assert L0 > 1e-3 and L1 < 0.7 * L0, (L0, L1)
+    # λ back to 0: the damping is released over the hold, not dropped
+    c1.step(state, Reference(theta_K=th, theta_dot_K=thd, lam=0.0, support=support))
+    hold = c1.config.angular_momentum_hold
+    assert c1.info["angular_momentum_damping"] == pytest.approx(w**2 * np.exp(-c1.config.dt / hold))
+
+
+def test_angular_momentum_damping_options_are_checked():
+    for bad in (-1.0, float("nan"), True, "30"):
+        with pytest.raises(
+            ConfigError, match=r"w_angular_momentum must be a number >= 0 \(or None: the robot's\), got"
+        ):
+            AnalyticConfig(w_angular_momentum=bad)
+    for bad in (0.0, -0.3, float("inf")):
+        with pytest.raises(ConfigError, match=r"angular_momentum_hold must be a number > 0 \[s\], got"):
+            AnalyticConfig(angular_momentum_hold=bad)

@@ -91,6 +91,8 @@ class RobotConfig:
     swing_follow_human: bool = True
     # [stepping] swing_yield_d_min [m]: the default of `QPConfig.swing_yield_d_min` for this robot (None: d_min)
     swing_yield_d_min: float | None = None
+    # [analytic] w_angular_momentum: the default of `AnalyticConfig.w_angular_momentum` for this robot (0: Eq. 14)
+    analytic_w_angular_momentum: float = 0.0
 
     def role(self, side: str, name: str) -> str:
         """The joint of `side` ("left"/"right") with role `name` (one of `ROLES`)."""
@@ -151,6 +153,21 @@ def _stepping(table: Any, source: Path) -> dict[str, Any]:
     ):
         raise ConfigError(f"{source}: [stepping] swing_yield_d_min must be a number >= 0 [m], got {d!r}")
     return {"swing_follow_human": value, "swing_yield_d_min": None if d is None else float(d)}
+
+
+def _analytic(table: Any, source: Path) -> dict[str, Any]:
+    """[analytic]: the robot's analytic-controller defaults, `w_angular_momentum` (a number >= 0, default 0)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [analytic] must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - {"w_angular_momentum"})
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key(s) in [analytic]: {', '.join(unknown)}; valid: w_angular_momentum"
+        )
+    w = table.get("w_angular_momentum", 0.0)
+    if isinstance(w, bool) or not isinstance(w, int | float) or not (math.isfinite(w) and w >= 0):
+        raise ConfigError(f"{source}: [analytic] w_angular_momentum must be a number >= 0, got {w!r}")
+    return {"analytic_w_angular_momentum": float(w)}
 
 
 def _require(table: dict[str, Any], key: str, source: Path, where: str) -> Any:
@@ -311,6 +328,7 @@ def load_config(robot: str | Path) -> RobotConfig:
     return RobotConfig(
         unitree=_unitree(raw["unitree"], joints, path) if "unitree" in raw else None,
         **_stepping(raw.get("stepping", {}), path),
+        **_analytic(raw.get("analytic", {}), path),
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),
         source=path,

@@ -29,7 +29,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
 from tasks.base import Task
-from tasks.kinematic import CoGTask, FootContactTask, FrameTask, PostureTask
+from tasks.kinematic import AngularMomentumTask, CoGTask, FootContactTask, FrameTask, PostureTask
 from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, ZMPLead, blend_lambda
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
@@ -196,6 +196,16 @@ class AnalyticConfig:
     pelvis_upright: bool = False
     pelvis_gain: float = 10.0
     upper_cog_rows: int = 3  # CoG rows of Eq. 14's upper-body Jacobian: 3 (the paper) or 2 (horizontal)
+    # Not in the paper (the QP's `w_angular_momentum`, `tasks.kinematic.AngularMomentumTask`): the upper body's
+    # share of the centroidal angular momentum damped as imitation yields. Eq. 14's θ̇_U becomes the x minimizing
+    # ‖x − θ̇_U‖² + w²·λ̄ⁿ‖A_U x‖² (A_U: ω_G's rows [rad/s] over the upper body through the support basis), λ̄ⁿ
+    # the peak of λⁿ released over `angular_momentum_hold` [s]: λ at the measured ZMP changes tick by tick, and
+    # damping by λⁿ itself, or released over 0.5 s, left more ticks at the edge (CHANGELOG). The legs still take
+    # what θ̇_U leaves of the CoG rows, so balance stays strictly first (x − θ̇_U kept in the CoG rows' null
+    # space instead: more ticks at the edge, and falls). eq15 and eq19 only. None: the robot's
+    # `[analytic] w_angular_momentum`; 0: Eq. 14 exactly.
+    w_angular_momentum: float | None = None
+    angular_momentum_hold: float = 0.3  # [s]
     # in a step (a stepper's swing height): the swing leg tracks its sole (flat, the stepper's height, x and yaw
     # held until it clears the floor) with its θ̇_K in that task's null space (Eq. 13 on the leg); False: the
     # swing leg copies θ̇_K (the paper), and the swing foot drags and the robot falls on every stepped clip here
@@ -208,6 +218,14 @@ class AnalyticConfig:
         if self.damping < 0 or self.n <= 0 or self.dt <= 0:
             raise ConfigError("damping must be >= 0, n > 0 and dt > 0")
         check_lambda_lead(self.lambda_lead, self.lambda_lead_cutoff)
+        w = self.w_angular_momentum
+        if w is not None and (
+            isinstance(w, bool) or not isinstance(w, int | float) or not (math.isfinite(w) and w >= 0)
+        ):
+            raise ConfigError(f"w_angular_momentum must be a number >= 0 (or None: the robot's), got {w!r}")
+        h = self.angular_momentum_hold
+        if isinstance(h, bool) or not isinstance(h, int | float) or not (math.isfinite(h) and h > 0):
+            raise ConfigError(f"angular_momentum_hold must be a number > 0 [s], got {h!r}")
 
 
 def check_lambda_lead(lead: float, cutoff: float) -> None:
@@ -371,6 +389,15 @@ class AnalyticController(ControllerBase):
                 self._swing_task[side, clearing] = task
         self._swing_lift: tuple[str, pin.SE3] | None = None  # (side, flat pose) of the swing sole at its lift
         self.swing_sole_task = self.config.swing_sole
+        w = self.config.w_angular_momentum
+        self._w_am = float(robot.config.analytic_w_angular_momentum if w is None else w)
+        self._am = AngularMomentumTask(robot) if self._w_am > 0.0 and self.config.mode != "eq13" else None
+        self._am_decay = math.exp(-self.config.dt / self.config.angular_momentum_hold)
+        self._am_peak = 0.0  # λ̄ⁿ: λⁿ's peak, released over `angular_momentum_hold`
+
+    def reset(self) -> None:
+        super().reset()
+        self._am_peak = 0.0
 
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
@@ -392,9 +419,15 @@ class AnalyticController(ControllerBase):
         J_t = np.vstack(rows_A)  # J̃ (Eq. 12)
         x_t = np.concatenate(rows_b)  # x̃̇
         _, theta_dot_K = self.posture.residual(state)  # θ̇_K = K(θ_K − θ) + θ̇_K,ref (all joints)
+        damp = None
+        if self._am is not None:
+            self._am_peak = max(lam**cfg.n, self._am_peak * self._am_decay)
+            if self._am_peak > 0.0:
+                A_am, _ = basis.reduce(*self._am.residual(state))
+                damp = (A_am[:, self.idx_upper], self._w_am**2 * self._am_peak)
 
         swing = None if ref.support == "double" else self.idx_leg[_other(ref.support)]
-        theta_dot = self._balance(J_t, x_t, b_cog, theta_dot_K, swing, lam)
+        theta_dot = self._balance(J_t, x_t, b_cog, theta_dot_K, swing, lam, damp=damp)
         sole = self._swing_sole_rows(state, ref, basis) if swing is not None else None
         if sole is None:
             self._swing_lift = None
@@ -407,7 +440,7 @@ class AnalyticController(ControllerBase):
             r = b_s - A_s[:, stay] @ theta_dot[stay]
             th_leg = theta_dot_K[swing]
             theta_dot = self._balance(
-                J_t, x_t, b_cog, theta_dot_K, swing, lam, P @ r + th_leg - P @ (A_leg @ th_leg)
+                J_t, x_t, b_cog, theta_dot_K, swing, lam, P @ r + th_leg - P @ (A_leg @ th_leg), damp
             )
         lam_n = lam**cfg.n
         self.info = {
@@ -418,6 +451,7 @@ class AnalyticController(ControllerBase):
             "main_foot": F,
             "p_com_des": self.cog.p_des.copy(),
             "v_com_des": self.cog.v_des.copy(),
+            "angular_momentum_damping": 0.0 if damp is None else damp[1],
         }
         return basis.velocity(theta_dot)
 
@@ -443,10 +477,13 @@ class AnalyticController(ControllerBase):
         task.set_target(pin.SE3(R, p))
         return basis.reduce(*task.residual(state))
 
-    def _balance(self, J_t, x_t, x_cog, theta_dot_K, swing, lam, theta_dot_swing=None) -> np.ndarray:
+    def _balance(
+        self, J_t, x_t, x_cog, theta_dot_K, swing, lam, theta_dot_swing=None, damp=None
+    ) -> np.ndarray:
         """θ̇ (nj,) from J̃ and x̃̇ (Eq. 12) by Eq. 13 or Eq. 14 (`mode`), the swing leg's joints (`swing`, None
         in double support) fixed at `theta_dot_swing` (default θ̇_K) and their share moved to the right-hand
-        side; `x_cog` the CoG rows of x̃̇ before it."""
+        side; `x_cog` the CoG rows of x̃̇ before it; `damp` (A_U, c): Eq. 14's θ̇_U with its angular momentum
+        damped (`AnalyticConfig.w_angular_momentum`)."""
         cfg = self.config
         nj = self.robot.nj
         theta_dot = np.zeros(nj)
@@ -471,6 +508,10 @@ class AnalyticController(ControllerBase):
             else:
                 N_lam = (1.0 - lam_n) * np.eye(len(U)) + lam_n * N  # Eq. 19
             theta_dot[U] = lam_n * J_U_pinv @ x_cog[: cfg.upper_cog_rows] + N_lam @ theta_dot_K[U]  # Eq. 14
+            if damp is not None:  # argmin ‖x − θ̇_U‖² + c‖A x‖² = θ̇_U − Aᵀ(AAᵀ + I/c)⁻¹ A θ̇_U (3×3 solve)
+                A, c = damp
+                th = theta_dot[U]
+                theta_dot[U] = th - A.T @ np.linalg.solve(A @ A.T + np.eye(A.shape[0]) / c, A @ th)
             theta_dot[L] = self._prioritized(J_t[:, L], x_t - J_t[:, U] @ theta_dot[U], theta_dot_K[L])
         return theta_dot
 
