@@ -146,16 +146,16 @@ def test_bend_stands_with_the_soles_flat(robot):
 def test_analytic_bend_damps_the_upper_bodys_spin(robot):
     """The MSR bend (a13, whole clip) under the analytic controller: with the upper body's angular momentum damped
     as imitation yields (`AnalyticConfig.w_angular_momentum`, the robot's `[analytic]` weight) the measured ZMP is
-    < 5 mm from the polygon's edge on 1.80 % of the G1's ticks and 0.67 % of TALOS's; with Eq. 14 exactly (w 0)
-    on 9.22 % and 10.6 % (TALOS's feet leave the floor for 30 ms in its rocking); no fall either way."""
+    < 5 mm from the polygon's edge on 0.15 % of the G1's ticks and 0.08 % of TALOS's; with Eq. 14 exactly (w 0)
+    on 8.55 % and 11.5 % (TALOS's feet leave the floor for 30 ms in its rocking); no fall either way."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)
     damped, _ = run_imitation(robot, ref, ImitationConfig(controller="analytic"))
     exact, _ = run_imitation(
         robot, ref, with_options(ImitationConfig(controller="analytic"), {"analytic.w_angular_momentum": 0.0})
     )
     assert not damped["fell"] and not exact["fell"], (damped["fall_time_s"], exact["fall_time_s"])
-    assert damped["zmp_edge_fraction"] < 0.025
-    assert damped["zmp_edge_fraction"] < 0.3 * exact["zmp_edge_fraction"]
+    assert damped["zmp_edge_fraction"] < 0.01
+    assert damped["zmp_edge_fraction"] < 0.2 * exact["zmp_edge_fraction"]
 
 
 # where the foot damping on both feet shows (qp, whole clips, edge share with the default gains / at the step's
@@ -193,15 +193,12 @@ def test_stabilizer_when_choices() -> None:
         StabilizerConfig(ankle_when="flat")
 
 
-def test_foot_damping_gain_per_phase_and_controller() -> None:
-    """The QP controllers' foot damping is `ankle_damping_both_feet` with no step under way and `ankle_damping` in
-    one; the analytic ones take `ankle_damping` throughout; a bad gain is named."""
+def test_foot_damping_gain_per_phase() -> None:
+    """The foot damping is `ankle_damping_both_feet` with no step under way and `ankle_damping` in one, under
+    every controller; a bad gain is named."""
     st = StabilizerConfig()
-    assert (
-        st.ankle_gain("qp", False) == st.ankle_gain("qp-strict", False) == st.ankle_damping_both_feet == 11.0
-    )
-    assert st.ankle_gain("qp", True) == st.ankle_gain("analytic", False) == st.ankle_damping == 5.0
-    assert st.ankle_gain("analytic-eq19", True) == 5.0
+    assert st.ankle_gain(False) == st.ankle_damping_both_feet == 11.0
+    assert st.ankle_gain(True) == st.ankle_damping == 5.0
     with pytest.raises(
         ConfigError, match=r"ankle_damping_both_feet must be a finite number >= 0 \[rad/\(s·m\)\]; got -1.0"
     ):
@@ -209,10 +206,13 @@ def test_foot_damping_gain_per_phase_and_controller() -> None:
 
 
 def test_stabilizer_admittance_per_controller() -> None:
-    """The analytic controllers' ZMP admittance is `analytic_admittance_scale` of the QP's; 0 turns both off."""
+    """The analytic controllers' ZMP admittance is `analytic_admittance_scale` of the QP's (1 by default); 0 turns
+    both off."""
     st = StabilizerConfig()
     assert st.admittance("qp") == st.admittance("qp-strict") == st.zmp_admittance == 5.0
-    assert st.admittance("analytic") == st.admittance("analytic-eq19") == pytest.approx(2.0)
+    assert st.admittance("analytic") == st.admittance("analytic-eq19") == 5.0
+    half = StabilizerConfig(analytic_admittance_scale=0.5)
+    assert half.admittance("analytic") == 2.5 and half.admittance("qp") == 5.0
     assert StabilizerConfig(zmp_admittance=0.0).admittance("analytic") == 0.0
     with pytest.raises(ConfigError, match=r"analytic_admittance_scale must be a finite number >= 0; got nan"):
         StabilizerConfig(analytic_admittance_scale=float("nan"))

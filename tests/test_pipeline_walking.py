@@ -130,7 +130,8 @@ def test_analytic_controller_steps_the_walk_and_the_kick(robot, clip):
     4.4 cm G1, 5.3 / 5.1 cm TALOS) and lands on contact; no fall; the walk's tempo_ratio 1.06 (G1) / 1.05
     (TALOS). With the swing leg copying θ̇_K (`swing_sole` False, the paper) the foot cleared 2.9 cm on the G1's
     walk and 0.4 cm on TALOS's kick, and the robot fell on every stepped clip (walk1: 3.5 s G1, 3.7 s TALOS);
-    with the QP's ZMP admittance (5/s, `stabilizer.analytic_admittance_scale` 1) the G1 fell on the kick at 4.0 s."""
+    with the QP's ZMP admittance (5/s, now the default) and without the upper body's angular-momentum damping
+    (`analytic.w_angular_momentum` 0) 4.2 % of the G1's kick's ticks had the measured ZMP at the edge (0 % with it)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
     metrics, log = run_imitation(robot, ref, ImitationConfig(controller="analytic"))
     assert not metrics["fell"], metrics["fall_time_s"]

@@ -390,7 +390,7 @@ class ClosedLoop:
             if st.zmp_admittance > 0.0 and controller is not None and (stepping or self._dcm_always)
             else None
         )
-        gain_step, gain_both = st.ankle_gain(cfg.controller, True), st.ankle_gain(cfg.controller, False)
+        gain_step, gain_both = st.ankle_gain(True), st.ankle_gain(False)
         self.ankle = (
             AnkleDamping(robot, gain_step, st.ankle_deadband, gain_both_feet=gain_both)
             if max(gain_step, gain_both) > 0.0 and controller is not None and (stepping or self._ankle_always)

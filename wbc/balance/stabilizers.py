@@ -47,22 +47,22 @@ class StabilizerConfig:
     """
 
     zmp_admittance: float = 5.0
-    # A's factor under the analytic controllers: their CoG follows the CoG target (and its offset) exactly, with
-    # no other task weighed against it, so the loop through the measured ZMP has more gain. Measured (stepped
-    # clips 131_01, walk1_subject1, a14, a15, whole, time scale 1): at A = 5 the G1 rocked toe to heel at ~5 Hz
-    # after its landings (the offset swinging ±45 mm) and fell on 131_01 and a14; G1 131_01 fell at A = 0.5
-    # and 1.0 and TALOS 131_01 at 0.5; every one stood at A = 1.5, 2.0, 2.5 and 3.0 (CHANGELOG)
-    analytic_admittance_scale: float = 0.4
+    # A's factor under the analytic controllers. It was 0.4 while the analytic path did not damp the upper
+    # body's angular momentum (then at A = 5 the G1 rocked toe to heel at ~5 Hz after its landings and fell on
+    # 131_01 and a14); with that damping (`AnalyticConfig.w_angular_momentum`) the QP's A keeps more soles flat:
+    # whole clips, analytic, edge share at 0.4 → 1: G1 131_01 4.64 → 1.80 %, TALOS cmu-13_26 3.59 → 3.23 % (CHANGELOG)
+    analytic_admittance_scale: float = 1.0
     dcm_gain: float = 2.0
     dcm_max_offset: float = 0.05
     dcm_leak: float = 0.5
     dcm_zmp_cutoff: float = 0.01
     dcm_when: str = "auto"
     ankle_damping: float = 5.0
-    # [rad/(s·m)] the QP controllers' foot damping on both feet with no step under way (upper-body motion); in a
-    # step, and under the analytic controllers, `ankle_damping`. Whole clips, qp, edge share at 5 → 11: G1
-    # 131_01 1.05 → 0.69 %, TALOS cmu-13_26 2.25 → 1.46 %; at 11 in a step too, the 131_01 walk played 2-4x
-    # slower fell (G1 x4, TALOS x2 and x3), and under analytic TALOS fell on cmu-13_26 (CHANGELOG)
+    # [rad/(s·m)] the foot damping on both feet with no step under way (upper-body motion); in a step
+    # `ankle_damping`. Whole clips, qp, edge share at 5 → 11: G1 131_01 1.05 → 0.69 %, TALOS cmu-13_26 2.25 →
+    # 1.46 %; at 11 in a step too, the 131_01 walk played 2-4x slower fell (G1 x4, TALOS x2 and x3). Under the
+    # analytic controllers (5 before their angular-momentum damping): TALOS cmu-13_26 3.23 → 2.41 %, G1 131_01
+    # 1.80 → 1.20 % (CHANGELOG)
     ankle_damping_both_feet: float = 11.0
     ankle_deadband: float = 0.5
     ankle_when: str = "auto"
@@ -98,10 +98,10 @@ class StabilizerConfig:
         controllers)."""
         return self.zmp_admittance * (1.0 if controller in _QP else self.analytic_admittance_scale)
 
-    def ankle_gain(self, controller: str, stepping: bool) -> float:
-        """The foot damping's gain [rad/(s·m)] under `controller`, in a step or not: `ankle_damping_both_feet`
-        for the QP controllers with no step under way, else `ankle_damping`."""
-        return self.ankle_damping if stepping or controller not in _QP else self.ankle_damping_both_feet
+    def ankle_gain(self, stepping: bool) -> float:
+        """The foot damping's gain [rad/(s·m)] in a step (`ankle_damping`) or not (`ankle_damping_both_feet`),
+        under every controller with balance."""
+        return self.ankle_damping if stepping else self.ankle_damping_both_feet
 
     def ankle_always(self, controller: str) -> bool:
         """Whether the foot damping is engaged on both feet too (`ankle_when`, as `dcm_when`)."""
