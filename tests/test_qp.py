@@ -82,10 +82,12 @@ def test_strict_equals_analytic_eq13(robot, support):
 @pytest.mark.parametrize("lam", [0.0, 1.0])
 @pytest.mark.parametrize("support", SUPPORTS)
 def test_strict_equals_eq19_at_the_lambda_limits(robot, support, lam):
+    """The strict hierarchy equals the paper's Eq. 19 (the analytic path without its angular-momentum damping,
+    `w_angular_momentum` 0, which at λ = 1 moved the answer by up to 1 rad/s)."""
     for q, th, thd in _cases(robot, seed=33):
         state = KinematicState(robot)
         state.update(q)
-        v_a = AnalyticController(robot, AnalyticConfig(mode="eq19")).step(
+        v_a = AnalyticController(robot, AnalyticConfig(mode="eq19", w_angular_momentum=0.0)).step(
             state, _ref(state, th, thd, support, lam)
         )
         for backend in ("daqp", "proxqp"):
