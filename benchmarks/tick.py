@@ -3,7 +3,8 @@ feet hard and soft) and placo, in the same process, interleaved.
 
 Usage::
 
-    python benchmarks/tick.py [--ticks 2000] [--rounds 3] [--warmup 200] [--configs a,b,...] --json OUT
+    python benchmarks/tick.py [--ticks 2000] [--rounds 3] [--warmup 200] [--configs a,b,...] [--breakdown]
+        --json OUT
 
 Workload (`g1_workload.py`, from ../shared/benchmarks/g1_tick_workload.md): CoM cost 10, feet at cost 100
 (soft) or as equalities (hard), posture over all 29 joints cost 1, damping 1e-6 on v, joint position and
@@ -16,6 +17,11 @@ min, max [µs] over rounds × ticks after the warm-up; `ratio_to_placo_hard` = m
 same run. Each configuration also reports its correctness on the timed ticks: the largest joint-limit
 violation [rad], foot drift [m] and the CoM RMS error [m], and the share of ticks whose QP needed the
 backend (a bound active) rather than the exact equality-only shortcut or the bound active set.
+
+`--breakdown` times the stages of each of our configurations' tick in one more pass over the same ticks (not
+interleaved; each stage wrapped, which adds ~0.3 µs per call): the targets, the kinematics update, the solver
+(and inside it the contact rows, joint-rate bounds, task rows and the compiled QP), the integration; the mean
+µs per timed tick of each, in `breakdown_us_per_tick`.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
 
 import g1_workload as wl  # noqa: E402
 import numpy as np  # noqa: E402
@@ -39,6 +47,7 @@ import pinocchio as pin  # noqa: E402
 
 from tasks.kinematic import CoGTask, FrameTask, PostureTask  # noqa: E402
 from tasks.limits import JointPositionLimits, JointVelocityLimits  # noqa: E402
+from wbc import fastqp  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
 from wbc.qp import QPSolver, TaskStack  # noqa: E402
 from wbc.state import KinematicState  # noqa: E402
@@ -82,11 +91,72 @@ class OurG1:
         v = self.solver.solve(self.state)
         self.q = pin.integrate(self.robot.model, self.q, v * wl.DT)
 
+    def timed_tick(self, k: int, spent: dict[str, float]) -> None:
+        """`tick(k)` with its four stages timed into `spent` [s]."""
+        t0 = time.perf_counter()
+        self.com.set_target(self.tg.p_world_com_target[k])
+        self.posture.set_target(self.tg.q_posture_target[k])
+        t1 = time.perf_counter()
+        self.state.update(self.q)
+        t2 = time.perf_counter()
+        v = self.solver.solve(self.state)
+        t3 = time.perf_counter()
+        self.q = pin.integrate(self.robot.model, self.q, v * wl.DT)
+        t4 = time.perf_counter()
+        for label, dt in (
+            ("targets", t1 - t0),
+            ("kinematics", t2 - t1),
+            ("solver", t3 - t2),
+            ("integrate", t4 - t3),
+        ):
+            spent[label] += dt
+
     def checked_tick(self, k: int) -> None:
         self.tick(k)
         self.backend_ticks += self.solver.info.backend_calls > 0
         self.active_set_ticks += self.solver.info.active_set_hits > 0
         self.log_q.append(self.q.copy())
+
+
+#: the solver's stages `--breakdown` wraps: (owner, attribute, label)
+SOLVER_STAGES = (
+    (QPSolver, "_contact_rows", "  contact rows"),
+    (QPSolver, "_joint_bounds", "  joint-rate bounds"),
+    (QPSolver, "_task_rows", "  task rows"),
+    (QPSolver, "_level_rows", "  task rows (strict, every level)"),
+    (fastqp, "solve_tasks", "  compiled QP (fastqp.solve_tasks)"),
+    (fastqp, "solve_levels", "  compiled QP (strict, every level)"),
+)
+
+
+def breakdown(robot: RobotModel, tg: wl.Targets, name: str, n_total: int, warmup: int) -> dict[str, float]:
+    """Mean µs per timed tick of each stage of configuration `name`'s tick (a fresh object, the same ticks)."""
+    _, mode, backend, feet, *rest = name.split("-")
+    o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+    for k in range(warmup):
+        o.tick(k)
+    spent: dict[str, float] = defaultdict(float)
+    saved = []
+    for owner, attr, label in SOLVER_STAGES:
+        fn = getattr(owner, attr)
+        saved.append((owner, attr, fn))
+
+        def wrapped(*a, _fn=fn, _label=label, **kw):
+            t0 = time.perf_counter()
+            out = _fn(*a, **kw)
+            spent[_label] += time.perf_counter() - t0
+            return out
+
+        setattr(owner, attr, wrapped)
+    try:
+        for k in range(warmup, n_total):
+            o.timed_tick(k, spent)
+    finally:
+        for owner, attr, fn in saved:
+            setattr(owner, attr, fn)
+    n = n_total - warmup
+    order = ["targets", "kinematics", "solver", *(label for _, _, label in SOLVER_STAGES), "integrate"]
+    return {label: 1e6 * spent[label] / n for label in order if label in spent}
 
 
 def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarray) -> dict:
@@ -124,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=wl.ROUNDS)
     p.add_argument("--warmup", type=int, default=wl.WARMUP)
     p.add_argument("--configs", default=",".join(ALL), help="comma-separated subset of: " + ", ".join(ALL))
+    p.add_argument("--breakdown", action="store_true", help="time each stage of our configurations' ticks")
     p.add_argument("--json", required=True, help="output JSON path")
     args = p.parse_args(argv)
     names = [c for c in args.configs.split(",") if c]
@@ -178,6 +249,17 @@ def main(argv: list[str] | None = None) -> int:
             f"{s['ratio_to_placo_hard']:11.2f} {'' if act is None else f'{100 * act:10.1f}%'} "
             f"{'' if frac is None else f'{100 * frac:8.1f}%'} {'' if viol is None else f'{viol:10.1e}'}"
         )
+    if args.breakdown:
+        print("stage µs per tick (one more pass, stages wrapped):")
+        for name in names:
+            if name.startswith("placo"):
+                continue
+            parts = out[name]["breakdown_us_per_tick"] = breakdown(robot, tg, name, n_total, args.warmup)
+            print(
+                f"  {name}: whole tick {sum(parts[k] for k in ('targets', 'kinematics', 'solver', 'integrate')):.1f}"
+            )
+            for label, us in parts.items():
+                print(f"    {us:7.2f}  {label}")
     Path(args.json).write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")
     return 0
