@@ -147,7 +147,7 @@ def test_lambda_lead_settings_are_checked():
     from wbc.closed_loop import ImitationConfig, make_controller, with_options
     from wbc.model import RobotModel
 
-    assert AnalyticConfig().lambda_lead == 0.0
+    assert AnalyticConfig().lambda_lead == 0.1
     robot = RobotModel("talos")
     reactive = make_controller(robot, ImitationConfig(controller="qp"))
     preview = make_controller(

@@ -183,9 +183,11 @@ class AnalyticConfig:
     mode: str = "eq15"  # "eq15" (Eq. 14 with Eq. 15), "eq19" (Eq. 14 with Eq. 19), "eq13" (whole body)
     n: float = 3.0  # exponent of λ (Eq. 15)
     d_min: float = 0.02  # [m] distance to the polygon edge below which λ = 1 (Eq. 16)
-    # [s] λ also at the ZMP this far ahead (`QPConfig.lambda_lead`); 0, the default: the paper's λ, exact (with
-    # 0.1 TALOS fell on Boxing_Toes at 10.3 s and on cmu-13_26 at 5.1 s instead of 12.8, CHANGELOG)
-    lambda_lead: float = 0.0
+    # [s] λ also at the ZMP this far ahead (`QPConfig.lambda_lead`); 0: the paper's λ, exact. Before the
+    # upper body's angular momentum was damped, 0.1 made TALOS fall on Boxing_Toes and cmu-13_26; with it, whole
+    # clips, edge share at 0 → 0.1: TALOS cmu-13_26 2.41 → 1.65 %, G1 131_01 1.20 → 0.94 %; at 0.15 TALOS's bend
+    # 2.10 % (CHANGELOG)
+    lambda_lead: float = 0.1
     lambda_lead_cutoff: float = 10.0  # [Hz]
     posture_gain: float = 10.0  # K of θ̇_K = K(θ_K − θ) + θ̇_K,ref
     cog_gain: float = 10.0
