@@ -146,7 +146,7 @@ def test_bend_stands_with_the_soles_flat(robot):
 def test_analytic_bend_damps_the_upper_bodys_spin(robot):
     """The MSR bend (a13, whole clip) under the analytic controller: with the upper body's angular momentum damped
     as imitation yields (`AnalyticConfig.w_angular_momentum`, the robot's `[analytic]` weight) the measured ZMP is
-    < 5 mm from the polygon's edge on 0.08 % of the G1's ticks and 0.30 % of TALOS's; with Eq. 14 exactly (w 0)
+    < 5 mm from the polygon's edge on 0.08 % of the G1's ticks and 0.07 % of TALOS's; with Eq. 14 exactly (w 0)
     on 23.5 % and 22.7 % (with λ 0.1 s ahead, `analytic.lambda_lead`; 8.6 % and 11.5 % at the measured ZMP's λ;
     TALOS's feet left the floor for 30 ms in its rocking); no fall either way."""
     ref = load_reference(robot, mocap_file("a13_s01_e01_skeleton3D.txt"), 500.0)

@@ -350,7 +350,7 @@ def test_the_centroidal_map_leaves_the_state_as_it_was(robot):
 def test_angular_momentum_damping_keeps_balance_first(robot, support):
     """The upper body's angular momentum damped in Eq. 14 (`AnalyticConfig.w_angular_momentum`, at λ = 1): the
     body's centroidal angular momentum below 0.7 of Eq. 14's exact answer for the same upper-body rates (G1, w 30:
-    0.55-0.61; TALOS, w 100: 0.16-0.17), while the
+    0.55-0.61; TALOS, w 75: 0.18-0.19), while the
     CoG rows and the held soles are met as exactly as without it (balance strictly first); the damping's weight
     is w²·λⁿ's peak, released over `angular_momentum_hold`; w = 0 is Eq. 14."""
     state = KinematicState(robot)

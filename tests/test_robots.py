@@ -110,10 +110,10 @@ def test_stepping_defaults_per_robot_and_their_errors(tmp_path):
 
 
 def test_analytic_defaults_per_robot_and_their_errors(tmp_path):
-    """[analytic] w_angular_momentum: 30 for the G1, 100 for TALOS, 0 (Eq. 14) without the table; a bad value or
+    """[analytic] w_angular_momentum: 30 for the G1, 75 for TALOS, 0 (Eq. 14) without the table; a bad value or
     key names the file, what was wrong and the valid choice."""
     assert load_config("g1").analytic_w_angular_momentum == 30.0
-    assert load_config("talos").analytic_w_angular_momentum == 100.0
+    assert load_config("talos").analytic_w_angular_momentum == 75.0
     path = _variant(tmp_path, "[analytic]\nw_angular_momentum = 30\n", "")
     assert load_config(path).analytic_w_angular_momentum == 0.0
     for bad in ("-1", "true", '"30"', "nan"):
