@@ -29,11 +29,12 @@ import logging  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from stages import timed_stages  # noqa: E402
 
 import wbc  # noqa: E402,F401  (before mujoco)
 from wbc import balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
@@ -70,24 +71,8 @@ STAGES = (  # (owner, attribute, label)
 
 def _breakdown(robot, ref, cfg) -> dict[str, float]:
     """µs per tick of each stage in one run with wrapped stages (see the module doc)."""
-    spent: dict[str, list[float]] = defaultdict(list)
-    saved = []
-    for owner, name, label in STAGES:
-        fn = getattr(owner, name)
-        saved.append((owner, name, fn))
-
-        def wrapped(*a, _fn=fn, _label=label, **k):
-            t0 = time.perf_counter()
-            out = _fn(*a, **k)
-            spent[_label].append(time.perf_counter() - t0)
-            return out
-
-        setattr(owner, name, wrapped)
-    try:
+    with timed_stages(STAGES) as spent:
         _, log = run_imitation(robot, ref, cfg)
-    finally:
-        for owner, name, fn in saved:
-            setattr(owner, name, fn)
     settle = closed_loop.settle_ticks(cfg, robot.q_nominal[7:], ref.theta[0])
     ticks = len(log.t) + settle + round(cfg.end_hold_seconds * cfg.rate)
     out = {}

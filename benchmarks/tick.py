@@ -39,11 +39,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import argparse  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
-from collections import defaultdict  # noqa: E402
 
 import g1_workload as wl  # noqa: E402
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
+from stages import timed_stages  # noqa: E402
 
 from tasks.kinematic import CoGTask, FrameTask, PostureTask  # noqa: E402
 from tasks.limits import JointPositionLimits, JointVelocityLimits  # noqa: E402
@@ -91,8 +91,8 @@ class OurG1:
         v = self.solver.solve(self.state)
         self.q = pin.integrate(self.robot.model, self.q, v * wl.DT)
 
-    def timed_tick(self, k: int, spent: dict[str, float]) -> None:
-        """`tick(k)` with its four stages timed into `spent` [s]."""
+    def timed_tick(self, k: int, spent: dict[str, list[float]]) -> None:
+        """`tick(k)` with its four stages' durations [s] appended to `spent`."""
         t0 = time.perf_counter()
         self.com.set_target(self.tg.p_world_com_target[k])
         self.posture.set_target(self.tg.q_posture_target[k])
@@ -109,7 +109,7 @@ class OurG1:
             ("solver", t3 - t2),
             ("integrate", t4 - t3),
         ):
-            spent[label] += dt
+            spent[label].append(dt)
 
     def checked_tick(self, k: int) -> None:
         self.tick(k)
@@ -135,28 +135,12 @@ def breakdown(robot: RobotModel, tg: wl.Targets, name: str, n_total: int, warmup
     o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
     for k in range(warmup):
         o.tick(k)
-    spent: dict[str, float] = defaultdict(float)
-    saved = []
-    for owner, attr, label in SOLVER_STAGES:
-        fn = getattr(owner, attr)
-        saved.append((owner, attr, fn))
-
-        def wrapped(*a, _fn=fn, _label=label, **kw):
-            t0 = time.perf_counter()
-            out = _fn(*a, **kw)
-            spent[_label] += time.perf_counter() - t0
-            return out
-
-        setattr(owner, attr, wrapped)
-    try:
+    with timed_stages(SOLVER_STAGES) as spent:
         for k in range(warmup, n_total):
             o.timed_tick(k, spent)
-    finally:
-        for owner, attr, fn in saved:
-            setattr(owner, attr, fn)
     n = n_total - warmup
     order = ["targets", "kinematics", "solver", *(label for _, _, label in SOLVER_STAGES), "integrate"]
-    return {label: 1e6 * spent[label] / n for label in order if label in spent}
+    return {label: 1e6 * sum(spent[label]) / n for label in order if label in spent}
 
 
 def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarray) -> dict:
