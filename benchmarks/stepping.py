@@ -3,8 +3,8 @@
     python benchmarks/stepping.py [--json OUT.json] [--robots g1,talos] [--controllers qp,qp-strict,analytic]
         [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...] [--perturb K [--perturb-rad E]]
 
-Each run is `wbc imitate`'s closed loop with default options at time scale 1 (qp-strict with the Section II
-stack, `--qp-stack eq13`, the one that stands), whole clips. Per run: fell and the fall time, the balance
+Each run is `wbc imitate`'s closed loop with default options at time scale 1 (qp-strict with its default, the
+Section II stack `eq13`, the one that stands), whole clips. Per run: fell and the fall time, the balance
 margin at the edge (`zmp_edge_fraction`: the share of ticks with the measured ZMP < 5 mm from the support
 polygon's boundary), `tempo_ratio` (1.0: the human's pace), the human's single supports, the steps planned
 and lifted, `swing_apex_ratio` (minimum over the steps of the swing sole's apex over the reference's), Δ_KIN and
@@ -132,10 +132,7 @@ def main() -> int:
         for clip in [c for c in args.clips.split(",") if c]:
             ref = load_reference(robot, args.mocap / clip, 500.0)
             for controller in [c for c in args.controllers.split(",") if c]:
-                cfg = ImitationConfig(
-                    controller=controller, qp_stack="eq13" if controller == "qp-strict" else "eq19"
-                )
-                cfg = with_options(cfg, overrides)
+                cfg = with_options(ImitationConfig(controller=controller), overrides)
                 t0 = time.perf_counter()
                 metrics, _ = run_imitation(robot, ref, cfg)
                 wall = time.perf_counter() - t0

@@ -64,7 +64,8 @@ def test_imitate_refuses_a_bad_part(tmp_path, capsys, start, stop):
 
 
 def test_imitate_qp_stack(tmp_path, capsys):
-    """--qp-stack reaches the controller's config (metrics.json) and only takes the two stacks."""
+    """--qp-stack reaches the controller's config (metrics.json) and only takes the two stacks; without it
+    qp-strict runs eq13, the stack that stands."""
     from conftest import mocap_file
 
     args = [
@@ -78,6 +79,11 @@ def test_imitate_qp_stack(tmp_path, capsys):
     ]
     out = tmp_path / "eq13"
     assert main([*args, "--seconds", "0.2", "--qp-stack", "eq13", "--no-video", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["config"]["qp_stack"] == "eq13"
+    out = tmp_path / "default"
+    assert main([*args, "--seconds", "0.2", "--qp-stack", "eq19", "--no-video", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["config"]["qp_stack"] == "eq19"
+    assert main([*args, "--seconds", "0.2", "--no-video", "--out", str(out), "--overwrite"]) == 0
     assert json.loads((out / "metrics.json").read_text())["config"]["qp_stack"] == "eq13"
     with pytest.raises(SystemExit):
         main([*args, "--qp-stack", "eq15", "--no-video", "--out", str(tmp_path / "x")])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import mocap_file, role_joint, xfail_on_talos
@@ -12,6 +14,7 @@ from wbc.closed_loop import ImitationConfig, make_controller, with_options
 from wbc.errors import ConfigError
 from wbc.metrics import METRIC_KEYS
 from wbc.mocap.prepare import load_reference
+from wbc.outputs import config_dict
 from wbc.pipeline import run_imitation
 
 CLIPS = {
@@ -62,10 +65,10 @@ def test_direct_falls_on_boxing_while_qp_does_not(request, robot):
 
 
 def test_strict_section_ii_stack_stands_on_the_waving_clip(request, robot, references):
-    """qp-strict with the paper's Section II stack (`qp_stack="eq13"`: imitation in the null space of
-    balance, no λ level) on the first 10 s of cmu-13_26: no fall, the ZMP inside. (With the default λ level,
+    """qp-strict with its default stack, the paper's Section II (`qp_stack` "eq13": imitation in the null space
+    of balance, no λ level), on the first 10 s of cmu-13_26: no fall, the ZMP inside. (With the λ level,
     "eq19", the strict hierarchy fell there at 9.38 s, measured; see `ImitationConfig.qp_stack`.)"""
-    cfg = ImitationConfig(controller="qp-strict", seconds=10.0, qp_stack="eq13")
+    cfg = ImitationConfig(controller="qp-strict", seconds=10.0)
     controller = make_controller(robot, cfg)
     assert controller.config.stack == "eq13" and controller.config.mode == "strict"
     metrics, log = run_imitation(robot, references["cmu-13_26.bvh"], cfg)
@@ -75,9 +78,17 @@ def test_strict_section_ii_stack_stands_on_the_waving_clip(request, robot, refer
     assert log.t[-1] - log.t[0] > 9.9
 
 
-def test_qp_stack_is_checked():
-    with pytest.raises(ConfigError, match=r"^unknown qp_stack 'eq15'; valid: eq19, eq13$"):
+def test_qp_stack_is_checked_and_defaults_per_controller():
+    with pytest.raises(
+        ConfigError, match=r"^unknown qp_stack 'eq15'; valid: eq19, eq13 \(or None: per controller\)$"
+    ):
         ImitationConfig(qp_stack="eq15")
+    assert ImitationConfig(controller="qp").resolved_qp_stack == "eq19"
+    assert ImitationConfig(controller="qp-strict").resolved_qp_stack == "eq13"
+    assert ImitationConfig(controller="qp-strict", qp_stack="eq19").resolved_qp_stack == "eq19"
+    # a copy for another controller (`wbc compare`) takes that controller's default
+    strict = dataclasses.replace(ImitationConfig(controller="qp"), controller="qp-strict")
+    assert strict.resolved_qp_stack == "eq13" and config_dict(strict)["qp_stack"] == "eq13"
 
 
 @pytest.mark.parametrize("seconds", [0.0, -1.0, float("nan"), float("inf")])
@@ -106,7 +117,7 @@ def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, rob
     metrics = imitate(
         robot,
         references["cmu-13_26.bvh"],
-        ImitationConfig(controller="qp-strict", seconds=3.0),
+        ImitationConfig(controller="qp-strict", seconds=3.0, qp_stack="eq19"),
         tmp_path,
         False,
     )
@@ -223,7 +234,7 @@ def test_qp_and_analytic_options_apply_to_the_default_configs(robot) -> None:
     """`qp.X` / `analytic.X` (benchmarks' --set) start from the configs the run would use, and reach the
     controller; an unknown one lists the valid names."""
     cfg = with_options(ImitationConfig(controller="qp"), {"qp.torque_limits": True, "qp.torque_ratio": 0.5})
-    assert cfg.qp is not None and cfg.qp.stack == ImitationConfig().qp_stack
+    assert cfg.qp is not None and cfg.qp.stack == "eq19"
     ctrl = make_controller(robot, cfg)
     assert [type(c).__name__ for c in ctrl.stack.inequalities] == ["GravityTorqueLimits"]
     an = with_options(ImitationConfig(controller="analytic"), {"analytic.damping": 0.05})

@@ -264,9 +264,10 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
     p.add_argument(
         "--qp-stack",
         choices=("eq19", "eq13"),
-        default="eq19",
+        default=None,
         help="the QP controllers' task stack: eq19 (the λ level of Eqs. 14 and 19 between balance and "
-        "imitation; default) or eq13 (Section II alone: imitation in the null space of balance, no λ)",
+        "imitation) or eq13 (Section II alone: imitation in the null space of balance, no λ); default eq19 "
+        "under qp, eq13 under qp-strict (its strict hierarchy falls with the λ level)",
     )
 
 

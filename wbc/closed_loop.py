@@ -73,7 +73,9 @@ class ImitationConfig:
     closed loop (with all 3 the arms chase the height regulator). `analytic_damping`: the analytic
     controller's pseudoinverse damping μ (its legs' J̃ is square with the pelvis rows and turns singular as
     a knee straightens). `qp_stack`: the QP controllers' stack when `qp` is not given: "eq19" (the λ level
-    of Eqs. 14 and 19) or "eq13" (Section II alone: imitation in the null space of balance).
+    of Eqs. 14 and 19) or "eq13" (Section II alone: imitation in the null space of balance); None (the
+    default, `resolved_qp_stack`) takes eq19 under `qp` and eq13 under `qp-strict`, whose strict hierarchy falls
+    with the λ level (TALOS on the default motion, the G1 on cmu-13_26.bvh at 9.38 s: see the CHANGELOG).
     `swing_leg_weight`: the QP's swing-leg imitation weight, below the upright pelvis.
     `min_cog_height`: the CoG height target's floor, a fraction of the nominal pose's.
     `end_hold_seconds`: after the motion the controller holds its last frame this long (not logged), and a
@@ -106,7 +108,7 @@ class ImitationConfig:
     pelvis_upright: bool = True
     upper_cog_rows: int = 2
     analytic_damping: float = 0.02
-    qp_stack: str = "eq19"
+    qp_stack: str | None = None
     swing_leg_weight: float = 1.0
     min_cog_height: float = 0.7
     stepping: SteppingConfig = field(default_factory=SteppingConfig)
@@ -127,13 +129,22 @@ class ImitationConfig:
             raise ConfigError(f"settle_rate must be > 0 [rad/s] (inf: no bound), got {self.settle_rate}")
         if self.zmp_source not in ZMP_SOURCES:
             raise ConfigError(f"unknown zmp_source {self.zmp_source!r}; valid: {', '.join(ZMP_SOURCES)}")
-        if self.qp_stack not in ("eq19", "eq13"):
-            raise ConfigError(f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13")
+        if self.qp_stack not in (None, "eq19", "eq13"):
+            raise ConfigError(
+                f"unknown qp_stack {self.qp_stack!r}; valid: eq19, eq13 (or None: per controller)"
+            )
         steps = round(1.0 / (self.rate * self.physics_dt))
         if steps < 1 or abs(steps * self.physics_dt * self.rate - 1.0) > 1e-9:
             raise ConfigError(
                 f"the control period 1/{self.rate} s must be a whole number of physics steps of {self.physics_dt} s"
             )
+
+    @property
+    def resolved_qp_stack(self) -> str:
+        """The QP stack the run uses: `qp_stack`, or by default eq13 under qp-strict and eq19 otherwise."""
+        if self.qp_stack is not None:
+            return self.qp_stack
+        return "eq13" if self.controller == "qp-strict" else "eq19"
 
 
 def settle_ticks(cfg: ImitationConfig, theta_from: np.ndarray, theta_to: np.ndarray) -> int:
@@ -178,7 +189,7 @@ def _nested_config(cfg: ImitationConfig, head: str) -> Any:
     """`cfg.<head>`; for `qp` and `analytic` when unset, the config the run would use (`make_controller`)."""
     sub = getattr(cfg, head)
     if sub is None and head == "qp":
-        return QPConfig(stack=cfg.qp_stack)
+        return QPConfig(stack=cfg.resolved_qp_stack)
     if sub is None and head == "analytic":
         return AnalyticConfig(damping=cfg.analytic_damping)
     return sub

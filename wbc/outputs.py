@@ -81,7 +81,10 @@ def format_cell(v: Any, digits: int = 4) -> str:
 
 def config_dict(cfg: Any) -> dict:
     """A run config as JSON-ready data (the controllers' own option objects left out)."""
-    return {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
+    out = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
+    if out.get("qp_stack", "") is None:  # the stack the run used, not "per controller"
+        out["qp_stack"] = cfg.resolved_qp_stack
+    return out
 
 
 def save_reference(path: Path, motion: MotionLike, robot: RobotModel) -> None:
