@@ -13,7 +13,8 @@ from conftest import chain_joint, part_joint, role_joint
 from wbc.closed_loop import ImitationConfig, settle_ticks
 from wbc.errors import ConfigError
 from wbc.metrics import METRIC_KEYS
-from wbc.pipeline import compare, imitate, run_imitation
+from wbc.outputs import format_cell
+from wbc.pipeline import COMPARE_COLUMNS, compare, imitate, run_imitation
 
 
 def _wave(robot, seconds=2.0, rate=500.0):
@@ -160,15 +161,23 @@ def _lean(robot, seconds=2.0, rate=500.0):
 
 
 def test_compare_table_json_and_plot(robot, tmp_path):
-    """`compare`: one row per controller in compare.md and compare.json (every metric), each run's outputs in
+    """`compare`: one row per controller in compare.md and compare.json (the table's metrics and more), each run's outputs in
     its folder, and compare.png; on the lean, θ_K copied to the servos falls and the QP does not."""
     table = compare(robot, _lean(robot), ["direct", "qp"], tmp_path, source="lean")
     rows = [line for line in table.splitlines() if line.startswith("| direct |") or line.startswith("| qp |")]
     assert len(rows) == 2 and "![" in table
     assert (tmp_path / "compare.md").read_text() == table
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert sorted(data) == ["direct", "qp"] and all(set(METRIC_KEYS) <= set(m) for m in data.values())
+    assert sorted(data) == ["direct", "qp"] and all(
+        set(METRIC_KEYS) | set(COMPARE_COLUMNS) <= set(m) for m in data.values()
+    )
     assert data["direct"]["fell"] and not data["qp"]["fell"]
+    # balance judged by the margin (a sensor CoP never leaves the polygon), the cells the runs' metrics
+    lines = table.splitlines()
+    assert "| controller | " + " | ".join(COMPARE_COLUMNS) + " |" in lines
+    assert "zmp_edge_fraction" in COMPARE_COLUMNS and "zmp_inside_fraction" not in COMPARE_COLUMNS
+    for c, row in zip(("direct", "qp"), rows, strict=True):
+        assert row == f"| {c} | " + " | ".join(format_cell(data[c][k]) for k in COMPARE_COLUMNS) + " |"
     assert (tmp_path / "compare.png").stat().st_size > 20_000
     for c in ("direct", "qp"):
         assert (tmp_path / c / "metrics.json").exists() and (tmp_path / c / "trajectories.npz").exists()

@@ -264,6 +264,28 @@ def imitate(
     return metrics
 
 
+#: The columns of compare.md (compare.json has them and `METRIC_KEYS`). Balance is judged by the margin: a CoP from sole
+#: sensors never leaves the loaded sensors' polygon, so `zmp_inside_fraction` is 1 on nearly every run.
+COMPARE_COLUMNS = (
+    "fell",
+    "fall_time_s",
+    "zmp_edge_fraction",
+    "zmp_margin_p05_m",
+    "min_zmp_margin_m",
+    "delta_zmp",
+    "delta_kin",
+    "tempo_ratio",
+    "steps_lifted",
+    "swing_apex_ratio",
+    "lambda_one_fraction",
+    "tick_us_median",
+    "tick_us_p99",
+    "fallback_count",
+    "real_time_factor",
+)
+_COMPARE_JSON_KEYS = tuple(dict.fromkeys((*METRIC_KEYS, *COMPARE_COLUMNS)))
+
+
 def compare(
     robot: RobotModel,
     motion,
@@ -289,19 +311,7 @@ def compare(
     for c in controllers:
         cfg = dataclasses.replace(base, controller=c)
         rows[c] = imitate(robot, motion, cfg, out / c, progress=True, overwrite=True)
-    cols = [
-        "fell",
-        "fall_time_s",
-        "zmp_inside_fraction",
-        "min_zmp_margin_m",
-        "delta_zmp",
-        "delta_kin",
-        "lambda_one_fraction",
-        "tick_us_median",
-        "tick_us_p99",
-        "fallback_count",
-        "real_time_factor",
-    ]
+    cols = COMPARE_COLUMNS
 
     lines = [
         f"# Controller comparison: {robot.config.name}, {source}",
@@ -319,7 +329,7 @@ def compare(
     table = "\n".join(lines) + "\n"
     (out / "compare.md").write_text(table)
     (out / "compare.json").write_text(
-        dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
+        dumps({c: {k: m.get(k) for k in _COMPARE_JSON_KEYS} for c, m in rows.items()}, indent=2)
     )
     videos = {c: Path(m["video"]) for c, m in rows.items() if m.get("video")}
     if videos:
