@@ -264,7 +264,7 @@ def imitate(
     return metrics
 
 
-#: The columns of compare.md (compare.json has them and `METRIC_KEYS`). Balance is judged by the margin: a CoP from sole
+#: The columns of compare.md (compare.json has `METRIC_KEYS`, these among them). Balance is judged by the margin: a CoP from sole
 #: sensors never leaves the loaded sensors' polygon, so `zmp_inside_fraction` is 1 on nearly every run.
 COMPARE_COLUMNS = (
     "fell",
@@ -283,7 +283,6 @@ COMPARE_COLUMNS = (
     "fallback_count",
     "real_time_factor",
 )
-_COMPARE_JSON_KEYS = tuple(dict.fromkeys((*METRIC_KEYS, *COMPARE_COLUMNS)))
 
 
 def compare(
@@ -329,7 +328,7 @@ def compare(
     table = "\n".join(lines) + "\n"
     (out / "compare.md").write_text(table)
     (out / "compare.json").write_text(
-        dumps({c: {k: m.get(k) for k in _COMPARE_JSON_KEYS} for c, m in rows.items()}, indent=2)
+        dumps({c: {k: m.get(k) for k in METRIC_KEYS} for c, m in rows.items()}, indent=2)
     )
     videos = {c: Path(m["video"]) for c, m in rows.items() if m.get("video")}
     if videos:
