@@ -168,9 +168,8 @@ def test_compare_table_json_and_plot(robot, tmp_path):
     assert len(rows) == 2 and "![" in table
     assert (tmp_path / "compare.md").read_text() == table
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert sorted(data) == ["direct", "qp"] and all(
-        set(METRIC_KEYS) | set(COMPARE_COLUMNS) <= set(m) for m in data.values()
-    )
+    assert sorted(data) == ["direct", "qp"] and all(set(METRIC_KEYS) <= set(m) for m in data.values())
+    assert set(COMPARE_COLUMNS) <= set(METRIC_KEYS)
     assert data["direct"]["fell"] and not data["qp"]["fell"]
     # balance judged by the margin (a sensor CoP never leaves the polygon), the cells the runs' metrics
     lines = table.splitlines()
