@@ -17,6 +17,8 @@ min, max [µs] over rounds × ticks after the warm-up; `ratio_to_placo_hard` = m
 same run. Each configuration also reports its correctness on the timed ticks: the largest joint-limit
 violation [rad], foot drift [m] and the CoM RMS error [m], and the share of ticks whose QP needed the
 backend (a bound active) rather than the exact equality-only shortcut or the bound active set.
+`-residuals` configurations build the rows task by task (`Task.residual`) instead of the compiled row program
+(`tasks.program`): the same numbers, for the before/after in one run.
 
 `--breakdown` times the stages of each of our configurations' tick in one more pass over the same ticks (not
 interleaved; each stage wrapped, which adds ~0.3 µs per call): the targets, the kinematics update, the solver
@@ -56,7 +58,16 @@ from wbc.state import KinematicState  # noqa: E402
 class OurG1:
     """The workload on our stack and solver; `tick(k)` is one whole tick."""
 
-    def __init__(self, robot: RobotModel, tg: wl.Targets, mode: str, backend: str, hard: bool, shortcut=True):
+    def __init__(
+        self,
+        robot: RobotModel,
+        tg: wl.Targets,
+        mode: str,
+        backend: str,
+        hard: bool,
+        shortcut=True,
+        row_programs=True,
+    ):
         self.robot, self.tg = robot, tg
         gain = 1.0 / wl.DT
         self.state = KinematicState(robot)
@@ -78,7 +89,13 @@ class OurG1:
         stack.add(self.com, level=2 if strict else 1, weight=wl.COST_COM)
         stack.add(self.posture, level=3 if strict else 1, weight=wl.COST_POSTURE)
         self.solver = QPSolver(
-            stack, mode=mode, backend=backend, damping=wl.DAMPING, shortcut=shortcut, tolerance=1e-9
+            stack,
+            mode=mode,
+            backend=backend,
+            damping=wl.DAMPING,
+            shortcut=shortcut,
+            tolerance=1e-9,
+            row_programs=row_programs,
         )
         self.backend_ticks = 0
         self.active_set_ticks = 0
@@ -120,6 +137,7 @@ class OurG1:
 
 #: the solver's stages `--breakdown` wraps: (owner, attribute, label)
 SOLVER_STAGES = (
+    (QPSolver, "_tick_program", "  row program (contact and task rows, compiled)"),
     (QPSolver, "_contact_rows", "  contact rows"),
     (QPSolver, "_joint_bounds", "  joint-rate bounds"),
     (QPSolver, "_task_rows", "  task rows"),
@@ -131,8 +149,7 @@ SOLVER_STAGES = (
 
 def breakdown(robot: RobotModel, tg: wl.Targets, name: str, n_total: int, warmup: int) -> dict[str, float]:
     """Mean µs per timed tick of each stage of configuration `name`'s tick (a fresh object, the same ticks)."""
-    _, mode, backend, feet, *rest = name.split("-")
-    o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+    o = our(robot, tg, name)
     for k in range(warmup):
         o.tick(k)
     with timed_stages(SOLVER_STAGES) as spent:
@@ -163,13 +180,33 @@ def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarra
     }
 
 
+def our(robot: RobotModel, tg: wl.Targets, name: str) -> OurG1:
+    """Our configuration `name`: qp-MODE-BACKEND-FEET[-noshortcut][-residuals] (`-residuals`: the task rows from
+    each task's `residual`, not the compiled row program)."""
+    _, mode, backend, feet, *rest = name.split("-")
+    return OurG1(
+        robot,
+        tg,
+        mode,
+        backend,
+        feet == "hard",
+        shortcut="noshortcut" not in rest,
+        row_programs="residuals" not in rest,
+    )
+
+
 ALL = [
     f"qp-{m}-{b}-{f}"
     for m in ("weighted", "strict")
     for b in ("daqp", "proxqp", "osqp")
     for f in ("hard", "soft")
 ]
-ALL += ["qp-weighted-daqp-hard-noshortcut", "placo-hard", "placo-soft"]
+ALL += [
+    "qp-weighted-daqp-hard-noshortcut",
+    "qp-weighted-daqp-hard-residuals",
+    "qp-strict-daqp-hard-residuals",
+]
+ALL += ["placo-hard", "placo-soft"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,16 +235,14 @@ def main(argv: list[str] | None = None) -> int:
         if name.startswith("placo"):
             objs[name] = PlacoG1(tg, hard=name.endswith("hard"))
         else:
-            _, mode, backend, feet, *rest = name.split("-")
-            objs[name] = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+            objs[name] = our(robot, tg, name)
     # correctness on an untimed pass of the same ticks (fresh objects)
     checks = {}
     ks = np.arange(args.warmup, n_total)
     for name in names:
         if name.startswith("placo"):
             continue
-        _, mode, backend, feet, *rest = name.split("-")
-        o = OurG1(robot, tg, mode, backend, feet == "hard", shortcut=not rest)
+        o = our(robot, tg, name)
         for k in range(n_total):
             o.checked_tick(k)
         checks[name] = correctness(robot, tg, np.array(o.log_q)[args.warmup :], ks)

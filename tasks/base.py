@@ -15,6 +15,18 @@ import numpy as np
 
 from wbc.state import KinematicState
 
+_LAYOUT_EPOCH = [0]
+
+
+def layout_epoch() -> int:
+    """A counter that grows whenever some task's number or order of rows changes (`bump_layout_epoch`), so that
+    a cached row layout (`tasks.program.RowProgram`) knows when to be made again."""
+    return _LAYOUT_EPOCH[0]
+
+
+def bump_layout_epoch() -> None:
+    _LAYOUT_EPOCH[0] += 1
+
 
 class Task(ABC):
     """A velocity-level task A v ≈ b."""
@@ -39,6 +51,14 @@ class Task(ABC):
     def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """(A, b): rows of the task A v ≈ b, with b = −gain·e + feed-forward."""
         return self.jacobian(state), self.feedforward(state) - self.gain * self.error(state)
+
+    def program(self) -> dict | None:
+        """The task as an entry of a compiled row program (`tasks.program`: its kind, rows, floats and indices),
+        or None (the default): the program takes its rows from `residual`."""
+        return None
+
+    def program_floats(self, out: np.ndarray) -> None:  # noqa: B027 - only tasks with a `program` write any
+        """This tick's parameters of `program` (the gain first, then the targets) into `out`."""
 
 
 class Bounds(ABC):

@@ -116,11 +116,14 @@ def frame_rows_local(
     columns: np.ndarray,
     gain: float,
     log_jacobian: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The frame task's rows (`FrameTask.residual`): J (6, nv) = Jlog6(T_des⁻¹ T) · Ad(T)⁻¹ J_world with
-    `log_jacobian`, else Ad(T)⁻¹ J_world (the local frame Jacobian), on `columns` (the frame's supporting joints'
-    velocity indices), 0 elsewhere; b (6,) = −gain·log6(T_des⁻¹ T) [m, rad], T = T_world_frame. `J_world` is
-    pinocchio's `data.J` (the joint Jacobians in the world frame at its origin)."""
+    J: np.ndarray,
+    b: np.ndarray,
+) -> None:
+    """The frame task's rows (`FrameTask.residual`), written into J (6, nv) and b (6,): J = Jlog6(T_des⁻¹ T) ·
+    Ad(T)⁻¹ J_world with `log_jacobian`, else Ad(T)⁻¹ J_world (the local frame Jacobian), on `columns` (the
+    frame's supporting joints' velocity indices), 0 elsewhere; b = −gain·log6(T_des⁻¹ T) [m, rad],
+    T = T_world_frame. `J_world` is pinocchio's `data.J` (the joint Jacobians in the world frame at its
+    origin). Into the caller's arrays: numba's boxing of two returned arrays costs more than the rows."""
     R, p = R_world_frame, p_world_frame
     # the error T_des⁻¹ T: R_e = R_desᵀ R, p_e = R_desᵀ (p − p_des)
     Re = np.empty((3, 3))
@@ -140,7 +143,6 @@ def frame_rows_local(
     alpha = 1.0 - t2 / 12.0 - t2 * t2 / 720.0 if t < 1e-4 else 0.5 * t / math.tan(0.5 * t)
     beta = _beta(t)[0]
     wp = w[0] * pe[0] + w[1] * pe[1] + w[2] * pe[2]
-    b = np.empty(6)
     b[0] = -gain * (alpha * pe[0] - 0.5 * (w[1] * pe[2] - w[2] * pe[1]) + beta * wp * w[0])
     b[1] = -gain * (alpha * pe[1] - 0.5 * (w[2] * pe[0] - w[0] * pe[2]) + beta * wp * w[1])
     b[2] = -gain * (alpha * pe[2] - 0.5 * (w[0] * pe[1] - w[1] * pe[0]) + beta * wp * w[2])
@@ -149,7 +151,7 @@ def frame_rows_local(
     if log_jacobian:
         _jlog6(t, w, pe, L)
     # the local Jacobian: linear Rᵀ (v_o + ω × p) = Rᵀ (v_o − p × ω), angular Rᵀ ω; then Jlog6 on the left
-    J = np.zeros((6, J_world.shape[1]))
+    J[:, :] = 0.0
     col = np.empty(6)
     for c in columns:
         vx = J_world[0, c] - (p[1] * J_world[5, c] - p[2] * J_world[4, c])
@@ -168,7 +170,6 @@ def frame_rows_local(
         else:
             for i in range(6):
                 J[i, c] = col[i]
-    return J, b
 
 
 def supporting_columns(model, joint_id: int) -> np.ndarray:

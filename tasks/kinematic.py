@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from tasks import kernels
-from tasks.base import Task
+from tasks.base import Task, bump_layout_epoch
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
@@ -70,6 +70,16 @@ class CoGTask(Task):
         b += self.v_des
         return self.jacobian(state), (b if self._all_axes else b[self._rows])
 
+    def program(self) -> dict | None:
+        from tasks.program import COG
+
+        return {"kind": COG, "rows": len(self.axes), "floats": 7, "index": self.axes, "columns": self.columns}
+
+    def program_floats(self, out: np.ndarray) -> None:
+        out[0] = self.gain
+        out[1:4] = self.p_des
+        out[4:7] = self.v_des
+
     def follow(self, other: CoGTask) -> None:
         """Share another CoG task's target (the upper-body CoG task follows the balance task)."""
         self.p_des, self.v_des = other.p_des, other.v_des
@@ -105,6 +115,7 @@ class FrameTask(Task):
         self.T_des = pin.SE3(T_des)
         self._R_des = np.ascontiguousarray(self.T_des.rotation)
         self._p_des = np.array(self.T_des.translation)
+        self._target12 = np.concatenate((self._R_des.reshape(9), self._p_des))  # (`program_floats`)
 
     def hold(self, state: KinematicState) -> None:
         """Target = where the frame is now."""
@@ -127,8 +138,18 @@ class FrameTask(Task):
         fid = self.frame_id
         if kernels.AVAILABLE:
             R, p = state.frame_views(fid)
-            J, b = kernels.frame_rows_local(
-                R, p, self._R_des, self._p_des, state.J_world, self._columns, self.gain, self.log_jacobian
+            J, b = np.empty((6, state.J_world.shape[1])), np.empty(6)
+            kernels.frame_rows_local(
+                R,
+                p,
+                self._R_des,
+                self._p_des,
+                state.J_world,
+                self._columns,
+                self.gain,
+                self.log_jacobian,
+                J,
+                b,
             )
             return (J, b) if self._all else (J[self._rows], b[self._rows])
         delta = self.T_des.actInv(state.oMf[fid])  # (`_delta`, inlined) once for both e and J
@@ -139,8 +160,27 @@ class FrameTask(Task):
         b *= -self.gain
         return (J, b) if self._all else (J[self._rows], b[self._rows])
 
+    def program(self) -> dict | None:
+        from tasks.program import FRAME
+
+        rows = np.flatnonzero(self.mask)
+        return {
+            "kind": FRAME,
+            "rows": len(rows),
+            "floats": 13,
+            "frame": self.frame_id,
+            "log_jacobian": self.log_jacobian,
+            "index": self._columns,
+            "index2": rows,
+        }
+
+    def program_floats(self, out: np.ndarray) -> None:
+        out[0] = self.gain
+        out[1:] = self._target12
+
     def set_mask(self, mask: np.ndarray) -> None:
         """Rows kept, [linear xyz, angular xyz] (e.g. orientation only: [0, 0, 0, 1, 1, 1])."""
+        bump_layout_epoch()
         self.mask = np.asarray(mask, dtype=bool)
         self._all = bool(self.mask.all())
         rows = np.flatnonzero(self.mask)
@@ -218,6 +258,18 @@ class PostureTask(Task):
     def feedforward(self, state: KinematicState) -> np.ndarray:
         return self.theta_dot_des
 
+    def program(self) -> dict | None:
+        from tasks.program import SELECTION
+
+        m = len(self.joint_ids)
+        return {"kind": SELECTION, "rows": m, "floats": 1 + 2 * m, "index": 7 + self.joint_ids}
+
+    def program_floats(self, out: np.ndarray) -> None:
+        m = len(self.joint_ids)
+        out[0] = self.gain
+        out[1 : 1 + m] = self.theta_des
+        out[1 + m :] = self.theta_dot_des
+
 
 class AngularMomentumTask(Task):
     """The body's centroidal angular momentum as an angular velocity: ω_G = L / (M h²) [rad/s], driven to
@@ -252,6 +304,13 @@ class AngularMomentumTask(Task):
 
     def jacobian(self, state: KinematicState) -> np.ndarray:
         return state.A_G[3:6] * self._scale
+
+    def program(self) -> dict | None:
+        from tasks.program import EXTERNAL
+
+        # its rows from `residual`, counted here: computing A_G refreshes pinocchio's CoG, so it must not run
+        # before the CoG tasks' rows of the same tick (as their order in the stack has it)
+        return {"kind": EXTERNAL, "rows": 3}
 
     def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         return self.jacobian(state), self.omega_des.copy()

@@ -49,8 +49,9 @@ def test_frame_rows_equal_pinocchios_log6_and_local_jacobian(robot_name) -> None
         M = state.oMf[fid]
         T = _target(M, trial % 4, rng)
         cols = supporting_columns(robot.model, robot.model.frames[fid].parentJoint)
-        J, b = frame_rows_local(
-            M.rotation, M.translation, T.rotation, T.translation, state.J_world, cols, 7.0, False
+        J, b = np.full((6, robot.nv), np.nan), np.full(6, np.nan)  # every entry written (0 off the columns)
+        frame_rows_local(
+            M.rotation, M.translation, T.rotation, T.translation, state.J_world, cols, 7.0, False, J, b
         )
         J_ref = pin.getFrameJacobian(robot.model, state.data, fid, pin.LOCAL)
         b_ref = -7.0 * pin.log6(T.actInv(M)).vector

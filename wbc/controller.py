@@ -78,6 +78,9 @@ class QPConfig:
     damping: float = 1e-6  # on ‖v‖²
     tolerance: float = 1e-9  # passed to every backend
     shortcut: bool = True  # skip the backend when no bound is active (exact)
+    # the contact and task rows by one compiled row program (tasks.program) instead of task by task (the same
+    # numbers: off is for comparing)
+    row_programs: bool = True
     joint_limits: bool = True
     velocity_limits: bool = True
     velocity_scale: float = 1.0
@@ -233,6 +236,7 @@ class QPController(ControllerBase):
                 damping=cfg.damping,
                 tolerance=cfg.tolerance,
                 shortcut=cfg.shortcut,
+                row_programs=cfg.row_programs,
             )
         self.fallback_count = 0
         self._fallback_logged = False

@@ -31,6 +31,7 @@ from scipy.linalg.lapack import dgesv, dposv
 from tasks.base import Bounds, Inequality, Task
 from tasks.kinematic import FrameTask
 from tasks.limits import combined_rate_bounds
+from tasks.program import RowProgram
 from wbc import fastqp
 from wbc.errors import ConfigError, SolverError
 from wbc.reference import SupportBasis
@@ -132,6 +133,7 @@ class QPSolver:
         shortcut: bool = True,
         eliminate: bool = False,
         compiled: bool = True,
+        row_programs: bool = True,
     ):
         """`eliminate`: solve over θ̇ with the main contact eliminated (v = S θ̇ + s₀) instead of over v with
         every hard contact as equality rows. Both give the same optimum; over v costs fewer operations per
@@ -140,7 +142,11 @@ class QPSolver:
         `compiled` (with `shortcut`, and no general inequality in the stack): each QP is built and solved
         by `wbc.fastqp` in one compiled call (main contact eliminated, exact bound active set); a QP it cannot
         settle (active set not converged, singular or non-finite) goes through the Python path below, and
-        the backend. The same optimum either way (tested to 1e-10)."""
+        the backend. The same optimum either way (tested to 1e-10).
+
+        `row_programs` (compiled path): the contact and task rows of the tasks that describe themselves by
+        arrays (`Task.program`) in one compiled call per set of tasks (`tasks.program.RowProgram`) instead of
+        each task's `residual`; the same numbers (tested bit for bit)."""
         if mode not in MODES:
             raise ConfigError(f"unknown QP mode {mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(backend)
@@ -164,6 +170,8 @@ class QPSolver:
         self._row_plans: dict[tuple, tuple] = {}  # per set of entries (ids): see _task_rows_unheld
         self._row_counts: dict[tuple, np.ndarray] = {}  # the dense tasks' row counts as an array (read only)
         self._level_plans: dict[tuple, tuple] = {}  # strict: per set of (entry, level), see _level_rows
+        self.row_programs = row_programs
+        self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -280,14 +288,15 @@ class QPSolver:
         λ level's upper-body CoG rows, whose joints the upper-body imitation then fixes, do not make the
         held set dependent)."""
         nv, nj = state.robot.nv, state.robot.nj
-        J0, e0, E, e = self._contact_rows(state, nv)
+        prog = self._tick_program(state)
+        J0, e0, E, e = self._contact_rows(state, nv, prog)
         lb, ub = self._joint_bounds(state)
         info = self.info
         v = np.empty(nv)
         iters = self.max_active_set_iterations
         if self.mode == "weighted":
             fixed, theta_fixed = self._no_fixed(nj)
-            rows, _ = self._task_rows(state, self.stack.active(), damping=True, held=False)
+            rows, _ = self._task_rows(state, self.stack.active(), damping=True, held=False, prog=prog)
             status, _, eq_res, viol = fastqp.solve_tasks(  # type: ignore[call-arg]
                 *rows, J0, e0, E, e, lb, ub, fixed, theta_fixed, 0.0, self.tol, iters, v
             )
@@ -298,7 +307,7 @@ class QPSolver:
             return v
         if J0.shape[0] == 6:  # every level in one compiled call
             ok, n_eq, n_as, eq_res, viol = fastqp.solve_levels(  # type: ignore[call-arg]
-                *self._level_rows(state), J0, e0, E, e, lb, ub, self.tol, self._slack, iters, v
+                *self._level_rows(state, prog), J0, e0, E, e, lb, ub, self.tol, self._slack, iters, v
             )
             info.max_eq_residual = max(info.max_eq_residual, eq_res)
             info.max_bound_violation = max(info.max_bound_violation, viol)
@@ -371,41 +380,57 @@ class QPSolver:
         slack = self._slack
         return eq_res <= slack and viol <= slack  # also False for NaN
 
-    def _level_rows(self, state: KinematicState) -> tuple:
+    def _level_rows(self, state: KinematicState, prog: RowProgram | None = None) -> tuple:
         """The strict hierarchy's objective as `fastqp.solve_levels` takes it: `_task_rows_unheld`'s arrays
         over every level, tasks sorted by level (numbered from 0), with each task's level and each dense
-        task's joint columns; the sorting is kept per set of (entry, level)."""
-        active = self.stack.active()
-        key = (*map(id, active), *(en.level for en in active))
-        plan = self._level_plans.get(key)
-        if plan is None:
-            plan = self._level_plans[key] = self._level_plan(state.robot.nj, active)
+        task's joint columns; the sorting is kept per set of (entry, level). `prog`: this tick's row program
+        over the plan's tasks (`_tick_program`), else their residuals."""
+        plan = self._levels_plan(state)
         dense, sel, level_t, cols_t, has_cols, sel_idx, sel_len, sel_level, n_levels, ws, w2s = plan
-        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s)
+        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s, prog)
         return (
             *(A_all, b_all, ws, ns, level_t, cols_t, has_cols, self.damping),
             *(sel_idx, sel_b, w2s, sel_len, sel_level, n_levels),
         )
 
+    def _levels_plan(self, state: KinematicState) -> tuple:
+        active = self.stack.active()
+        key = (*map(id, active), *(en.level for en in active))
+        plan = self._level_plans.get(key)
+        if plan is None:
+            plan = self._level_plans[key] = self._level_plan(state.robot.nj, active)
+        return plan
+
     def _stacked(
-        self, state: KinematicState, dense: list, sel: list, ws: np.ndarray, w2s: np.ndarray
+        self,
+        state: KinematicState,
+        dense: list,
+        sel: list,
+        ws: np.ndarray,
+        w2s: np.ndarray,
+        prog: RowProgram | None = None,
     ) -> tuple:
         """(A, b, rows per task) of the dense tasks and the selection tasks' values, stacked for a compiled
-        kernel; their weights (and squared weights) written into the plan's `ws` and `w2s`, which the kernel
-        reads only during the call."""
-        rows = [en.task.residual(state) for en in dense]
-        if rows:
-            A_all = _fresh_rows([r[0] for r in rows])
-            b_all = _fresh_rows([r[1] for r in rows])
+        kernel (from `prog`, this tick's row program over these tasks, else their residuals); their weights
+        (and squared weights) written into the plan's `ws` and `w2s`, which the kernel reads only during the
+        call."""
+        ns: np.ndarray | None
+        if prog is not None:
+            (A_all, b_all), ns, sel_b = prog.dense_rows, prog.dense_counts, prog.selection_b
         else:
-            A_all, b_all = self._empty_rows(state.robot.nv)
-        counts = tuple([r[0].shape[0] for r in rows])
-        ns = self._row_counts.get(counts)
-        if ns is None:
-            ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
+            rows = [en.task.residual(state) for en in dense]
+            if rows:
+                A_all = _fresh_rows([r[0] for r in rows])
+                b_all = _fresh_rows([r[1] for r in rows])
+            else:
+                A_all, b_all = self._empty_rows(state.robot.nv)
+            counts = tuple([r[0].shape[0] for r in rows])
+            ns = self._row_counts.get(counts)
+            if ns is None:
+                ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
+            sel_b = _fresh_rows([en.task.residual(state)[1] for en in sel]) if sel else self._empty_rows(0)[1]
         for i, en in enumerate(dense):
             ws[i] = en.weight
-        sel_b = _fresh_rows([en.task.residual(state)[1] for en in sel]) if sel else self._empty_rows(0)[1]
         for i, en in enumerate(sel):
             w2s[i] = en.weight * en.weight
         return A_all, b_all, ns, sel_b
@@ -445,8 +470,41 @@ class QPSolver:
             self._fixed_template[nj] = t
         return t
 
-    def _contact_rows(self, state: KinematicState, nv: int):
-        """(J0, e0, E, e): the main contact's rows (eliminated when it has 6) and the other hard contacts'."""
+    def _tick_program(self, state: KinematicState) -> RowProgram | None:
+        """This tick's rows of the hard contacts and of the tasks the compiled QP takes (weighted: the active
+        entries; strict: every level's, when the main contact has 6 rows), run once (`tasks.program`); None
+        with `row_programs` off or no `frame_poses` in the state. The program is made once per set of tasks,
+        and again after a row layout change."""
+        if not self.row_programs or state.frame_poses is None:
+            return None
+        contacts = self.stack.hard_contacts
+        if self.mode == "weighted":
+            dense, sel = self._unheld_plan(self.stack.active())[:2]
+        elif contacts:
+            dense, sel = self._levels_plan(state)[:2]
+        else:  # (the levels one by one: their rows from the residuals)
+            dense, sel = [], []
+        key = (len(contacts), len(dense), *map(id, contacts), *(id(en.task) for en in (*dense, *sel)))
+        prog = self._programs.get(key)
+        if prog is None or prog.stale():
+            prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
+            self._programs[key] = prog
+        prog.run(state)
+        return prog
+
+    def _contact_rows(self, state: KinematicState, nv: int, prog: RowProgram | None = None):
+        """(J0, e0, E, e): the main contact's rows (eliminated when it has 6) and the other hard contacts'
+        (from `prog`, this tick's row program, when given)."""
+        if prog is not None and prog.groups[0]:
+            split = prog.cache.get("contacts")
+            if split is None:
+                A, b = prog.contact_rows
+                if prog.contact_counts[0] == 6:
+                    split = (A[:6], b[:6], A[6:], b[6:])
+                else:
+                    split = (*self._empty_rows(nv), A, b)
+                prog.cache["contacts"] = split
+            return split
         rows = [c.residual(state) for c in self.stack.hard_contacts]
         if rows and rows[0][0].shape[0] == 6:
             J0, e0 = np.ascontiguousarray(rows[0][0]), rows[0][1]
@@ -481,14 +539,14 @@ class QPSolver:
             lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
         return lb, ub
 
-    def _task_rows(self, state, entries, damping: bool, held: bool):
+    def _task_rows(self, state, entries, damping: bool, held: bool, prog: RowProgram | None = None):
         """(rows, parts): the objective as `fastqp.solve_tasks` takes it (dense tasks' rows stacked with
         their weights and row counts, the damping, selection tasks' values at their v indices with their
         squared weights and lengths), and, with `held`, the level's parts to hold below it: (unweighted
         rows A, their joint columns or None for all, None) per dense task and (None, None, joint indices)
         per selection task."""
         if not held:
-            return self._task_rows_unheld(state, entries, damping), []
+            return self._task_rows_unheld(state, entries, damping, prog), []
         nv = state.robot.nv
         As, bs, ws, ns = [], [], [], []
         sel_tasks, sbs, w2s = [], [], []
@@ -527,9 +585,15 @@ class QPSolver:
         rows = (A_all, b_all, np.array(ws, dtype=float), np.array(ns, dtype=np.int64), mu, sel[0], sel_b)
         return (*rows, np.array(w2s, dtype=float), sel[1]), parts
 
-    def _task_rows_unheld(self, state, entries, damping: bool) -> tuple:
+    def _task_rows_unheld(self, state, entries, damping: bool, prog: RowProgram | None = None) -> tuple:
         """`_task_rows` without parts to hold (the weighted QP, a strict hierarchy's last level): the entries'
-        split into dense and selection tasks and the selection indices are kept per set of entries."""
+        split into dense and selection tasks and the selection indices are kept per set of entries. `prog`:
+        this tick's row program over them (`_tick_program`), else their residuals."""
+        dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(entries)
+        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s, prog)
+        return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
+
+    def _unheld_plan(self, entries) -> tuple:
         plan = self._row_plans.get(tuple(map(id, entries)))
         if plan is None:
             dense = [en for en in entries if en.task.selection is None]
@@ -543,9 +607,7 @@ class QPSolver:
                 np.empty(len(dense)),
                 np.empty(len(sel)),
             )
-        dense, sel, sel_idx, sel_len, ws, w2s = plan
-        A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s)
-        return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
+        return plan
 
     # -- Python path ---------------------------------------------------------------------------
 

@@ -3,6 +3,7 @@ task) and one sample of what a robot measures (`RobotState`), with the tilt func
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -31,6 +32,8 @@ class KinematicState:
         self.oMf = self.data.oMf  # the frame placements (a view into data, valid as long as it lives)
         self.J_world = self.data.J  # (6, nv) the joint Jacobians, world frame at its origin (a view, as oMf)
         self._frame_views: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # every frame's placement as one array (for compiled row programs, `tasks.program`), or None
+        self.frame_poses = se3_rows(self.data.oMf)
         self.zmp_measured: np.ndarray | None = None  # (2,) [m], set by the plant interface when known
         self.tick = 0  # incremented by every update; tasks key their per-tick caches on it
         self._A_G_tick = -1
@@ -90,6 +93,31 @@ class KinematicState:
             J = pin.getFrameJacobian(self.model, self.data, frame_id, reference)
             self._jac[key] = J
         return J
+
+
+def se3_rows(vec) -> np.ndarray | None:
+    """A read-only view (n, 12) of a pinocchio vector of SE3 (e.g. `data.oMf`), row k = placement k's rotation
+    in column-major order then its translation [m], current whenever pinocchio updates the vector; None when its
+    storage is not that contiguous layout (checked on every element's address)."""
+    n = len(vec)
+    if n == 0:
+        return None
+    base = vec[0].rotation.ctypes.data
+    for k in range(n):
+        M = vec[k]
+        R = M.rotation
+        if (
+            R.ctypes.data != base + 96 * k
+            or M.translation.ctypes.data != base + 96 * k + 72
+            or not R.flags.f_contiguous
+            or R.dtype != np.float64
+        ):
+            return None
+    buffer = (ctypes.c_double * (12 * n)).from_address(base)
+    buffer._owner = vec  # type: ignore[attr-defined]  # the view keeps pinocchio's vector alive
+    view = np.frombuffer(memoryview(buffer), dtype=np.float64).reshape(n, 12)
+    view.flags.writeable = False
+    return view
 
 
 class FootReading(NamedTuple):

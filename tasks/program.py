@@ -1,0 +1,179 @@
+"""A compiled row program: the rows of a list of tasks in one compiled call (numba, `wbc.jit`).
+
+The QP's hot path stacks its tasks' rows every tick (`wbc.qp.QPSolver`). Task by task, each `residual` is a
+few numpy operations or a compiled call, and their Python cost was most of the rows' time. A task that can be
+described by arrays (`Task.program`: a frame pose, the CoG, a joint selection) is evaluated here instead, with
+the numbers of its `residual` (the same operations in the same order: `tests/test_task_program.py` checks them
+bit for bit); any other task (`Task.program` None) still gives its rows through `residual`, which the program
+copies into place. A task's per-tick parameters (gain, targets) are copied into the program's float array by
+`Task.program_floats` before the call.
+
+Kinds and their floats (after the gain, `floats[0]`):
+
+- ``EXTERNAL``: rows from `residual`, after the compiled ones, with their count given (``{"kind": EXTERNAL,
+  "rows": m}``, for a task whose residual changes the state: `AngularMomentumTask`'s centroidal map also
+  refreshes pinocchio's CoG, which the CoG rows read). A task with no `program` at all is external too, its
+  count taken from one `residual` when the program is made.
+- ``FRAME`` (`tasks.kinematic.FrameTask`): R_des row by row (9), p_des (3); the frame's placement is read from
+  `KinematicState.frame_poses`; rows = the kept rows of the 6 (`FrameTask.set_mask`).
+- ``COG`` (`tasks.kinematic.CoGTask`): p_des (3), v_des (3) [m, m/s]; rows = its axes of `J_com`, its columns
+  only when it has `joints`.
+- ``SELECTION`` (`tasks.kinematic.PostureTask`): θ_des (m), θ̇_des (m) [rad, rad/s]; its b only (a selection
+  task's A is implied by its indices).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from tasks.base import Task, layout_epoch
+from tasks.kernels import frame_rows_local
+from wbc.jit import AVAILABLE, njit
+
+EXTERNAL, FRAME, COG, SELECTION = 0, 1, 2, 3
+# the int columns of a task's row in `ints`
+_KIND, _ROW0, _NROWS, _F0, _FRAME, _LOGJ, _I0, _NI = range(8)
+
+
+@njit
+def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A, b):
+    """Every non-external task's rows into A, b (dense tasks) or b (selection tasks: their values only)."""
+    nv = J_world.shape[1]
+    J6 = np.empty((6, nv))
+    b6 = np.empty(6)
+    R = np.empty((3, 3))
+    p = np.empty(3)
+    R_des = np.empty((3, 3))
+    p_des = np.empty(3)
+    for t in range(ints.shape[0]):
+        kind, r0, m, f0 = ints[t, _KIND], ints[t, _ROW0], ints[t, _NROWS], ints[t, _F0]
+        i0, ni = ints[t, _I0], ints[t, _NI]
+        gain = floats[f0]
+        if kind == FRAME:
+            fid = ints[t, _FRAME]
+            for i in range(3):
+                for j in range(3):
+                    R[i, j] = poses[fid, i + 3 * j]
+                    R_des[i, j] = floats[f0 + 1 + 3 * i + j]
+                p[i] = poses[fid, 9 + i]
+                p_des[i] = floats[f0 + 10 + i]
+            frame_rows_local(
+                R, p, R_des, p_des, J_world, idx[i0 : i0 + ni], gain, ints[t, _LOGJ] != 0, J6, b6
+            )
+            rows = idx[i0 + ni : i0 + ni + m]
+            for k in range(m):
+                r = rows[k]
+                for j in range(nv):
+                    A[r0 + k, j] = J6[r, j]
+                b[r0 + k] = b6[r]
+        elif kind == COG:
+            rows = idx[i0 : i0 + m]
+            masked = ni != 0
+            for k in range(m):
+                a = rows[k]
+                if masked:
+                    for j in range(nv):
+                        A[r0 + k, j] = J_com[a, j] * colmask[t, j]
+                else:
+                    for j in range(nv):
+                        A[r0 + k, j] = J_com[a, j]
+                b[r0 + k] = (floats[f0 + 1 + a] - com[a]) * gain + floats[f0 + 4 + a]
+        elif kind == SELECTION:
+            for k in range(m):
+                b[r0 + k] = (q[idx[i0 + k]] - floats[f0 + 1 + k]) * -gain + floats[f0 + 1 + m + k]
+
+
+class RowProgram:
+    """The rows of three groups of tasks, evaluated by `run(state)` in one compiled call into arrays it owns
+    (overwritten by every `run`: copy them to keep them): hard contacts (`contact_rows`: A, b), dense tasks
+    (`dense_rows`: A, b, and `dense_counts`, each task's number of rows, int64) and selection tasks
+    (`selection_b`: their values only; a selection task's A is implied by its indices), each group stacked in
+    the order given. `stale()` is True once a task's row layout may have changed (`FrameTask.set_mask`): the
+    program must then be made again."""
+
+    def __init__(self, contacts: list[Task], dense: list[Task], selection: list[Task], nv: int):
+        self.tasks = [*contacts, *dense, *selection]
+        self.groups = (len(contacts), len(dense), len(selection))
+        self.nv = nv
+        self._specs = [t.program() if AVAILABLE else None for t in self.tasks]
+        self.epoch = layout_epoch()
+        self.cache: dict[str, Any] = {}  # the caller's views of the groups (made once, the arrays are ours)
+        self._built = False
+
+    def _build(self, state: Any) -> None:
+        n_c, n_d, _ = self.groups
+        counts = []
+        for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
+            if spec is None:  # (a task with side effects on the state gives its row count in `program`)
+                A, bb = task.residual(state)
+                counts.append(len(bb) if t >= n_c + n_d else A.shape[0])
+            else:
+                counts.append(spec["rows"])
+        self.ints = np.zeros((len(self.tasks), 8), dtype=np.int64)
+        self.colmask = np.zeros((max(len(self.tasks), 1), self.nv))
+        self.external: list[tuple[Task, int, int, bool]] = []
+        self.views: list[tuple[Task, np.ndarray]] = []
+        rows_c, rows_d = sum(counts[:n_c]), sum(counts[n_c : n_c + n_d])
+        self.A = np.zeros((rows_c + rows_d, self.nv))  # the selection tasks' values follow in b only
+        self.b = np.zeros(sum(counts))
+        floats = np.zeros(max(sum(spec.get("floats", 0) for spec in self._specs if spec is not None), 1))
+        idx: list[int] = []
+        row = f0 = 0
+        for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
+            m = counts[t]
+            ints = self.ints[t]
+            ints[_ROW0], ints[_NROWS], ints[_F0], ints[_I0] = row, m, f0, len(idx)
+            if spec is None or spec["kind"] == EXTERNAL:
+                ints[_KIND] = EXTERNAL
+                self.external.append((task, row, m, t >= n_c + n_d))
+            else:
+                ints[_KIND] = spec["kind"]
+                ints[_FRAME] = spec.get("frame", 0)
+                ints[_LOGJ] = int(spec.get("log_jacobian", False))
+                first, second = spec.get("index", ()), spec.get("index2", ())
+                columns = spec.get("columns")
+                ints[_NI] = len(first) if spec["kind"] != COG else int(columns is not None)
+                idx.extend(int(i) for i in first)
+                idx.extend(int(i) for i in second)
+                if (
+                    columns is not None
+                ):  # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
+                    self.colmask[t, np.asarray(columns, dtype=int)] = 1.0
+                self.views.append((task, floats[f0 : f0 + spec["floats"]]))
+                f0 += spec["floats"]
+            row += m
+        self.floats = floats
+        self.idx = np.array(idx if idx else [0], dtype=np.int64)
+        self.compiled = bool(self.views)
+        # the groups' views into A and b (made once: the arrays are the program's own)
+        self.contact_counts = np.array(counts[:n_c], dtype=np.int64)
+        self.contact_rows = (self.A[:rows_c], self.b[:rows_c])
+        self.dense_counts = np.array(counts[n_c : n_c + n_d], dtype=np.int64)
+        self.dense_rows = (self.A[rows_c:], self.b[rows_c : rows_c + rows_d])
+        self.selection_b = self.b[rows_c + rows_d :]
+        self._built = True
+
+    def stale(self) -> bool:
+        """True once some task's row layout changed since the program was made (`tasks.base.layout_epoch`)."""
+        return self.epoch != layout_epoch()
+
+    def run(self, state: Any) -> None:
+        """Every group's rows at `state` (a `KinematicState` with `frame_poses`)."""
+        if not self._built:
+            self._build(state)
+        for task, view in self.views:
+            task.program_floats(view)
+        A, b = self.A, self.b
+        if self.compiled:
+            _run(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world,
+                 state.p_world_com, state.J_com, state.q, A, b)  # fmt: skip
+        for task, r0, m, values_only in self.external:
+            A_t, b_t = task.residual(state)
+            if not values_only:
+                A[r0 : r0 + m] = A_t
+            b[r0 : r0 + m] = b_t
+
+
+__all__ = ["COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram"]

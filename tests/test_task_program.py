@@ -1,0 +1,146 @@
+"""The compiled row program (`tasks.program`): the same rows as the tasks' own `residual`, bit for bit, and the
+same QP answers with it as without."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tasks.kinematic import AngularMomentumTask, CoGTask, FootContactTask, FrameTask, PostureTask
+from tasks.program import RowProgram
+from wbc.controller import QPConfig, QPController
+from wbc.model import RobotModel
+from wbc.reference import Reference
+from wbc.state import KinematicState
+
+
+class _PlainFrame(FrameTask):
+    """A task without a program: the program takes its rows from `residual`."""
+
+    def program(self):
+        return None
+
+
+class _PlainPosture(PostureTask):
+    def program(self):
+        return None
+
+
+def _random_state(robot: RobotModel, state: KinematicState, rng) -> None:
+    q = pin.randomConfiguration(robot.model, -1.5 * np.ones(robot.nq), 1.5 * np.ones(robot.nq))
+    q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).coeffs()
+    state.update(pin.normalize(robot.model, q))
+
+
+@pytest.mark.parametrize("robot_name", ["g1", "talos"])
+def test_program_rows_are_the_residuals_bit_for_bit(robot_name) -> None:
+    """Every kind (frame with and without Jlog6, a masked frame, CoG on all axes and on some axes and joints,
+    selection) and external tasks (with a given row count, and without a program) over random states and
+    targets: A and b equal to the stacked residuals exactly."""
+    robot = RobotModel(robot_name)
+    state = KinematicState(robot)
+    rng = np.random.default_rng(5)
+    upright = FrameTask(robot, 1, gain=3.0, log_jacobian=True)
+    upright.set_mask(np.array([False, False, False, True, True, False]))
+    dense = [
+        FootContactTask(robot, "left"),
+        FrameTask(robot, robot.sole_frame_id["right"], gain=20.0, log_jacobian=True),
+        upright,
+        CoGTask(gain=7.0),
+        CoGTask(gain=3.0, axes=(0, 1), joints=np.arange(12, robot.nj)),
+        _PlainFrame(robot, robot.model.nframes - 1, gain=2.0),
+        AngularMomentumTask(robot),  # last, as in the controller's stack (its A_G refreshes the CoG)
+    ]
+    sel = [
+        PostureTask(robot, gain=5.0),
+        PostureTask(robot, robot.joint_names[3:9], gain=2.0),
+        _PlainPosture(robot, robot.joint_names[:4], gain=1.0),
+    ]
+    contacts = [FootContactTask(robot, "right")]
+    prog = RowProgram(contacts, dense, sel, robot.nv)
+    ref_state = KinematicState(
+        robot
+    )  # the residuals in the stack's order, on a state the program did not touch
+    for _ in range(25):
+        _random_state(robot, state, rng)
+        ref_state.update(state.q)
+        for task in dense:
+            if isinstance(task, FrameTask):
+                task.set_target(pin.SE3.Random())
+            elif isinstance(task, CoGTask):
+                task.set_target(rng.normal(size=3), rng.normal(size=3))
+        for task in sel:
+            task.set_target(rng.normal(size=robot.nj), rng.normal(size=robot.nj))
+        contacts[0].set_target(pin.SE3.Random())
+        prog.run(state)
+        A_c, b_c = contacts[0].residual(ref_state)
+        assert np.array_equal(prog.contact_rows[0], A_c) and np.array_equal(prog.contact_rows[1], b_c)
+        rows = [task.residual(ref_state) for task in dense]
+        A, b = prog.dense_rows
+        assert np.array_equal(A, np.concatenate([r[0] for r in rows]))
+        assert np.array_equal(b, np.concatenate([r[1] for r in rows]))
+        b_sel = np.concatenate([task.residual(ref_state)[1] for task in sel])
+        assert np.array_equal(prog.selection_b, b_sel)
+    assert prog.contact_counts.tolist() == [6]
+    assert prog.dense_counts.tolist() == [6, 6, 2, 3, 2, 6, 3]
+
+
+def test_frame_poses_are_the_frame_placements() -> None:
+    """`KinematicState.frame_poses`: row k = oMf[k]'s rotation column by column and its translation, after
+    every update; read-only."""
+    robot = RobotModel("g1")
+    state = KinematicState(robot)
+    rng = np.random.default_rng(2)
+    assert state.frame_poses is not None and state.frame_poses.shape == (robot.model.nframes, 12)
+    for _ in range(3):
+        _random_state(robot, state, rng)
+        for k in (0, robot.sole_frame_id["left"], robot.model.nframes - 1):
+            M = state.oMf[k]
+            assert np.array_equal(state.frame_poses[k, :9], M.rotation.reshape(9, order="F"))
+            assert np.array_equal(state.frame_poses[k, 9:], M.translation)
+    with pytest.raises(ValueError, match="read-only"):
+        state.frame_poses[0, 0] = 1.0
+
+
+def test_a_mask_change_makes_the_program_again() -> None:
+    robot = RobotModel("g1")
+    state = KinematicState(robot)
+    task = FrameTask(robot, robot.sole_frame_id["left"])
+    prog = RowProgram([], [task], [], robot.nv)
+    prog.run(state)
+    assert prog.dense_rows[0].shape == (6, robot.nv) and not prog.stale()
+    task.set_mask(np.array([False, False, True, True, True, False]))
+    assert prog.stale()
+    again = RowProgram([], [task], [], robot.nv)
+    again.run(state)
+    A = again.dense_rows[0]
+    assert np.array_equal(A, task.residual(state)[0]) and A.shape == (3, robot.nv)
+
+
+@pytest.mark.parametrize("robot_name", ["g1", "talos"])
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_the_qp_with_row_programs_answers_as_without(robot_name, mode) -> None:
+    """The QP controller over changing targets, λ and supports (double, then single on each side): the same
+    joint rates with the row programs as with the tasks' residuals, bit for bit, every tick."""
+    robot = RobotModel(robot_name)
+    cfg = QPConfig(mode=mode, stack="eq13" if mode == "strict" else "eq19")
+    on, off = QPController(robot, cfg), QPController(robot, dataclasses.replace(cfg, row_programs=False))
+    s_on, s_off = KinematicState(robot), KinematicState(robot)
+    q_on, q_off = robot.q_nominal.copy(), robot.q_nominal.copy()
+    rng = np.random.default_rng(11)
+    theta = robot.q_nominal[7:].copy()
+    for k in range(240):
+        support = ("double", "left", "double", "right")[k // 60]
+        theta = theta + 0.02 * rng.normal(size=robot.nj)
+        lam = float(rng.uniform())  # (λ weights the upper-body CoG and angular-momentum rows)
+        ref = Reference(theta_K=theta, theta_dot_K=np.zeros(robot.nj), support=support, lam=lam)
+        s_on.update(q_on)
+        s_off.update(q_off)
+        v_on, v_off = on.step(s_on, ref), off.step(s_off, ref)
+        assert np.array_equal(v_on, v_off), (k, np.abs(v_on - v_off).max())
+        q_on = pin.integrate(robot.model, q_on, v_on * cfg.dt)
+        q_off = pin.integrate(robot.model, q_off, v_off * cfg.dt)
+    assert on.solver._programs and not off.solver._programs
