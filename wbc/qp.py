@@ -288,7 +288,14 @@ class QPSolver:
         λ level's upper-body CoG rows, whose joints the upper-body imitation then fixes, do not make the
         held set dependent)."""
         nv, nj = state.robot.nv, state.robot.nj
-        prog = self._tick_program(state)
+        active = self.stack.active()
+        if self.mode == "weighted":
+            plan = self._unheld_plan(active)
+        elif self.stack.hard_contacts:
+            plan = self._levels_plan(state, active)
+        else:
+            plan = None
+        prog = self._tick_program(state, plan)
         J0, e0, E, e = self._contact_rows(state, nv, prog)
         lb, ub = self._joint_bounds(state)
         info = self.info
@@ -296,7 +303,7 @@ class QPSolver:
         iters = self.max_active_set_iterations
         if self.mode == "weighted":
             fixed, theta_fixed = self._no_fixed(nj)
-            rows, _ = self._task_rows(state, self.stack.active(), damping=True, held=False, prog=prog)
+            rows, _ = self._task_rows(state, active, damping=True, held=False, prog=prog)
             status, _, eq_res, viol = fastqp.solve_tasks(  # type: ignore[call-arg]
                 *rows, J0, e0, E, e, lb, ub, fixed, theta_fixed, 0.0, self.tol, iters, v
             )
@@ -307,7 +314,7 @@ class QPSolver:
             return v
         if J0.shape[0] == 6:  # every level in one compiled call
             ok, n_eq, n_as, eq_res, viol = fastqp.solve_levels(  # type: ignore[call-arg]
-                *self._level_rows(state, prog), J0, e0, E, e, lb, ub, self.tol, self._slack, iters, v
+                *self._level_rows(state, prog, plan), J0, e0, E, e, lb, ub, self.tol, self._slack, iters, v
             )
             info.max_eq_residual = max(info.max_eq_residual, eq_res)
             info.max_bound_violation = max(info.max_bound_violation, viol)
@@ -380,12 +387,15 @@ class QPSolver:
         slack = self._slack
         return eq_res <= slack and viol <= slack  # also False for NaN
 
-    def _level_rows(self, state: KinematicState, prog: RowProgram | None = None) -> tuple:
+    def _level_rows(
+        self, state: KinematicState, prog: RowProgram | None = None, plan: tuple | None = None
+    ) -> tuple:
         """The strict hierarchy's objective as `fastqp.solve_levels` takes it: `_task_rows_unheld`'s arrays
         over every level, tasks sorted by level (numbered from 0), with each task's level and each dense
         task's joint columns; the sorting is kept per set of (entry, level). `prog`: this tick's row program
         over the plan's tasks (`_tick_program`), else their residuals."""
-        plan = self._levels_plan(state)
+        if plan is None:
+            plan = self._levels_plan(state, self.stack.active())
         dense, sel, level_t, cols_t, has_cols, sel_idx, sel_len, sel_level, n_levels, ws, w2s = plan
         A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s, prog)
         return (
@@ -393,8 +403,7 @@ class QPSolver:
             *(sel_idx, sel_b, w2s, sel_len, sel_level, n_levels),
         )
 
-    def _levels_plan(self, state: KinematicState) -> tuple:
-        active = self.stack.active()
+    def _levels_plan(self, state: KinematicState, active: list[StackEntry]) -> tuple:
         key = (*map(id, active), *(en.level for en in active))
         plan = self._level_plans.get(key)
         if plan is None:
@@ -470,23 +479,18 @@ class QPSolver:
             self._fixed_template[nj] = t
         return t
 
-    def _tick_program(self, state: KinematicState) -> RowProgram | None:
-        """This tick's rows of the hard contacts and of the tasks the compiled QP takes (weighted: the active
-        entries; strict: every level's, when the main contact has 6 rows), run once (`tasks.program`); None
-        with `row_programs` off or no `frame_poses` in the state. The program is made once per set of tasks,
-        and again after a row layout change."""
+    def _tick_program(self, state: KinematicState, plan: tuple | None) -> RowProgram | None:
+        """This tick's rows of the hard contacts and of the tasks of `plan` (the weighted QP's entries, or
+        every level's of a strict hierarchy; None: the contacts alone), run once (`tasks.program`); None with
+        `row_programs` off or no `frame_poses` in the state. The program is made once per plan and set of
+        contacts (the plans are kept), and again after a row layout change."""
         if not self.row_programs or state.frame_poses is None:
             return None
         contacts = self.stack.hard_contacts
-        if self.mode == "weighted":
-            dense, sel = self._unheld_plan(self.stack.active())[:2]
-        elif contacts:
-            dense, sel = self._levels_plan(state)[:2]
-        else:  # (the levels one by one: their rows from the residuals)
-            dense, sel = [], []
-        key = (len(contacts), len(dense), *map(id, contacts), *(id(en.task) for en in (*dense, *sel)))
+        key = (id(plan), *map(id, contacts))
         prog = self._programs.get(key)
         if prog is None or prog.stale():
+            dense, sel = (plan[0], plan[1]) if plan is not None else ([], [])
             prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
             self._programs[key] = prog
         prog.run(state)
