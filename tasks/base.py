@@ -53,12 +53,23 @@ class Task(ABC):
         return self.jacobian(state), self.feedforward(state) - self.gain * self.error(state)
 
     def program(self) -> dict | None:
-        """The task as an entry of a compiled row program (`tasks.program`: its kind, rows, floats and indices),
-        or None (the default): the program takes its rows from `residual`."""
+        """The task as an entry of a compiled row program (`tasks.program`: its kind, rows, indices and
+        ``params``, its parameter array, the gain first, then the targets, which the task keeps up to date in
+        place), or None (the default): the program takes its rows from `residual`."""
         return None
 
-    def program_floats(self, out: np.ndarray) -> None:  # noqa: B027 - only tasks with a `program` write any
-        """This tick's parameters of `program` (the gain first, then the targets) into `out`."""
+
+class ParamGain:
+    """A task's `gain` [1/s], also kept as `_params[0]` (its parameters for a compiled row program)."""
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        return obj._gain
+
+    def __set__(self, obj, value) -> None:
+        obj._gain = value
+        obj._params[0] = value
 
 
 class Bounds(ABC):
@@ -79,3 +90,19 @@ class Inequality(ABC):
     @abstractmethod
     def rows(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         """(G (m, nv), h (m,))."""
+
+
+class ParamView:
+    """An array attribute of a task kept in its parameter array (`_<name>`, a view made once): reading it gives
+    that view (the next `set_target` changes it), setting it copies into it."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.attr = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        return getattr(obj, self.attr)
+
+    def __set__(self, obj, value) -> None:
+        getattr(obj, self.attr)[:] = value

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from tasks import kernels
-from tasks.base import Task, bump_layout_epoch
+from tasks.base import ParamGain, ParamView, Task, bump_layout_epoch
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
@@ -30,9 +30,10 @@ class CoGTask(Task):
         name: str = "cog",
         joints: np.ndarray | None = None,
     ):
+        # [gain, p_des (3), v_des (3)], kept in place (a compiled row program reads it: `tasks.program`)
+        self._params = np.zeros(7)
+        self._p_des, self._v_des = self._params[1:4], self._params[4:7]
         self.name, self.gain, self.axes = name, gain, np.asarray(axes, dtype=int)
-        self.p_des = np.zeros(3)
-        self.v_des = np.zeros(3)
         self.columns = None if joints is None else 6 + np.asarray(joints, dtype=int)
         self.acts_on_base = joints is None
         self._all_axes = tuple(axes) == (0, 1, 2)
@@ -43,9 +44,13 @@ class CoGTask(Task):
             self._rows = slice(int(a[0]), int(a[0]) + len(a))
         self._mask: np.ndarray | None = None  # (1, nv): 1 on the kept columns, built on first use
 
+    gain = ParamGain()
+    p_des = ParamView()  # the CoG target (3,) [m]
+    v_des = ParamView()  # its velocity (3,) [m/s], fed forward
+
     def set_target(self, p_des: np.ndarray, v_des: np.ndarray | None = None) -> None:
-        self.p_des = np.asarray(p_des, dtype=float)
-        self.v_des = np.zeros(3) if v_des is None else np.asarray(v_des, dtype=float)
+        self._p_des[:] = p_des
+        self._v_des[:] = 0.0 if v_des is None else v_des
 
     def error(self, state: KinematicState) -> np.ndarray:
         e = state.p_world_com - self.p_des
@@ -73,16 +78,17 @@ class CoGTask(Task):
     def program(self) -> dict | None:
         from tasks.program import COG
 
-        return {"kind": COG, "rows": len(self.axes), "floats": 7, "index": self.axes, "columns": self.columns}
-
-    def program_floats(self, out: np.ndarray) -> None:
-        out[0] = self.gain
-        out[1:4] = self.p_des
-        out[4:7] = self.v_des
+        return {
+            "kind": COG,
+            "rows": len(self.axes),
+            "params": self._params,
+            "index": self.axes,
+            "columns": self.columns,
+        }
 
     def follow(self, other: CoGTask) -> None:
-        """Share another CoG task's target (the upper-body CoG task follows the balance task)."""
-        self.p_des, self.v_des = other.p_des, other.v_des
+        """Take another CoG task's target (the upper-body CoG task follows the balance task)."""
+        self._params[1:] = other._params[1:]
 
 
 class FrameTask(Task):
@@ -102,6 +108,9 @@ class FrameTask(Task):
             frame = robot.model.getFrameId(frame)
         self.frame_id = int(frame)
         self.name = name or robot.model.frames[self.frame_id].name
+        # [gain, R_des row by row (9), p_des (3)], kept in place (a compiled row program reads it)
+        self._params = np.zeros(13)
+        self._R_des, self._p_des = self._params[1:10].reshape(3, 3), self._params[10:13]
         self.gain = gain
         # Jlog6 makes J the exact derivative of the log6 error; at zero error Jlog6 = I, so a task held at
         # its target (a contact) may skip it (log_jacobian=False) and use the local frame Jacobian.
@@ -111,11 +120,12 @@ class FrameTask(Task):
         self.set_target(pin.SE3.Identity())
         self.set_mask(np.ones(6, dtype=bool))
 
+    gain = ParamGain()
+
     def set_target(self, T_des: pin.SE3) -> None:
         self.T_des = pin.SE3(T_des)
-        self._R_des = np.ascontiguousarray(self.T_des.rotation)
-        self._p_des = np.array(self.T_des.translation)
-        self._target12 = np.concatenate((self._R_des.reshape(9), self._p_des))  # (`program_floats`)
+        self._R_des[:] = self.T_des.rotation
+        self._p_des[:] = self.T_des.translation
 
     def hold(self, state: KinematicState) -> None:
         """Target = where the frame is now."""
@@ -167,16 +177,12 @@ class FrameTask(Task):
         return {
             "kind": FRAME,
             "rows": len(rows),
-            "floats": 13,
+            "params": self._params,
             "frame": self.frame_id,
             "log_jacobian": self.log_jacobian,
             "index": self._columns,
             "index2": rows,
         }
-
-    def program_floats(self, out: np.ndarray) -> None:
-        out[0] = self.gain
-        out[1:] = self._target12
 
     def set_mask(self, mask: np.ndarray) -> None:
         """Rows kept, [linear xyz, angular xyz] (e.g. orientation only: [0, 0, 0, 1, 1, 1])."""
@@ -218,9 +224,13 @@ class PostureTask(Task):
         gain: float = 10.0,
         name: str = "posture",
     ):
-        self.name, self.gain = name, gain
         names = robot.joint_names if joints is None else tuple(joints)
         self.joint_ids = robot.indices(names)  # into the joint arrays (nj,)
+        m = len(self.joint_ids)
+        # [gain, θ_des (m), θ̇_des (m)], kept in place (a compiled row program reads it)
+        self._params = np.zeros(1 + 2 * m)
+        self._theta_des, self._theta_dot_des = self._params[1 : 1 + m], self._params[1 + m :]
+        self.name, self.gain = name, gain
         self.nv = robot.nv
         self._J = np.zeros((len(self.joint_ids), robot.nv))
         self._J[np.arange(len(self.joint_ids)), 6 + self.joint_ids] = 1.0
@@ -231,17 +241,16 @@ class PostureTask(Task):
         if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):  # a slice is cheaper
             self._pick = slice(int(ids[0]), int(ids[0]) + len(ids))
             self._q_index = slice(7 + int(ids[0]), 7 + int(ids[0]) + len(ids))
-        self.theta_des = robot.q_nominal[7:][self.joint_ids].copy()
-        self.theta_dot_des = np.zeros(len(self.joint_ids))
+        self._theta_des[:] = robot.q_nominal[7:][self.joint_ids]
+
+    gain = ParamGain()
+    theta_des = ParamView()  # θ_K over the task's joints (m,) [rad]
+    theta_dot_des = ParamView()  # θ̇_K,ref over them (m,) [rad/s]
 
     def set_target(self, theta_all: np.ndarray, theta_dot_all: np.ndarray | None = None) -> None:
         """Targets given for all joints (nj,), the task keeps its subset."""
-        self.theta_des = np.array(np.asarray(theta_all, dtype=float)[self._pick])
-        self.theta_dot_des = (
-            np.zeros(len(self.joint_ids))
-            if theta_dot_all is None
-            else np.array(np.asarray(theta_dot_all)[self._pick])
-        )
+        self._theta_des[:] = np.asarray(theta_all, dtype=float)[self._pick]
+        self._theta_dot_des[:] = 0.0 if theta_dot_all is None else np.asarray(theta_dot_all)[self._pick]
 
     def error(self, state: KinematicState) -> np.ndarray:
         return state.q[self._q_index] - self.theta_des
@@ -261,14 +270,12 @@ class PostureTask(Task):
     def program(self) -> dict | None:
         from tasks.program import SELECTION
 
-        m = len(self.joint_ids)
-        return {"kind": SELECTION, "rows": m, "floats": 1 + 2 * m, "index": 7 + self.joint_ids}
-
-    def program_floats(self, out: np.ndarray) -> None:
-        m = len(self.joint_ids)
-        out[0] = self.gain
-        out[1 : 1 + m] = self.theta_des
-        out[1 + m :] = self.theta_dot_des
+        return {
+            "kind": SELECTION,
+            "rows": len(self.joint_ids),
+            "params": self._params,
+            "index": 7 + self.joint_ids,
+        }
 
 
 class AngularMomentumTask(Task):

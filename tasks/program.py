@@ -5,8 +5,9 @@ few numpy operations or a compiled call, and their Python cost was most of the r
 described by arrays (`Task.program`: a frame pose, the CoG, a joint selection) is evaluated here instead, with
 the numbers of its `residual` (the same operations in the same order: `tests/test_task_program.py` checks them
 bit for bit); any other task (`Task.program` None) still gives its rows through `residual`, which the program
-copies into place. A task's per-tick parameters (gain, targets) are copied into the program's float array by
-`Task.program_floats` before the call.
+copies into place. A task's per-tick parameters are gathered into the program's float array by
+one copy of the tasks' parameter arrays (``params``: the gain, then the targets, which each task keeps
+up to date in place) before the call.
 
 Kinds and their floats (after the gain, `floats[0]`):
 
@@ -114,11 +115,11 @@ class RowProgram:
         self.ints = np.zeros((len(self.tasks), 8), dtype=np.int64)
         self.colmask = np.zeros((max(len(self.tasks), 1), self.nv))
         self.external: list[tuple[Task, int, int, bool]] = []
-        self.views: list[tuple[Task, np.ndarray]] = []
         rows_c, rows_d = sum(counts[:n_c]), sum(counts[n_c : n_c + n_d])
         self.A = np.zeros((rows_c + rows_d, self.nv))  # the selection tasks' values follow in b only
         self.b = np.zeros(sum(counts))
-        floats = np.zeros(max(sum(spec.get("floats", 0) for spec in self._specs if spec is not None), 1))
+        params = [spec["params"] for spec in self._specs if spec is not None and spec["kind"] != EXTERNAL]
+        floats = np.zeros(max(sum(len(a) for a in params), 1))
         idx: list[int] = []
         row = f0 = 0
         for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
@@ -141,12 +142,13 @@ class RowProgram:
                     columns is not None
                 ):  # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
                     self.colmask[t, np.asarray(columns, dtype=int)] = 1.0
-                self.views.append((task, floats[f0 : f0 + spec["floats"]]))
-                f0 += spec["floats"]
+                f0 += len(spec["params"])
             row += m
         self.floats = floats
+        self._params = params  # the tasks' own arrays, copied into `floats` by every run
+        self._used = floats[:f0]
         self.idx = np.array(idx if idx else [0], dtype=np.int64)
-        self.compiled = bool(self.views)
+        self.compiled = bool(params)
         # the groups' views into A and b (made once: the arrays are the program's own)
         self.contact_counts = np.array(counts[:n_c], dtype=np.int64)
         self.contact_rows = (self.A[:rows_c], self.b[:rows_c])
@@ -163,10 +165,9 @@ class RowProgram:
         """Every group's rows at `state` (a `KinematicState` with `frame_poses`)."""
         if not self._built:
             self._build(state)
-        for task, view in self.views:
-            task.program_floats(view)
         A, b = self.A, self.b
         if self.compiled:
+            np.concatenate(self._params, out=self._used)  # this tick's gains and targets, in one copy
             _run(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world,
                  state.p_world_com, state.J_com, state.q, A, b)  # fmt: skip
         for task, r0, m, values_only in self.external:

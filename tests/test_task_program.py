@@ -144,3 +144,26 @@ def test_the_qp_with_row_programs_answers_as_without(robot_name, mode) -> None:
         q_on = pin.integrate(robot.model, q_on, v_on * cfg.dt)
         q_off = pin.integrate(robot.model, q_off, v_off * cfg.dt)
     assert on.solver._programs and not off.solver._programs
+
+
+def test_gains_and_targets_set_any_way_reach_the_program() -> None:
+    """A gain set as an attribute, a target set through `set_target`, through its attribute or followed from
+    another task: the program's rows are the residuals' (the parameters are kept in place)."""
+    robot = RobotModel("talos")
+    state = KinematicState(robot)
+    cog, upper = CoGTask(gain=4.0), CoGTask(gain=2.0, axes=(0, 1), joints=np.arange(12, robot.nj))
+    posture, foot = PostureTask(robot, gain=3.0), FrameTask(robot, robot.sole_frame_id["left"])
+    prog = RowProgram([foot], [cog, upper], [posture], robot.nv)
+    prog.run(state)
+    cog.gain, posture.gain, foot.gain = 9.0, 0.5, 40.0
+    cog.p_des = np.array([0.1, -0.2, 0.7])
+    upper.follow(cog)
+    posture.theta_des = np.full(robot.nj, 0.3)
+    foot.set_target(pin.SE3(pin.utils.rpyToMatrix(0.1, 0.0, 0.2), np.array([0.0, 0.1, 0.05])))
+    prog.run(state)
+    assert np.array_equal(upper.p_des, cog.p_des) and upper.p_des is not cog.p_des
+    assert np.array_equal(prog.contact_rows[1], foot.residual(state)[1])
+    assert np.array_equal(
+        prog.dense_rows[1], np.concatenate([cog.residual(state)[1], upper.residual(state)[1]])
+    )
+    assert np.array_equal(prog.selection_b, posture.residual(state)[1])
