@@ -299,10 +299,14 @@ class AngularMomentumTask(Task):
         self.mass = float(pin.computeTotalMass(model))
         self.height = float(p_com[2]) - z_sole
         self._scale = 1.0 / (self.mass * self.height**2)
-        self.omega_des = np.zeros(3)
+        # [1 / (M h²), omega_des (3)], kept in place (a compiled row program reads it)
+        self._params = np.array([self._scale, 0.0, 0.0, 0.0])
+        self._omega_des = self._params[1:4]
+
+    omega_des = ParamView()  # the target ω_G (3,) [rad/s]
 
     def set_target(self, omega_des: np.ndarray) -> None:
-        self.omega_des = np.asarray(omega_des, dtype=float)
+        self._omega_des[:] = omega_des
 
     def error(self, state: KinematicState) -> np.ndarray:
         raise NotImplementedError(
@@ -313,11 +317,9 @@ class AngularMomentumTask(Task):
         return state.A_G[3:6] * self._scale
 
     def program(self) -> dict | None:
-        from tasks.program import EXTERNAL
+        from tasks.program import CENTROIDAL
 
-        # its rows from `residual`, counted here: computing A_G refreshes pinocchio's CoG, so it must not run
-        # before the CoG tasks' rows of the same tick (as their order in the stack has it)
-        return {"kind": EXTERNAL, "rows": 3}
+        return {"kind": CENTROIDAL, "rows": 3, "params": self._params}
 
     def residual(self, state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
         return self.jacobian(state), self.omega_des.copy()

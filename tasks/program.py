@@ -12,9 +12,12 @@ up to date in place) before the call.
 Kinds and their floats (after the gain, `floats[0]`):
 
 - ``EXTERNAL``: rows from `residual`, after the compiled ones, with their count given (``{"kind": EXTERNAL,
-  "rows": m}``, for a task whose residual changes the state: `AngularMomentumTask`'s centroidal map also
-  refreshes pinocchio's CoG, which the CoG rows read). A task with no `program` at all is external too, its
-  count taken from one `residual` when the program is made.
+  "rows": m}``). A task with no `program` at all is external too, its count taken from one `residual` when
+  the program is made.
+- ``CENTROIDAL`` (`tasks.kinematic.AngularMomentumTask`): floats[0] is its scale 1 / (M h²), then ω_des (3);
+  rows = A_G's angular rows × scale. Computing A_G (`KinematicState.A_G`, pinocchio's centroidal map) also
+  refreshes pinocchio's CoG: the CoG tasks before it in the list read the CoG of before, those after it the
+  refreshed one, as their residuals in that order would.
 - ``FRAME`` (`tasks.kinematic.FrameTask`): R_des row by row (9), p_des (3); the frame's placement is read from
   `KinematicState.frame_poses`; rows = the kept rows of the 6 (`FrameTask.set_mask`).
 - ``COG`` (`tasks.kinematic.CoGTask`): p_des (3), v_des (3) [m, m/s]; rows = its axes of `J_com`, its columns
@@ -33,13 +36,13 @@ from tasks.base import Task, layout_epoch
 from tasks.kernels import frame_rows_local
 from wbc.jit import AVAILABLE, njit
 
-EXTERNAL, FRAME, COG, SELECTION = 0, 1, 2, 3
+EXTERNAL, FRAME, COG, SELECTION, CENTROIDAL = 0, 1, 2, 3, 4
 # the int columns of a task's row in `ints`
 _KIND, _ROW0, _NROWS, _F0, _FRAME, _LOGJ, _I0, _NI = range(8)
 
 
 @njit
-def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A, b):
+def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b):
     """Every non-external task's rows into A, b (dense tasks) or b (selection tasks: their values only)."""
     nv = J_world.shape[1]
     J6 = np.empty((6, nv))
@@ -72,6 +75,7 @@ def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A, b):
         elif kind == COG:
             rows = idx[i0 : i0 + m]
             masked = ni != 0
+            c = com_after if ints[t, _FRAME] != 0 else com
             for k in range(m):
                 a = rows[k]
                 if masked:
@@ -80,10 +84,15 @@ def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A, b):
                 else:
                     for j in range(nv):
                         A[r0 + k, j] = J_com[a, j]
-                b[r0 + k] = (floats[f0 + 1 + a] - com[a]) * gain + floats[f0 + 4 + a]
+                b[r0 + k] = (floats[f0 + 1 + a] - c[a]) * gain + floats[f0 + 4 + a]
         elif kind == SELECTION:
             for k in range(m):
                 b[r0 + k] = (q[idx[i0 + k]] - floats[f0 + 1 + k]) * -gain + floats[f0 + 1 + m + k]
+        elif kind == CENTROIDAL:
+            for k in range(3):
+                for j in range(nv):
+                    A[r0 + k, j] = A_G[3 + k, j] * gain
+                b[r0 + k] = floats[f0 + 1 + k]
 
 
 class RowProgram:
@@ -122,6 +131,7 @@ class RowProgram:
         floats = np.zeros(max(sum(len(a) for a in params), 1))
         idx: list[int] = []
         row = f0 = 0
+        self.centroidal = False  # a centroidal task met so far (then: after the loop, any)
         for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
             m = counts[t]
             ints = self.ints[t]
@@ -131,7 +141,7 @@ class RowProgram:
                 self.external.append((task, row, m, t >= n_c + n_d))
             else:
                 ints[_KIND] = spec["kind"]
-                ints[_FRAME] = spec.get("frame", 0)
+                ints[_FRAME] = spec.get("frame", int(self.centroidal and spec["kind"] == COG))
                 ints[_LOGJ] = int(spec.get("log_jacobian", False))
                 first, second = spec.get("index", ()), spec.get("index2", ())
                 columns = spec.get("columns")
@@ -143,12 +153,14 @@ class RowProgram:
                 ):  # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
                     self.colmask[t, np.asarray(columns, dtype=int)] = 1.0
                 f0 += len(spec["params"])
+                self.centroidal = self.centroidal or spec["kind"] == CENTROIDAL
             row += m
         self.floats = floats
         self._params = params  # the tasks' own arrays, copied into `floats` by every run
         self._used = floats[:f0]
         self.idx = np.array(idx if idx else [0], dtype=np.int64)
         self.compiled = bool(params)
+        self._no_A_G = np.zeros((6, self.nv))
         # the groups' views into A and b (made once: the arrays are the program's own)
         self.contact_counts = np.array(counts[:n_c], dtype=np.int64)
         self.contact_rows = (self.A[:rows_c], self.b[:rows_c])
@@ -168,8 +180,13 @@ class RowProgram:
         A, b = self.A, self.b
         if self.compiled:
             np.concatenate(self._params, out=self._used)  # this tick's gains and targets, in one copy
+            com = state.p_world_com
+            if self.centroidal:  # (A_G refreshes the CoG that `com` views: the value of before, copied)
+                com, A_G = com.copy(), state.A_G
+            else:
+                A_G = self._no_A_G
             _run(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world,
-                 state.p_world_com, state.J_com, state.q, A, b)  # fmt: skip
+                 com, state.J_com, state.q, A_G, state.p_world_com, A, b)  # fmt: skip
         for task, r0, m, values_only in self.external:
             A_t, b_t = task.residual(state)
             if not values_only:
@@ -177,4 +194,4 @@ class RowProgram:
             b[r0 : r0 + m] = b_t
 
 
-__all__ = ["COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram"]
+__all__ = ["CENTROIDAL", "COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram"]

@@ -38,8 +38,8 @@ def _random_state(robot: RobotModel, state: KinematicState, rng) -> None:
 @pytest.mark.parametrize("robot_name", ["g1", "talos"])
 def test_program_rows_are_the_residuals_bit_for_bit(robot_name) -> None:
     """Every kind (frame with and without Jlog6, a masked frame, CoG on all axes and on some axes and joints,
-    selection) and external tasks (with a given row count, and without a program) over random states and
-    targets: A and b equal to the stacked residuals exactly."""
+    centroidal angular momentum, selection) and external tasks (without a program) over random states and
+    targets: A and b equal to the residuals stacked in the list's order, exactly."""
     robot = RobotModel(robot_name)
     state = KinematicState(robot)
     rng = np.random.default_rng(5)
@@ -52,7 +52,8 @@ def test_program_rows_are_the_residuals_bit_for_bit(robot_name) -> None:
         CoGTask(gain=7.0),
         CoGTask(gain=3.0, axes=(0, 1), joints=np.arange(12, robot.nj)),
         _PlainFrame(robot, robot.model.nframes - 1, gain=2.0),
-        AngularMomentumTask(robot),  # last, as in the controller's stack (its A_G refreshes the CoG)
+        AngularMomentumTask(robot),  # (its A_G refreshes pinocchio's CoG: the CoG task after it reads that)
+        CoGTask(gain=5.0, axes=(1,)),
     ]
     sel = [
         PostureTask(robot, gain=5.0),
@@ -72,6 +73,8 @@ def test_program_rows_are_the_residuals_bit_for_bit(robot_name) -> None:
                 task.set_target(pin.SE3.Random())
             elif isinstance(task, CoGTask):
                 task.set_target(rng.normal(size=3), rng.normal(size=3))
+            else:
+                task.set_target(rng.normal(size=3))
         for task in sel:
             task.set_target(rng.normal(size=robot.nj), rng.normal(size=robot.nj))
         contacts[0].set_target(pin.SE3.Random())
@@ -85,7 +88,7 @@ def test_program_rows_are_the_residuals_bit_for_bit(robot_name) -> None:
         b_sel = np.concatenate([task.residual(ref_state)[1] for task in sel])
         assert np.array_equal(prog.selection_b, b_sel)
     assert prog.contact_counts.tolist() == [6]
-    assert prog.dense_counts.tolist() == [6, 6, 2, 3, 2, 6, 3]
+    assert prog.dense_counts.tolist() == [6, 6, 2, 3, 2, 6, 3, 1]
 
 
 def test_frame_poses_are_the_frame_placements() -> None:
