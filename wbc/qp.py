@@ -303,7 +303,7 @@ class QPSolver:
         iters = self.max_active_set_iterations
         if self.mode == "weighted":
             fixed, theta_fixed = self._no_fixed(nj)
-            rows, _ = self._task_rows(state, active, damping=True, held=False, prog=prog)
+            rows, _ = self._task_rows(state, active, damping=True, held=False, prog=prog, plan=plan)
             status, _, eq_res, viol = fastqp.solve_tasks(  # type: ignore[call-arg]
                 *rows, J0, e0, E, e, lb, ub, fixed, theta_fixed, 0.0, self.tol, iters, v
             )
@@ -438,10 +438,8 @@ class QPSolver:
             if ns is None:
                 ns = self._row_counts[counts] = np.array(counts, dtype=np.int64)
             sel_b = _fresh_rows([en.task.residual(state)[1] for en in sel]) if sel else self._empty_rows(0)[1]
-        for i, en in enumerate(dense):
-            ws[i] = en.weight
-        for i, en in enumerate(sel):
-            w2s[i] = en.weight * en.weight
+        ws[:] = [en.weight for en in dense]  # (one assignment: cheaper than one per entry)
+        w2s[:] = [en.weight * en.weight for en in sel]
         return A_all, b_all, ns, sel_b
 
     def _level_plan(self, nj: int, active: list[StackEntry]) -> tuple:
@@ -543,14 +541,22 @@ class QPSolver:
             lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
         return lb, ub
 
-    def _task_rows(self, state, entries, damping: bool, held: bool, prog: RowProgram | None = None):
+    def _task_rows(
+        self,
+        state,
+        entries,
+        damping: bool,
+        held: bool,
+        prog: RowProgram | None = None,
+        plan: tuple | None = None,
+    ):
         """(rows, parts): the objective as `fastqp.solve_tasks` takes it (dense tasks' rows stacked with
         their weights and row counts, the damping, selection tasks' values at their v indices with their
         squared weights and lengths), and, with `held`, the level's parts to hold below it: (unweighted
         rows A, their joint columns or None for all, None) per dense task and (None, None, joint indices)
         per selection task."""
         if not held:
-            return self._task_rows_unheld(state, entries, damping, prog), []
+            return self._task_rows_unheld(state, entries, damping, prog, plan), []
         nv = state.robot.nv
         As, bs, ws, ns = [], [], [], []
         sel_tasks, sbs, w2s = [], [], []
@@ -589,11 +595,14 @@ class QPSolver:
         rows = (A_all, b_all, np.array(ws, dtype=float), np.array(ns, dtype=np.int64), mu, sel[0], sel_b)
         return (*rows, np.array(w2s, dtype=float), sel[1]), parts
 
-    def _task_rows_unheld(self, state, entries, damping: bool, prog: RowProgram | None = None) -> tuple:
+    def _task_rows_unheld(
+        self, state, entries, damping: bool, prog: RowProgram | None = None, plan: tuple | None = None
+    ) -> tuple:
         """`_task_rows` without parts to hold (the weighted QP, a strict hierarchy's last level): the entries'
-        split into dense and selection tasks and the selection indices are kept per set of entries. `prog`:
-        this tick's row program over them (`_tick_program`), else their residuals."""
-        dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(entries)
+        split into dense and selection tasks and the selection indices are kept per set of entries (`plan`:
+        theirs, when the caller has it). `prog`: this tick's row program over them (`_tick_program`), else
+        their residuals."""
+        dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(entries) if plan is None else plan
         A_all, b_all, ns, sel_b = self._stacked(state, dense, sel, ws, w2s, prog)
         return A_all, b_all, ws, ns, self.damping if damping else 0.0, sel_idx, sel_b, w2s, sel_len
 
