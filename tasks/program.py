@@ -37,8 +37,10 @@ from tasks.kernels import frame_rows_local
 from wbc.jit import AVAILABLE, njit
 
 EXTERNAL, FRAME, COG, SELECTION, CENTROIDAL = 0, 1, 2, 3, 4
-# the int columns of a task's row in `ints`
-_KIND, _ROW0, _NROWS, _F0, _FRAME, _LOGJ, _I0, _NI = range(8)
+# the int columns of a task's row in `ints`: its kind, first row (into b, and A for a dense task), row count,
+# first float, `_AUX` (FRAME: the frame id; COG: 1 when it comes after a centroidal task), Jlog6 (FRAME), first
+# index in `idx` and the count of its first index list
+_KIND, _ROW0, _NROWS, _F0, _AUX, _LOGJ, _I0, _NI = range(8)
 
 
 @njit
@@ -56,7 +58,7 @@ def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_aft
         i0, ni = ints[t, _I0], ints[t, _NI]
         gain = floats[f0]
         if kind == FRAME:
-            fid = ints[t, _FRAME]
+            fid = ints[t, _AUX]
             for i in range(3):
                 for j in range(3):
                     R[i, j] = poses[fid, i + 3 * j]
@@ -75,7 +77,7 @@ def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_aft
         elif kind == COG:
             rows = idx[i0 : i0 + m]
             masked = ni != 0
-            c = com_after if ints[t, _FRAME] != 0 else com
+            c = com_after if ints[t, _AUX] != 0 else com
             for k in range(m):
                 a = rows[k]
                 if masked:
@@ -93,6 +95,27 @@ def _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_aft
                 for j in range(nv):
                     A[r0 + k, j] = A_G[3 + k, j] * gain
                 b[r0 + k] = floats[f0 + 1 + k]
+
+
+_WARM = [False]
+
+
+def warm_up() -> None:
+    """Load `_run` from numba's cache (compiling it on a machine's first run, some seconds) for the argument
+    types `RowProgram.run` passes, on scratch arrays: `QPSolver` calls it at construction, so that no control
+    tick pays for it (a live loop's first tick would otherwise stall past its watchdogs)."""
+    if _WARM[0] or not AVAILABLE:
+        return
+    nv = 7
+    poses = np.zeros((1, 12))
+    poses.flags.writeable = False  # (as `KinematicState.frame_poses`)
+    c3 = np.zeros(3)
+    _run(
+        np.zeros((0, 8), dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, nv)), poses,
+        np.zeros((6, nv), order="F"), c3, np.zeros((3, nv)), np.zeros(nv + 1), np.zeros((6, nv)), c3,
+        np.zeros((0, nv)), np.zeros(0),
+    )  # fmt: skip
+    _WARM[0] = True
 
 
 class RowProgram:
@@ -116,7 +139,7 @@ class RowProgram:
         n_c, n_d, _ = self.groups
         counts = []
         for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
-            if spec is None:  # (a task with side effects on the state gives its row count in `program`)
+            if spec is None:  # no program: its row count from one residual (see EXTERNAL for side effects)
                 A, bb = task.residual(state)
                 counts.append(len(bb) if t >= n_c + n_d else A.shape[0])
             else:
@@ -141,16 +164,15 @@ class RowProgram:
                 self.external.append((task, row, m, t >= n_c + n_d))
             else:
                 ints[_KIND] = spec["kind"]
-                ints[_FRAME] = spec.get("frame", int(self.centroidal and spec["kind"] == COG))
+                ints[_AUX] = spec.get("frame", int(self.centroidal and spec["kind"] == COG))
                 ints[_LOGJ] = int(spec.get("log_jacobian", False))
                 first, second = spec.get("index", ()), spec.get("index2", ())
                 columns = spec.get("columns")
                 ints[_NI] = len(first) if spec["kind"] != COG else int(columns is not None)
                 idx.extend(int(i) for i in first)
                 idx.extend(int(i) for i in second)
-                if (
-                    columns is not None
-                ):  # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
+                # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
+                if columns is not None:
                     self.colmask[t, np.asarray(columns, dtype=int)] = 1.0
                 f0 += len(spec["params"])
                 self.centroidal = self.centroidal or spec["kind"] == CENTROIDAL
@@ -194,4 +216,4 @@ class RowProgram:
             b[r0 : r0 + m] = b_t
 
 
-__all__ = ["CENTROIDAL", "COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram"]
+__all__ = ["CENTROIDAL", "COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram", "warm_up"]

@@ -170,3 +170,45 @@ def test_gains_and_targets_set_any_way_reach_the_program() -> None:
         prog.dense_rows[1], np.concatenate([cog.residual(state)[1], upper.residual(state)[1]])
     )
     assert np.array_equal(prog.selection_b, posture.residual(state)[1])
+
+
+_FIRST_TICKS = """
+import json, sys
+from tasks import kernels, program
+from wbc import fastqp
+from wbc.controller import QPConfig, QPController
+from wbc.model import RobotModel
+from wbc.reference import Reference
+from wbc.state import KinematicState
+
+robot = RobotModel(sys.argv[1])
+ctrl = QPController(robot, QPConfig())
+used = (program._run, kernels.frame_rows_local, fastqp.solve_tasks)
+before = [len(k.signatures) for k in used]
+state = KinematicState(robot)
+for support in ("double", "left", "double", "right"):
+    ctrl.step(state, Reference(theta_K=robot.q_nominal[7:].copy(), support=support))
+print(json.dumps([before, [len(k.signatures) for k in used]]))
+"""
+
+
+@pytest.mark.parametrize("robot_name", ["g1", "talos"])
+def test_no_control_tick_compiles(robot_name) -> None:
+    """In a fresh process, the QP controller loads every compiled kernel its ticks call at construction
+    (`tasks.program.warm_up`, `wbc.fastqp.warm_up`): its first ticks, in double and single support, add no
+    compiled signature (a live loop's first tick stalled 0.83 s past its watchdog when the row kernel compiled
+    there)."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_TICKS, robot_name],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    before, after = json.loads(out.stdout.strip().splitlines()[-1])
+    # (the frame kernel runs inside the row kernel: no signature of its own unless a residual calls it)
+    assert before == after and before[0] >= 1 and before[2] >= 1, (before, after)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg.lapack import dgesv, dposv
 
+from tasks import program
 from tasks.base import Bounds, Inequality, Task
 from tasks.kinematic import FrameTask
 from tasks.limits import combined_rate_bounds
@@ -171,6 +172,8 @@ class QPSolver:
         self._row_counts: dict[tuple, np.ndarray] = {}  # the dense tasks' row counts as an array (read only)
         self._level_plans: dict[tuple, tuple] = {}  # strict: per set of (entry, level), see _level_rows
         self.row_programs = row_programs
+        if self.compiled and row_programs:
+            program.warm_up()
         self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
 
     # -- problem data ------------------------------------------------------------------------------
