@@ -172,6 +172,23 @@ def frame_rows_local(
                 J[i, c] = col[i]
 
 
+_WARM = [False]
+
+
+def warm_up() -> None:
+    """Load `frame_rows_local` from numba's cache (compiled on a machine's first run) for the argument types
+    `FrameTask.residual` passes (pinocchio's column-major rotation and `data.J`), on scratch arrays: a frame
+    task's construction calls it, so that no control tick pays for it."""
+    if _WARM[0] or not AVAILABLE:
+        return
+    nv = 7
+    frame_rows_local(
+        np.eye(3, order="F"), np.zeros(3), np.eye(3), np.zeros(3), np.zeros((6, nv), order="F"),
+        np.arange(nv, dtype=np.int64), 1.0, True, np.empty((6, nv)), np.empty(6),
+    )  # fmt: skip
+    _WARM[0] = True
+
+
 def supporting_columns(model, joint_id: int) -> np.ndarray:
     """The velocity indices (int64, ascending) of the joints from the root to `joint_id`: the only nonzero
     columns of a frame Jacobian on that joint."""
@@ -185,4 +202,4 @@ def supporting_columns(model, joint_id: int) -> np.ndarray:
     return np.array(sorted(cols), dtype=np.int64)
 
 
-__all__ = ["AVAILABLE", "frame_rows_local", "supporting_columns"]
+__all__ = ["AVAILABLE", "frame_rows_local", "supporting_columns", "warm_up"]

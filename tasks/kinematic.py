@@ -115,8 +115,9 @@ class FrameTask(Task):
         # Jlog6 makes J the exact derivative of the log6 error; at zero error Jlog6 = I, so a task held at
         # its target (a contact) may skip it (log_jacobian=False) and use the local frame Jacobian.
         self.log_jacobian = log_jacobian
-        # the rows come from one compiled kernel over data.J (`tasks.kernels`)
+        # the rows come from one compiled kernel over data.J (`tasks.kernels`), loaded now rather than at a tick
         self._columns = kernels.supporting_columns(robot.model, robot.model.frames[self.frame_id].parentJoint)
+        kernels.warm_up()
         self.set_target(pin.SE3.Identity())
         self.set_mask(np.ones(6, dtype=bool))
 

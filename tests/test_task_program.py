@@ -181,23 +181,26 @@ from wbc.model import RobotModel
 from wbc.reference import Reference
 from wbc.state import KinematicState
 
+from wbc.reference import AnalyticController
+
 robot = RobotModel(sys.argv[1])
-ctrl = QPController(robot, QPConfig())
+ctrls = [QPController(robot, QPConfig()), AnalyticController(robot)]
 used = (program._run, kernels.frame_rows_local, fastqp.solve_tasks)
 before = [len(k.signatures) for k in used]
-state = KinematicState(robot)
-for support in ("double", "left", "double", "right"):
-    ctrl.step(state, Reference(theta_K=robot.q_nominal[7:].copy(), support=support))
+for ctrl in ctrls:
+    state = KinematicState(robot)
+    for support in ("double", "left", "double", "right"):
+        ctrl.step(state, Reference(theta_K=robot.q_nominal[7:].copy(), support=support))
 print(json.dumps([before, [len(k.signatures) for k in used]]))
 """
 
 
 @pytest.mark.parametrize("robot_name", ["g1", "talos"])
 def test_no_control_tick_compiles(robot_name) -> None:
-    """In a fresh process, the QP controller loads every compiled kernel its ticks call at construction
-    (`tasks.program.warm_up`, `wbc.fastqp.warm_up`): its first ticks, in double and single support, add no
-    compiled signature (a live loop's first tick stalled 0.83 s past its watchdog when the row kernel compiled
-    there)."""
+    """In a fresh process, the QP and analytic controllers load every compiled kernel their ticks call at
+    construction (`tasks.program.warm_up`, `tasks.kernels.warm_up`, `wbc.fastqp.warm_up`): their first ticks,
+    in double and single support, add no compiled signature (a live loop's first tick stalled 0.83 s past its
+    watchdog when the row kernel compiled there)."""
     import json
     import subprocess
     import sys
@@ -210,5 +213,4 @@ def test_no_control_tick_compiles(robot_name) -> None:
         timeout=300,
     )
     before, after = json.loads(out.stdout.strip().splitlines()[-1])
-    # (the frame kernel runs inside the row kernel: no signature of its own unless a residual calls it)
-    assert before == after and before[0] >= 1 and before[2] >= 1, (before, after)
+    assert before == after and min(before) >= 1, (before, after)
