@@ -264,25 +264,10 @@ def imitate(
     return metrics
 
 
-#: The columns of compare.md (compare.json has `METRIC_KEYS`, these among them). Balance is judged by the margin: a CoP from sole
-#: sensors never leaves the loaded sensors' polygon, so `zmp_inside_fraction` is 1 on nearly every run.
-COMPARE_COLUMNS = (
-    "fell",
-    "fall_time_s",
-    "zmp_edge_fraction",
-    "zmp_margin_p05_m",
-    "min_zmp_margin_m",
-    "delta_zmp",
-    "delta_kin",
-    "tempo_ratio",
-    "steps_lifted",
-    "swing_apex_ratio",
-    "lambda_one_fraction",
-    "tick_us_median",
-    "tick_us_p99",
-    "fallback_count",
-    "real_time_factor",
-)
+#: The columns of compare.md: every metric of `METRIC_KEYS` (compare.json has them all) but `zmp_inside_fraction`.
+#: Balance is judged by the margin: a CoP from sole sensors never leaves the loaded sensors' polygon, so the
+#: inside fraction is 1 on nearly every run.
+COMPARE_COLUMNS = tuple(k for k in METRIC_KEYS if k != "zmp_inside_fraction")
 
 
 def compare(
