@@ -208,6 +208,23 @@ def test_numeric_scale_reaches_the_reader(tmp_path, capsys):
             "argument --seconds: expected a finite number > 0, got 'nan'",
         ),
         (
+            ["imitate", "--robot", "g1", "--single-support-pace", "0"],
+            "argument --single-support-pace: expected a number in (0, 1] (1: the human's pace), got '0'",
+        ),
+        (
+            ["compare", "--robot", "g1", "--single-support-pace", "1.5"],
+            "argument --single-support-pace: expected a number in (0, 1] (1: the human's pace), got '1.5'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--set", "qp.w_balance"],
+            "argument --set: expected FIELD=VALUE (e.g. qp.w_balance=300), got 'qp.w_balance'",
+        ),
+        (
+            ["imitate", "--robot", "g1", "--set", "qp.w_balance=abc"],
+            'argument --set: qp.w_balance: expected a JSON value (a number, true/false, null or a "string"), '
+            "got 'abc'",
+        ),
+        (
             ["stream-replay", "x.bvh", "--port", "70000"],
             "argument --port: expected a UDP port 1-65535, got '70000'",
         ),
@@ -229,6 +246,22 @@ def test_bad_numbers_are_refused_by_the_parser(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()
+
+
+def test_imitate_set_and_single_support_pace_reach_the_run(tmp_path, capsys):
+    """`--set FIELD=VALUE` and `--single-support-pace` are applied to the run's config (metrics.json records
+    them); an unknown field is refused before the run, naming the valid ones."""
+    out = tmp_path / "run"
+    args = ["imitate", "--robot", "g1", "--seconds", "0.1", "--no-video", "--out", str(out)]
+    assert main([*args, "--single-support-pace", "0.5", "--set", "qp.w_balance=300"]) == 0
+    config = json.loads((out / "metrics.json").read_text())["config"]
+    assert config["stepping"]["single_support_pace"] == 0.5
+    assert config["qp"]["w_balance"] == 300
+    capsys.readouterr()
+    assert main([*args, "--overwrite", "--set", "qp.nope=1"]) == 2
+    err = capsys.readouterr().err
+    assert "wbc: error: unknown option 'qp.nope'; valid qp.*: backend, balance," in err
+    assert "imitate (qp)" not in err  # (no progress bar: refused before the simulation)
 
 
 def test_an_output_path_that_cannot_be_a_folder_fails_before_the_run(tmp_path, capsys):

@@ -145,22 +145,102 @@ def test_analytic_controller_steps_the_walk_and_the_kick(robot, clip):
 
 @pytest.mark.parametrize("clip", ["a14_s01_e01_skeleton3D.txt", "a15_s01_e01_skeleton3D.txt"])
 def test_kicks_follow_the_humans_swing(robot, clip):
-    """The forward (a14) and side (a15) kicks with `stepping.swing_follow_human` and without: no fall, and the
-    kicking sole rises with the human's as balance allows: apex ratio 0.67 / 0.63 on TALOS, where it is the
-    robot's default (the stepper's 7-cm swing: 0.14 / 0.50); on the G1's 6-cm sole λ is near 1 through the
-    single support and the swing yields: 0.21 / 0.57 (0.14 / 0.22, the G1's default, see robots/g1.toml)."""
+    """The forward (a14) and side (a15) kicks by default, time scale 1 (issue #16): no fall, the kicking sole
+    at ≥ 0.6 of the human's apex and the measured ZMP within 5 mm of the polygon's edge on ≤ 2 % of the ticks.
+    TALOS's swing follows the human's at the human's pace (apex 0.70 / 0.68, 0 % at the edge); the G1's kick
+    at a third of it (`[stepping] kick_pace`), balance weighted 3x around it (`kick_balance_weight`), its
+    steps not (0.83 / 0.94, 0 / 1.3 %; at the human's pace it reached 0.56 with 5.3 % of the a14's ticks at the
+    edge), the price being the pace: tempo_ratio 1.81 / 2.52. With `stepping.swing_follow_human` false the
+    swing does not follow the human's (the stepper's 7-cm swing: 0.14 / 0.50 on TALOS, 0.14 / 0.17 on the G1)."""
     ref = load_reference(robot, mocap_file(clip), 500.0)
     assert ImitationConfig().stepping.follows_human(robot) is (robot.config.name == "talos")
-    apex = {}
-    for follow in (True, False):
-        cfg = with_options(ImitationConfig(controller="qp"), {"stepping.swing_follow_human": follow})
-        metrics, _ = run_imitation(robot, ref, cfg)
-        assert not metrics["fell"], (follow, metrics["fall_time_s"])
-        assert metrics["steps_lifted"] == metrics["steps_planned"] == 1
-        apex[follow] = metrics["swing_apex_ratio"]
-    assert apex[True] > apex[False] + 0.01
-    if robot.config.name == "talos":
-        assert apex[True] >= 0.6
+    metrics, _ = run_imitation(robot, ref, ImitationConfig(controller="qp"))
+    assert not metrics["fell"], metrics["fall_time_s"]
+    assert metrics["steps_lifted"] == metrics["steps_planned"] == 1
+    assert metrics["swing_apex_ratio"] >= 0.6
+    assert metrics["zmp_edge_fraction"] <= 0.02
+    if robot.config.name == "g1":
+        assert metrics["tempo_ratio"] > 1.6  # (the kick at a third of the human's pace)
+    cfg = with_options(ImitationConfig(controller="qp"), {"stepping.swing_follow_human": False})
+    plain, _ = run_imitation(robot, ref, cfg)
+    assert not plain["fell"], plain["fall_time_s"]
+    assert plain["swing_apex_ratio"] < metrics["swing_apex_ratio"] - 0.1
+
+
+def test_a_slowed_single_support_plays_each_sample_three_times(robot):
+    """`stepping.single_support_pace` 1/3: from each lift to its touch-down the motion clock advances one
+    sample every third tick (the run 4 s longer for the two 2-s single supports, as played), at the human's
+    pace before and after; both steps lifted and landed on contact, no fall."""
+    motion = _on_the_spot(robot)
+    fast, _ = run_imitation(robot, motion, ImitationConfig(controller="qp"))
+    cfg = with_options(ImitationConfig(controller="qp"), {"stepping.single_support_pace": 1 / 3})
+    metrics, log = run_imitation(robot, motion, cfg)
+    assert not metrics["fell"], metrics["fall_time_s"]
+    assert metrics["steps_planned"] == metrics["steps_lifted"] == 2
+    assert all(s["touchdown"] == "contact" for s in log.steps), log.steps
+    t_motion, phase = np.asarray(log.t_motion), np.asarray(log.phase)
+    rate = np.diff(t_motion) * 500.0  # motion samples per tick
+    single = (phase[1:] != 0) & (phase[:-1] != 0)
+    assert single.sum() > 2 * 3 * 500  # (the slowed single supports' ticks)
+    assert np.mean(rate[single]) == pytest.approx(1 / 3, abs=0.01)
+    assert set(np.round(rate[single], 6)) <= {0.0, 1.0}  # (samples repeated, never skipped)
+    assert np.mean(rate[~single & (rate > 0)]) == pytest.approx(1.0, abs=1e-6)
+    slower = (metrics["tempo_ratio"] - fast["tempo_ratio"]) * 10.0  # [s] on the run clock
+    assert slower == pytest.approx(2 * 2.0 * (3 - 1), abs=0.5), (metrics["tempo_ratio"], fast["tempo_ratio"])
+
+
+def test_single_support_pace_is_checked():
+    from wbc.balance import SteppingConfig
+    from wbc.balance.support import LivePlan
+    from wbc.closed_loop import ClosedLoop
+    from wbc.errors import ConfigError
+    from wbc.model import RobotModel
+
+    for bad_w in (0.5, float("nan")):
+        with pytest.raises(
+            ConfigError, match=r"kick_balance_weight must be >= 1 \(a factor on w_balance\) or None"
+        ):
+            SteppingConfig(kick_balance_weight=bad_w)
+    with pytest.raises(
+        ConfigError, match=r"kick_pace must be in \(0, 1\] \(1: the human's pace\) or None, got 0"
+    ):
+        SteppingConfig(kick_pace=0.0)
+    for bad in (0.0, -0.5, 1.5, float("nan")):
+        with pytest.raises(
+            ConfigError, match=r"single_support_pace must be in \(0, 1\] \(1: the human's pace\)"
+        ):
+            SteppingConfig(single_support_pace=bad)
+    cfg = with_options(ImitationConfig(controller="qp"), {"stepping.single_support_pace": 0.5})
+    with pytest.raises(ConfigError, match="plays the motion slower than it comes: a stream's plan"):
+        ClosedLoop(RobotModel("g1"), cfg, plan=LivePlan(500.0))
+
+
+@pytest.mark.parametrize(
+    ("clip", "kicks"),
+    [("walk1_subject1.bvh", [False]), ("131_01.bvh", [False, False]), ("a14_s01_e01_skeleton3D.txt", [True]),
+     ("a15_s01_e01_skeleton3D.txt", [True])],
+)  # fmt: skip
+def test_kicks_are_told_from_steps(robot, clip, kicks):
+    """`kick_supports`: the kicks' soles rise above the 7-cm step and land back where they lifted (within
+    0.09-0.31 m), the walks' land 0.58-1.07 m from their lift; the on-the-spot steps (soles not rising) are
+    not kicks either."""
+    from wbc.balance.preview import kick_supports
+    from wbc.balance.support import plan_support
+
+    cfg = ImitationConfig().stepping
+    for motion, want in (
+        (load_reference(robot, mocap_file(clip), 500.0), kicks),
+        (_on_the_spot(robot), [False] * 2),
+    ):
+        planned, _ = plan_support(
+            np.asarray(motion.phase), 500.0, cfg.min_single_support, cfg.weight_shift_seconds
+        )
+        kick = kick_supports(
+            robot, planned, np.asarray(motion.theta), 500.0, cfg.swing_height, cfg.kick_max_step
+        )
+        starts = np.flatnonzero(np.diff(np.r_[0, (planned != 0).astype(int)]) == 1)
+        assert kick[starts].tolist() == want
+        assert not kick[planned == 0].any()
 
 
 def test_strict_qp_steps_on_the_spot(robot):

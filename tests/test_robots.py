@@ -80,30 +80,47 @@ def test_nominal_unknown_joint(tmp_path):
 
 
 def test_stepping_defaults_per_robot_and_their_errors(tmp_path):
-    """[stepping] swing_follow_human: off in the G1's TOML, on (the default) for TALOS; swing_yield_d_min: none
-    for the G1 (d_min), 1.5 cm for TALOS; a bad value or key names the file, what was wrong and the valid choice."""
-    assert load_config("g1").swing_follow_human is False
-    assert load_config("talos").swing_follow_human is True
-    assert load_config("g1").swing_yield_d_min is None
-    assert load_config("talos").swing_yield_d_min == 0.015
-    for bad in ("-0.01", "true", '"1cm"'):
-        path = _variant(tmp_path, "swing_follow_human = false", f"swing_yield_d_min = {bad}")
+    """[stepping] swing_follow_human: off in the G1's TOML, on (the default) for TALOS; swing_yield_d_min: 1 cm
+    for the G1, 1.5 cm for TALOS; kicks: the G1's follow the human at a third of the pace, balance weighted 3x,
+    TALOS's at its pace (the defaults: kick_follow_human false, kick_pace 1, kick_balance_weight 1); a bad value
+    or key names the file, what was wrong and the valid choice."""
+    g1, talos = load_config("g1"), load_config("talos")
+    assert g1.swing_follow_human is False
+    assert talos.swing_follow_human is True
+    assert g1.swing_yield_d_min == 0.01
+    assert talos.swing_yield_d_min == 0.015
+    assert (g1.kick_follow_human, g1.kick_pace, g1.kick_balance_weight) == (True, pytest.approx(1 / 3), 3.0)
+    assert (talos.kick_follow_human, talos.kick_pace, talos.kick_balance_weight) == (False, 1.0, 1.0)
+    numbers = (  # (the line in the G1's TOML, bad values, what the message says is expected)
+        ("kick_balance_weight = 3.0", ("0.5", "nan", "true"), r"a number >= 1 \(a factor on w_balance\)"),
+        (
+            "kick_pace = 0.3333333333333333",
+            ("0", "1.5", "true", '"fast"'),
+            r"a number in \(0, 1\] \(1: the human's pace\)",
+        ),
+        ("swing_yield_d_min = 0.01", ("-0.01", "true", '"1cm"'), r"a number >= 0 \[m\]"),
+    )
+    for line, bads, expected in numbers:
+        key = line.split(" = ")[0]
+        for bad in bads:
+            path = _variant(tmp_path, line, f"{key} = {bad}")
+            with pytest.raises(
+                ConfigError, match=rf"variant\.toml: \[stepping\] {key} must be {expected}, got"
+            ):
+                load_config(path)
+    for line in ("kick_follow_human = true", "swing_follow_human = false"):
+        key = line.split(" = ")[0]
+        path = _variant(tmp_path, line, f"{key} = 1")
         with pytest.raises(
-            ConfigError,
-            match=r"variant\.toml: \[stepping\] swing_yield_d_min must be a number >= 0 \[m\], got",
+            ConfigError, match=rf"variant\.toml: \[stepping\] {key} must be true or false, got 1$"
         ):
             load_config(path)
-    path = _variant(tmp_path, "swing_follow_human = false", "swing_follow_human = 1")
-    with pytest.raises(
-        ConfigError, match=r"variant\.toml: \[stepping\] swing_follow_human must be true or false, got 1$"
-    ):
-        load_config(path)
     path = _variant(tmp_path, "swing_follow_human = false", "swing_follow = false")
     with pytest.raises(
         ConfigError,
         match=(
             r"variant\.toml: unknown key\(s\) in \[stepping\]: swing_follow; "
-            r"valid: swing_follow_human, swing_yield_d_min$"
+            r"valid: swing_follow_human, swing_yield_d_min, kick_follow_human, kick_pace, kick_balance_weight$"
         ),
     ):
         load_config(path)

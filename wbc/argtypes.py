@@ -42,6 +42,32 @@ def non_negative(text: str) -> float:
     return _number(text, zero_ok=True)
 
 
+def pace(text: str) -> float:
+    """A pace: a number in (0, 1], 1 the human's."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1] (1: the human's pace), got {text!r}")
+    return value
+
+
+def option(text: str) -> tuple[str, object]:
+    """``FIELD=VALUE``: an `ImitationConfig` field (nested ones dotted) and its value as JSON."""
+    import json
+
+    field, sep, value = text.partition("=")
+    if not sep or not field:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE (e.g. qp.w_balance=300), got {text!r}")
+    try:
+        return field, json.loads(value)
+    except json.JSONDecodeError:
+        raise argparse.ArgumentTypeError(
+            f'{field}: expected a JSON value (a number, true/false, null or a "string"), got {value!r}'
+        ) from None
+
+
 def port(text: str) -> int:
     """A UDP port, 1-65535."""
     try:

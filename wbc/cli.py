@@ -50,10 +50,10 @@ def _cmd_stand(args: argparse.Namespace) -> int:
 
 def _imitation_config(args: argparse.Namespace, controller: str):
     from wbc.balance import SteppingConfig
-    from wbc.closed_loop import ImitationConfig
+    from wbc.closed_loop import ImitationConfig, with_options
     from wbc.config import load_config
 
-    return ImitationConfig(
+    cfg = ImitationConfig(
         controller=controller,
         rate=args.rate,
         seconds=args.seconds,
@@ -69,9 +69,11 @@ def _imitation_config(args: argparse.Namespace, controller: str):
                 if args.swing_follow_human is None
                 else args.swing_follow_human
             ),
+            single_support_pace=args.single_support_pace,
         ),
         zmp_source=args.zmp_source,
     )
+    return with_options(cfg, dict(args.set)) if args.set else cfg
 
 
 def _reference(robot, args: argparse.Namespace):
@@ -252,7 +254,24 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         help="a reactive step's swing sole rises to the human's sole height (above the 7-cm step) as balance "
         "allows, by 1 - λⁿ (QP controllers), and is down by the end of the planned single support: a kick's "
         "foot goes up with the human's (default: the robot's [stepping] in its TOML: on for TALOS, off for the "
-        "G1, whose 6-cm sole rolled with it)",
+        "G1's steps, whose 5-cm sole rolled with it, on for its kicks at a third of the pace)",
+    )
+    p.add_argument(
+        "--single-support-pace",
+        type=argtypes.pace,
+        default=1.0,
+        metavar="P",
+        help="the motion's pace (0, 1] from every planned single support's lift to its touch-down (default 1: "
+        "the human's; a kick's is the robot's [stepping] kick_pace, 1/3 for the G1: see the README)",
+    )
+    p.add_argument(
+        "--set",
+        type=argtypes.option,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any ImitationConfig option, nested ones dotted, VALUE as JSON (e.g. qp.w_balance=300, "
+        "stabilizer.dcm_gain=2.0); repeatable, applied after the other options",
     )
     p.add_argument(
         "--zmp-source",

@@ -42,7 +42,7 @@ from wbc.balance import (
     SupportPreview,
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
-from wbc.balance.preview import human_swing
+from wbc.balance.preview import human_swing, kick_supports
 from wbc.balance.support import LivePlan
 from wbc.choices import CONTROLLERS
 from wbc.config import SIDES
@@ -225,6 +225,10 @@ def make_controller(robot: RobotModel, cfg: ImitationConfig) -> QPController | A
     return None
 
 
+#: after a kick, the balance weight returns to its own over this long [s] (`SteppingConfig.kick_balance_weight`)
+KICK_WEIGHT_RELEASE_SECONDS = 1.0
+
+
 @dataclass
 class MotionSample:
     """What the loop imitates this tick: θ_K, θ̇_K (nj,) [rad, rad/s] and the CoG height target [m].
@@ -336,6 +340,13 @@ class ClosedLoop:
                 "a support plan that grows with a stream takes the 'reactive' balance plan; got "
                 "stepping.balance_plan 'preview' (its preview needs the whole plan in advance)"
             )
+        self._pace = cfg.stepping.single_support_pace
+        self._pace_clock = 0.0  # the motion clock's fraction of a sample in a slowed single support
+        if plan is not None and self._pace < 1.0:
+            raise ConfigError(
+                f"stepping.single_support_pace {self._pace} < 1 plays the motion slower than it comes: a stream's "
+                "plan (the live loop) takes 1"
+            )
         if plan is not None or (phase is not None and times is not None):
             stepper = Stepper(
                 cfg.stepping,
@@ -369,16 +380,46 @@ class ClosedLoop:
         # the recording, or (a stream's plan: no θ_K ahead of time) from each single-support tick's θ_K
         self._swing_human: np.ndarray | None = None
         self._swing_data = None
-        if (
-            self.preview is None
-            and self.stepper is not None
-            and isinstance(controller, QPController)
-            and cfg.stepping.follows_human(robot)
-        ):
+        # kicks (`SteppingConfig`, offline): where the swing follows the human's, and at what pace
+        self._kick: np.ndarray | None = None
+        kick_follow, self._kick_pace = cfg.stepping.kick_options(robot)
+        planned = self.stepper.planned if self.stepper is not None else None
+        reactive_qp = self.preview is None and isinstance(controller, QPController)
+        if reactive_qp and planned is not None and theta is not None and kick_follow:
+            kick = kick_supports(
+                robot,
+                planned,
+                np.asarray(theta),
+                cfg.rate,
+                cfg.stepping.swing_height,
+                cfg.stepping.kick_max_step,
+            )
+            self._kick = kick if kick.any() else None
+        if reactive_qp and planned is not None and cfg.stepping.follows_human(robot):
             if theta is not None:
-                self._swing_human = human_swing(robot, self.stepper.planned, np.asarray(theta))[:, 2]
+                self._swing_human = human_swing(robot, planned, np.asarray(theta))[:, 2]
             elif plan is not None:
                 self._swing_data = robot.model.createData()
+        elif self._kick is not None and planned is not None:  # only the kicks' swings follow the human's
+            swing = human_swing(robot, planned, np.asarray(theta))[:, 2]
+            self._swing_human = np.where(self._kick, swing, np.nan)
+        if self._kick is None or not kick_follow:
+            self._kick_pace = 1.0
+        # a kick's episode (the double support before it, from the previous single support or the motion's
+        # start, and the kick): the balance weight times kick_balance_weight, to the end of the recentring after
+        # it, then back to its own over KICK_WEIGHT_RELEASE_SECONDS
+        self._kick_weight = cfg.stepping.kick_weight(robot) if self._kick is not None else 1.0
+        self._kick_episode: np.ndarray | None = None
+        if self._kick is not None and self._kick_weight != 1.0 and planned is not None:
+            episode = self._kick.copy()
+            for a in np.flatnonzero(np.diff(np.r_[0, self._kick.astype(int)]) == 1).tolist():
+                i = a - 1
+                while i >= 0 and planned[i] == 0:
+                    episode[i] = True
+                    i -= 1
+            self._kick_episode = episode
+        self._kick_on = False
+        self._balance_w = 1.0  # this tick's factor on the balance task's weight
         self._anchored = False
         self._swing_lift: tuple[str, Any] | None = None  # (side, pose) of the swing sole at its lift
         st = cfg.stabilizer
@@ -433,6 +474,7 @@ class ClosedLoop:
     def reset(self, q_cmd: np.ndarray) -> None:
         """Start from the commanded configuration q_cmd (nq,)."""
         self.q_cmd = np.array(q_cmd, dtype=float)
+        self._pace_clock = 0.0
         if self.limiter is not None:
             self.limiter.reset(self.q_cmd[7:])
 
@@ -532,6 +574,34 @@ class ClosedLoop:
             )
         code = self.code
         active = stepper is not None and stepper.active
+        # a slowed single support (`SteppingConfig.single_support_pace`): each sample played 1/pace times
+        pace, pace_hold = 1.0, False
+        kick = (
+            self._kick is not None
+            and code != 0
+            and sample.index is not None
+            and bool(self._kick[sample.index])
+        )
+        slow = min(self._pace, self._kick_pace) if kick else self._pace
+        if slow < 1.0 and code != 0 and not hold and not sample.settling and not sample.tail:
+            pace = slow
+            self._pace_clock += pace
+            if self._pace_clock < 1.0 - 1e-9:
+                pace_hold = True
+            else:
+                self._pace_clock -= 1.0
+        elif code == 0:
+            self._pace_clock = 0.0
+        if self._kick_episode is not None:
+            at = 0 if sample.settling or sample.index is None else sample.index
+            episode = bool(self._kick_episode[at]) and not sample.tail
+            self._kick_on = episode or (self._kick_on and active)
+            top = self._kick_weight
+            self._balance_w = (
+                top
+                if self._kick_on
+                else max(1.0, self._balance_w - (top - 1.0) * dt / KICK_WEIGHT_RELEASE_SECONDS)
+            )
         t1 = time.perf_counter()
         q_cmd = self.q_cmd
         th_K, thd_K = sample.theta_K, sample.theta_dot_K
@@ -593,21 +663,22 @@ class ClosedLoop:
                 and not hold
             ):
                 if self._swing_human is not None:
-                    rel = float(self._swing_human[sample.index])  # (a planned single support: finite)
+                    rel = float(self._swing_human[sample.index])  # (NaN: a step whose swing does not follow)
                 else:
                     codes = np.array([code])
                     theta_now = np.asarray(th_K, dtype=float)[None]
                     rel = float(human_swing(robot, codes, theta_now, data=self._swing_data)[0, 2])
                 left = (
-                    int(stepper.last[sample.index]) - sample.index
-                ) * stepper.dt  # [s] of the single support
-                rel = min(rel, stepper.cfg.swing_follow_land_speed * max(left, 0.0))
-                stance_z = float(controller.contact_targets()[PHASES[code]].translation[2])
-                swing_human = stance_z + max(rel, 0.0)
+                    (int(stepper.last[sample.index]) - sample.index) * stepper.dt / pace
+                )  # [s] of the single support, on the run clock
+                if math.isfinite(rel):
+                    rel = min(rel, stepper.cfg.swing_follow_land_speed * max(left, 0.0))
+                    stance_z = float(controller.contact_targets()[PHASES[code]].translation[2])
+                    swing_human = stance_z + max(rel, 0.0)
             # 5. controller
             ref = Reference(
                 theta_K=th_K,
-                theta_dot_K=self._zero if hold else thd_K,
+                theta_dot_K=self._zero if hold else (thd_K if pace == 1.0 else pace * np.asarray(thd_K)),
                 support=PHASES[code],
                 zmp=zmp,
                 height=sample.height,
@@ -620,6 +691,7 @@ class ClosedLoop:
                 zmp_preview=zwin,
                 swing_target=swing_target,
                 swing_human=swing_human,
+                balance_weight=self._balance_w,
             )
             v = controller.step(kin, ref)
             q_cmd = robot.integrate(q_cmd, v, dt)
@@ -648,7 +720,7 @@ class ClosedLoop:
             self._cog_cmd = kin.p_world_com.copy()
         if not sample.settling and not sample.tail:
             self._unlogged = (sample, zmp, polygon, points, code, tick_us)
-        return Command(target, theta_dot, hold, code)
+        return Command(target, theta_dot, hold or pace_hold, code)
 
     def log_tick(self) -> None:
         """Write the last tick's record into the run log. A driver calls it after sending the command, so that

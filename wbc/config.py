@@ -91,6 +91,11 @@ class RobotConfig:
     swing_follow_human: bool = True
     # [stepping] swing_yield_d_min [m]: the default of `QPConfig.swing_yield_d_min` for this robot (None: d_min)
     swing_yield_d_min: float | None = None
+    # [stepping] kick_follow_human, kick_pace: the defaults of `SteppingConfig`'s for this robot (a kick: a
+    # planned single support whose human sole rises above the step and lands back in place)
+    kick_follow_human: bool = False
+    kick_pace: float = 1.0
+    kick_balance_weight: float = 1.0
     # [analytic] w_angular_momentum: the default of `AnalyticConfig.w_angular_momentum` for this robot (0: Eq. 14)
     analytic_w_angular_momentum: float = 0.0
 
@@ -134,25 +139,52 @@ def _share_dir(package: str, source: Path) -> Path:
 
 
 def _stepping(table: Any, source: Path) -> dict[str, Any]:
-    """[stepping]: the robot's stepping defaults, `swing_follow_human` (a bool, default true) and
-    `swing_yield_d_min` (a number >= 0 [m], default: none, the controller's d_min)."""
+    """[stepping]: the robot's stepping defaults: `swing_follow_human` (a bool, default true),
+    `swing_yield_d_min` (a number >= 0 [m], default: none, the controller's d_min), and for kicks
+    `kick_follow_human` (a bool, default false), `kick_pace` (a number in (0, 1], default 1) and
+    `kick_balance_weight` (a number >= 1, default 1)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [stepping] must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - {"swing_follow_human", "swing_yield_d_min"})
+    keys = (
+        "swing_follow_human",
+        "swing_yield_d_min",
+        "kick_follow_human",
+        "kick_pace",
+        "kick_balance_weight",
+    )
+    unknown = sorted(set(table) - set(keys))
     if unknown:
         raise ConfigError(
-            f"{source}: unknown key(s) in [stepping]: {', '.join(unknown)}; "
-            "valid: swing_follow_human, swing_yield_d_min"
+            f"{source}: unknown key(s) in [stepping]: {', '.join(unknown)}; valid: {', '.join(keys)}"
         )
-    value = table.get("swing_follow_human", True)
-    if not isinstance(value, bool):
-        raise ConfigError(f"{source}: [stepping] swing_follow_human must be true or false, got {value!r}")
-    d = table.get("swing_yield_d_min")
-    if d is not None and (
-        isinstance(d, bool) or not isinstance(d, int | float) or not (math.isfinite(d) and d >= 0)
-    ):
-        raise ConfigError(f"{source}: [stepping] swing_yield_d_min must be a number >= 0 [m], got {d!r}")
-    return {"swing_follow_human": value, "swing_yield_d_min": None if d is None else float(d)}
+    out: dict[str, Any] = {}
+    for key, default in (("swing_follow_human", True), ("kick_follow_human", False)):
+        value = table.get(key, default)
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: [stepping] {key} must be true or false, got {value!r}")
+        out[key] = value
+
+    def number(key: str, default: float | None, ok, expected: str) -> float | None:
+        value = table.get(key, default)
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
+            raise ConfigError(f"{source}: [stepping] {key} must be {expected}, got {value!r}")
+        return float(value)
+
+    out["swing_yield_d_min"] = number(
+        "swing_yield_d_min", None, lambda d: math.isfinite(d) and d >= 0, "a number >= 0 [m]"
+    )
+    out["kick_pace"] = number(
+        "kick_pace", 1.0, lambda p: 0 < p <= 1, "a number in (0, 1] (1: the human's pace)"
+    )
+    out["kick_balance_weight"] = number(
+        "kick_balance_weight",
+        1.0,
+        lambda w: math.isfinite(w) and w >= 1,
+        "a number >= 1 (a factor on w_balance)",
+    )
+    return out
 
 
 def _analytic(table: Any, source: Path) -> dict[str, Any]:

@@ -339,6 +339,7 @@ class QPController(ControllerBase):
                         self.swing_foot[side].set_target(pin.SE3(R, p))
                         foot.weight = cfg.w_swing_foot * (1.0 - hold)
             lam_n = lam**cfg.n
+            self.e_balance.weight = cfg.w_balance * ref.balance_weight
             self.upper_cog.follow(self.cog)
             on = cfg.stack == "eq19"
             self.e_upper_cog.weight = cfg.w_upper * math.sqrt(lam_n) * on  # cost ∝ λⁿ

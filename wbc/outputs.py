@@ -80,8 +80,9 @@ def format_cell(v: Any, digits: int = 4) -> str:
 
 
 def config_dict(cfg: Any) -> dict:
-    """A run config as JSON-ready data (the controllers' own option objects left out)."""
-    out = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic")}
+    """A run config as JSON-ready data (the controllers' own option objects only where set, e.g. by
+    `--set qp.w_balance=300`: unset, the controller's defaults)."""
+    out = {k: v for k, v in asdict(cfg).items() if k not in ("qp", "analytic") or v is not None}
     if out.get("qp_stack", "") is None:  # the stack the run used, not "per controller"
         out["qp_stack"] = cfg.resolved_qp_stack
     return out

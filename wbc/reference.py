@@ -174,6 +174,8 @@ class Reference:
     # in single support with a swing height, a reactive step: the human's swing sole height [m] (world z, from
     # the forward kinematics of θ_K with the stance sole held); the swing rises towards it as balance allows
     swing_human: float | None = None
+    # a factor on the balance (CoG) task's weight this tick (QP controllers; `SteppingConfig.kick_balance_weight`)
+    balance_weight: float = 1.0
 
 
 @dataclass

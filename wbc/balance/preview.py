@@ -144,6 +144,35 @@ def human_swing(
     return out
 
 
+def kick_supports(
+    robot, planned: np.ndarray, theta_K: np.ndarray, rate: float, swing_height: float, max_step: float
+) -> np.ndarray:
+    """(N,) bool: the samples of the planned single supports that are kicks, not steps
+    (`SteppingConfig` "Kicks"): the human's swing sole rises above `swing_height` [m] and lands,
+    `LANDING_SETTLE_SECONDS` after the single support, within `max_step` [m] of where it lifted (in the stance
+    sole's frame, x and y, by forward kinematics of θ_K (N, nj) at `rate` [Hz], as `human_swing`)."""
+    planned = np.asarray(planned, dtype=int)
+    out = np.zeros(len(planned), dtype=bool)
+    single = np.flatnonzero(planned != 0)
+    if not single.size or not len(theta_K):
+        return out
+    first, last = runs_bounds(planned)
+    starts = np.unique(first[single])
+    ends = last[starts]
+    settle = int(round(LANDING_SETTLE_SECONDS * rate))
+    data = robot.model.createData()
+    swing = human_swing(robot, planned, theta_K, data=data)
+    lift = human_swing(robot, planned, theta_K, samples=starts, at=starts, data=data)
+    land = human_swing(
+        robot, planned, theta_K, samples=starts, at=np.minimum(ends + settle, len(planned) - 1), data=data
+    )
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        rises = float(np.nanmax(swing[a : b + 1, 2])) > swing_height
+        back = float(np.hypot(*(land[a, :2] - lift[a, :2]))) <= max_step
+        out[a : b + 1] = rises and back
+    return out
+
+
 class SupportPreview:
     """The reference ZMP over the coming support phases, for `ZMPPreview` (Kajita et al. 2003).
 

@@ -53,6 +53,21 @@ class SteppingConfig:
     With "preview" the swing sole goes to its planned landing (the human's step, at most `max_step_length`
     forwards or backwards and `max_step_out` [m] further out to the side than it lifted) once it has cleared
     the floor, over the landing by `swing_reach` of the single support (`Stepper.swing_progress`).
+
+    `single_support_pace`: the motion's pace (0, 1] from a planned single support's lift to its touch-down
+    (the closed loop plays each sample 1/pace times, θ̇_K scaled by the pace; offline only: a stream cannot be
+    played slower than it comes). 1 is the human's pace. Imitation then yields in time, not only in posture.
+
+    Kicks: a planned single support whose human swing sole rises above `swing_height` and lands (0.2 s after
+    the single support) within `kick_max_step` of where it lifted, both in the stance sole's frame from θ_K, is
+    a kick (or a leg raised in place), not a step: on the shared clips the walks' soles land 0.58-1.07 m from
+    their lift, the kicks' 0.05-0.31 m (`kick_supports`). Offline only (a stream's single support is not known
+    ahead). A kick's swing follows the human's with `kick_follow_human` (as every step's does with
+    `swing_follow_human`), played at `kick_pace` (its share of the human's pace), with the QP's balance task
+    weighted `kick_balance_weight` times from the previous single support (or the motion's start) to the end
+    of the recentring after the kick, then back over 1 s (None: the robot's `[stepping]`; the G1 follows at a
+    third of the pace, balance weighted 3x: at the human's pace its 5-cm sole rolls onto its inner edge as the
+    kicking leg rises, CHANGELOG).
     """
 
     min_single_support: float = 0.5
@@ -79,6 +94,11 @@ class SteppingConfig:
     max_step_out: float = 0.1
     swing_follow_human: bool | None = None
     swing_follow_land_speed: float = 1.5
+    single_support_pace: float = 1.0
+    kick_max_step: float = 0.4
+    kick_follow_human: bool | None = None
+    kick_pace: float | None = None
+    kick_balance_weight: float | None = None
 
     def follows_human(self, robot: RobotModel) -> bool:
         """`swing_follow_human`, None resolved to the robot's choice (its TOML's `[stepping]`)."""
@@ -86,7 +106,36 @@ class SteppingConfig:
             return robot.config.swing_follow_human
         return bool(self.swing_follow_human)
 
+    def kick_options(self, robot: RobotModel) -> tuple[bool, float]:
+        """(follow the human's swing, pace) in a kick, None resolved to the robot's `[stepping]`: a kick's swing
+        follows where every step's does (`follows_human`); an explicit `swing_follow_human` holds for kicks too."""
+        follow = self.kick_follow_human
+        if follow is None:
+            follow = (
+                robot.config.kick_follow_human if self.swing_follow_human is None else self.swing_follow_human
+            )
+        follow = follow or self.follows_human(robot)
+        pace = robot.config.kick_pace if self.kick_pace is None else self.kick_pace
+        return bool(follow), float(pace)
+
+    def kick_weight(self, robot: RobotModel) -> float:
+        """The factor on the QP's balance weight in a kick's episode, None resolved to the robot's `[stepping]`."""
+        w = robot.config.kick_balance_weight if self.kick_balance_weight is None else self.kick_balance_weight
+        return float(w)
+
     def __post_init__(self) -> None:
+        if self.kick_balance_weight is not None and not (
+            math.isfinite(self.kick_balance_weight) and self.kick_balance_weight >= 1.0
+        ):
+            raise ConfigError(
+                f"kick_balance_weight must be >= 1 (a factor on w_balance) or None, got {self.kick_balance_weight}"
+            )
+        if self.kick_pace is not None and not 0.0 < self.kick_pace <= 1.0:
+            raise ConfigError(
+                f"kick_pace must be in (0, 1] (1: the human's pace) or None, got {self.kick_pace}"
+            )
+        if not self.kick_max_step >= 0.0:
+            raise ConfigError(f"kick_max_step must be >= 0 [m], got {self.kick_max_step}")
         if not self.min_single_support > 0.0:
             raise ConfigError(f"min_single_support must be > 0 [s], got {self.min_single_support}")
         if self.balance_plan not in BALANCE_PLANS:
@@ -96,6 +145,10 @@ class SteppingConfig:
         if not self.swing_follow_land_speed > 0.0:
             raise ConfigError(
                 f"swing_follow_land_speed must be > 0 [m/s], got {self.swing_follow_land_speed}"
+            )
+        if not 0.0 < self.single_support_pace <= 1.0:
+            raise ConfigError(
+                f"single_support_pace must be in (0, 1] (1: the human's pace), got {self.single_support_pace}"
             )
         if not self.zmp_transition_seconds > 0.0:
             raise ConfigError(f"zmp_transition_seconds must be > 0 [s], got {self.zmp_transition_seconds}")
