@@ -92,8 +92,10 @@ def test_imitate_qp_stack(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["g1", "talos"])
 def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path, name):
-    """--swing-follow-human / --no-swing-follow-human reach the run's stepping config (metrics.json); without
-    either, the robot's TOML choice ([stepping]: off for the G1, on for TALOS)."""
+    """--swing-follow-human / --no-swing-follow-human reach the run's stepping config (metrics.json), for the
+    steps and the kicks; without either, the robot's TOML choices ([stepping]: steps off for the G1, on for
+    TALOS; kicks on for the G1, and TALOS's follow as its steps do). The G1's kick then follows the human's
+    at a third of the pace (it did not when the command line made the steps' choice explicit for kicks too)."""
     from conftest import mocap_file
 
     args = ["imitate", "--robot", name, "--motion", str(mocap_file("a15_s01_e01_skeleton3D.txt"))]
@@ -102,9 +104,15 @@ def test_imitate_swing_follow_human_reaches_the_stepping_config(tmp_path, name):
     for k, (flag, want) in enumerate((([], default), ([other], not default))):
         out = tmp_path / str(k)
         assert main([*args, "--seconds", "0.2", *flag, "--no-video", "--out", str(out)]) == 0
-        assert (
-            json.loads((out / "metrics.json").read_text())["config"]["stepping"]["swing_follow_human"] is want
-        )
+        stepping = json.loads((out / "metrics.json").read_text())["config"]["stepping"]
+        assert stepping["swing_follow_human"] is want
+        assert stepping["kick_follow_human"] is (want if flag else name == "g1")
+    out = tmp_path / "kick"
+    assert main([*args, "--no-video", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["swing_apex_ratio"] >= 0.6 and not metrics["fell"]
+    if name == "g1":
+        assert metrics["tempo_ratio"] > 2.0  # (the side kick at a third of the human's pace)
 
 
 @pytest.mark.parametrize("name", ["g1", "talos"])

@@ -53,6 +53,8 @@ def _imitation_config(args: argparse.Namespace, controller: str):
     from wbc.closed_loop import ImitationConfig, with_options
     from wbc.config import load_config
 
+    toml = load_config(args.robot)
+    follow = args.swing_follow_human  # (None: the robot's choices, recorded resolved in metrics.json)
     cfg = ImitationConfig(
         controller=controller,
         rate=args.rate,
@@ -64,11 +66,8 @@ def _imitation_config(args: argparse.Namespace, controller: str):
         stepping=SteppingConfig(
             min_single_support=args.min_single_support,
             balance_plan=args.balance_plan,
-            swing_follow_human=(
-                load_config(args.robot).swing_follow_human
-                if args.swing_follow_human is None
-                else args.swing_follow_human
-            ),
+            swing_follow_human=toml.swing_follow_human if follow is None else follow,
+            kick_follow_human=toml.kick_follow_human if follow is None else follow,
             single_support_pace=args.single_support_pace,
         ),
         zmp_source=args.zmp_source,
