@@ -213,6 +213,10 @@ def test_single_support_pace_is_checked():
     cfg = with_options(ImitationConfig(controller="qp"), {"stepping.single_support_pace": 0.5})
     with pytest.raises(ConfigError, match="plays the motion slower than it comes: a stream's plan"):
         ClosedLoop(RobotModel("g1"), cfg, plan=LivePlan(500.0))
+    preview = with_options(cfg, {"stepping.balance_plan": "preview"})
+    motion = _on_the_spot(RobotModel("g1"))
+    with pytest.raises(ConfigError, match="< 1 takes the 'reactive' balance plan; the 'preview' plan's ZMP"):
+        ClosedLoop(RobotModel("g1"), preview, motion.phase, motion.t, theta=motion.theta)
 
 
 @pytest.mark.parametrize(

@@ -261,7 +261,8 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         default=1.0,
         metavar="P",
         help="the motion's pace (0, 1] from every planned single support's lift to its touch-down (default 1: "
-        "the human's; a kick's is the robot's [stepping] kick_pace, 1/3 for the G1: see the README)",
+        "the human's; a kick's is the robot's [stepping] kick_pace, 1/3 for the G1: see the README); below 1 "
+        "with the reactive balance plan only",
     )
     p.add_argument(
         "--set",

@@ -347,6 +347,11 @@ class ClosedLoop:
                 f"stepping.single_support_pace {self._pace} < 1 plays the motion slower than it comes: a stream's "
                 "plan (the live loop) takes 1"
             )
+        if self._pace < 1.0 and cfg.stepping.balance_plan == "preview":
+            raise ConfigError(
+                f"stepping.single_support_pace {self._pace} < 1 takes the 'reactive' balance plan; the 'preview' "
+                "plan's ZMP reference runs on the human's clock"
+            )
         if plan is not None or (phase is not None and times is not None):
             stepper = Stepper(
                 cfg.stepping,

@@ -56,7 +56,8 @@ class SteppingConfig:
 
     `single_support_pace`: the motion's pace (0, 1] from a planned single support's lift to its touch-down
     (the closed loop plays each sample 1/pace times, θ̇_K scaled by the pace; offline only: a stream cannot be
-    played slower than it comes). 1 is the human's pace. Imitation then yields in time, not only in posture.
+    played slower than it comes; with the "reactive" balance plan: the preview's ZMP reference runs on the
+    human's clock). 1 is the human's pace. Imitation then yields in time, not only in posture.
 
     Kicks: a planned single support whose human swing sole rises above `swing_height` and lands (0.2 s after
     the single support) within `kick_max_step` of where it lifted, both in the stance sole's frame from θ_K, is
