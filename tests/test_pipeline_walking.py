@@ -226,7 +226,7 @@ def test_single_support_pace_is_checked():
 )  # fmt: skip
 def test_kicks_are_told_from_steps(robot, clip, kicks):
     """`kick_supports`: the kicks' soles rise above the 7-cm step and land back where they lifted (within
-    0.09-0.31 m), the walks' land 0.58-1.07 m from their lift; the on-the-spot steps (soles not rising) are
+    0.05-0.31 m), the walks' land 0.58-1.07 m from their lift; the on-the-spot steps (soles not rising) are
     not kicks either."""
     from wbc.balance.preview import kick_supports
     from wbc.balance.support import plan_support
