@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO))
 from stages import timed_stages  # noqa: E402
 
 import wbc  # noqa: E402,F401  (before mujoco)
-from wbc import balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
+from wbc import argtypes, balance, closed_loop, controller, fastqp, qp, sim, state  # noqa: E402
 from wbc.balance import stabilizers, stepper  # noqa: E402
 from wbc.closed_loop import with_options  # noqa: E402
 from wbc.live import inproc  # noqa: E402
@@ -93,13 +93,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--breakdown", action="store_true")
     ap.add_argument("--json", type=Path)
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="ImitationConfig option (JSON value)",
-    )
+    argtypes.add_set(ap)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     path = Path(args.motion)
@@ -107,7 +101,7 @@ def main() -> None:
         path = DEFAULT_DIR / args.motion
     robot = RobotModel(args.robot)
     cfg = ImitationConfig(controller=args.controller, seconds=args.seconds)
-    cfg = with_options(cfg, {k: json.loads(v) for k, _, v in (o.partition("=") for o in args.set)})
+    cfg = with_options(cfg, dict(args.set))
     ref = load_reference(robot, str(path), cfg.rate)
     run_imitation(robot, ref, cfg)  # warm-up (caches, compiled code)
     runs = []

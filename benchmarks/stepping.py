@@ -29,7 +29,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
-import json  # noqa: E402
 import logging  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -42,6 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
+from wbc import argtypes  # noqa: E402
 from wbc.closed_loop import ImitationConfig, with_options  # noqa: E402
 from wbc.jsonio import dumps  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
@@ -112,15 +112,13 @@ def main() -> int:
     ap.add_argument("--controllers", default="qp,qp-strict,analytic")
     ap.add_argument("--clips", default=",".join(CLIPS))
     ap.add_argument("--mocap", type=Path, default=DEFAULT_DIR)
-    ap.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE", help="ImitationConfig option"
-    )
+    argtypes.add_set(ap)
     ap.add_argument("--perturb", type=int, default=0, metavar="K", help="K more runs per row, θ_K perturbed")
     ap.add_argument("--perturb-rad", type=float, default=1e-9, metavar="E", help="the perturbation's σ [rad]")
     args = ap.parse_args()
     if args.perturb < 0 or not args.perturb_rad > 0:
         ap.error(f"--perturb must be >= 0 and --perturb-rad > 0, got {args.perturb} and {args.perturb_rad}")
-    overrides = {k: json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
+    overrides = dict(args.set)
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
     rows = []

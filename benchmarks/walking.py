@@ -34,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import wbc  # noqa: E402,F401  (before mujoco)
+from wbc import argtypes  # noqa: E402
 from wbc.closed_loop import ImitationConfig, with_options  # noqa: E402
 from wbc.model import RobotModel  # noqa: E402
 from wbc.pipeline import load_reference, run_imitation  # noqa: E402
@@ -102,18 +103,9 @@ def main() -> int:
     ap.add_argument("--scales", default="1,2,3,4,6", help="time scales, comma-separated")
     ap.add_argument("--controllers", default="qp,analytic")
     ap.add_argument("--mocap", type=Path, default=DEFAULT_DIR)
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="ImitationConfig field (nested: stepping.X, stabilizer.X)",
-    )
+    argtypes.add_set(ap)
     args = ap.parse_args()
-    overrides = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        overrides[key] = json.loads(value)
+    overrides = dict(args.set)
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
     robot = RobotModel("g1")

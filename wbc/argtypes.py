@@ -68,6 +68,20 @@ def option(text: str) -> tuple[str, object]:
         ) from None
 
 
+def add_set(parser: argparse.ArgumentParser) -> None:
+    """`--set FIELD=VALUE` (repeatable; `option`): the `wbc` commands' and the benchmarks' way to any
+    `ImitationConfig` option, collected as (field, value) pairs in `args.set`."""
+    parser.add_argument(
+        "--set",
+        type=option,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any ImitationConfig option, nested ones dotted, VALUE as JSON (e.g. qp.w_balance=300, "
+        "stabilizer.dcm_gain=2.0); repeatable, applied after the other options",
+    )
+
+
 def port(text: str) -> int:
     """A UDP port, 1-65535."""
     try:

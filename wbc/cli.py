@@ -264,15 +264,7 @@ def _add_motion_args(p: argparse.ArgumentParser, required: bool) -> None:
         "the human's; a kick's is the robot's [stepping] kick_pace, 1/3 for the G1: see the README); below 1 "
         "with the reactive balance plan only",
     )
-    p.add_argument(
-        "--set",
-        type=argtypes.option,
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="any ImitationConfig option, nested ones dotted, VALUE as JSON (e.g. qp.w_balance=300, "
-        "stabilizer.dcm_gain=2.0); repeatable, applied after the other options",
-    )
+    argtypes.add_set(p)
     p.add_argument(
         "--zmp-source",
         choices=("sensors", "torques"),

@@ -43,7 +43,7 @@ from wbc.balance import (
 )
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.balance.preview import human_swing, kick_supports
-from wbc.balance.support import LivePlan
+from wbc.balance.support import LivePlan, runs_bounds
 from wbc.choices import CONTROLLERS
 from wbc.config import SIDES
 from wbc.controller import QPConfig, QPController
@@ -385,12 +385,16 @@ class ClosedLoop:
         # the recording, or (a stream's plan: no θ_K ahead of time) from each single-support tick's θ_K
         self._swing_human: np.ndarray | None = None
         self._swing_data = None
-        # kicks (`SteppingConfig`, offline): where the swing follows the human's, and at what pace
+        # kicks (`SteppingConfig`, offline): where the swing follows the human's, at what pace, balance weighted how
         self._kick: np.ndarray | None = None
-        kick_follow, self._kick_pace = cfg.stepping.kick_options(robot)
+        kick_follow, kick_pace, kick_weight = cfg.stepping.kick_options(robot)
+        follows = cfg.stepping.follows_human(robot)
         planned = self.stepper.planned if self.stepper is not None else None
-        reactive_qp = self.preview is None and isinstance(controller, QPController)
-        if reactive_qp and planned is not None and theta is not None and kick_follow:
+        reactive_qp = self.preview is None and isinstance(controller, QPController) and planned is not None
+        swing = None  # the human's swing sole over the planned single supports (`human_swing`), once
+        if reactive_qp and planned is not None and theta is not None and (follows or kick_follow):
+            swing = human_swing(robot, planned, np.asarray(theta))
+        if swing is not None and planned is not None and kick_follow:
             kick = kick_supports(
                 robot,
                 planned,
@@ -398,30 +402,28 @@ class ClosedLoop:
                 cfg.rate,
                 cfg.stepping.swing_height,
                 cfg.stepping.kick_max_step,
+                swing=swing,
             )
             self._kick = kick if kick.any() else None
-        if reactive_qp and planned is not None and cfg.stepping.follows_human(robot):
-            if theta is not None:
-                self._swing_human = human_swing(robot, planned, np.asarray(theta))[:, 2]
+        if reactive_qp and follows:
+            if swing is not None:
+                self._swing_human = swing[:, 2]
             elif plan is not None:
                 self._swing_data = robot.model.createData()
-        elif self._kick is not None and planned is not None:  # only the kicks' swings follow the human's
-            swing = human_swing(robot, planned, np.asarray(theta))[:, 2]
-            self._swing_human = np.where(self._kick, swing, np.nan)
-        if self._kick is None or not kick_follow:
-            self._kick_pace = 1.0
+        elif swing is not None and self._kick is not None:  # only the kicks' swings follow the human's
+            self._swing_human = np.where(self._kick, swing[:, 2], np.nan)
+        self._kick_pace = kick_pace if self._kick is not None else 1.0
         # a kick's episode (the double support before it, from the previous single support or the motion's
         # start, and the kick): the balance weight times kick_balance_weight, to the end of the recentring after
         # it, then back to its own over KICK_WEIGHT_RELEASE_SECONDS
-        self._kick_weight = cfg.stepping.kick_weight(robot) if self._kick is not None else 1.0
+        self._kick_weight = kick_weight if self._kick is not None else 1.0
         self._kick_episode: np.ndarray | None = None
         if self._kick is not None and self._kick_weight != 1.0 and planned is not None:
             episode = self._kick.copy()
+            first, _ = runs_bounds(planned)
             for a in np.flatnonzero(np.diff(np.r_[0, self._kick.astype(int)]) == 1).tolist():
-                i = a - 1
-                while i >= 0 and planned[i] == 0:
-                    episode[i] = True
-                    i -= 1
+                if a > 0 and planned[a - 1] == 0:
+                    episode[first[a - 1] : a] = True
             self._kick_episode = episode
         self._kick_on = False
         self._balance_w = 1.0  # this tick's factor on the balance task's weight

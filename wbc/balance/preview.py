@@ -145,12 +145,19 @@ def human_swing(
 
 
 def kick_supports(
-    robot, planned: np.ndarray, theta_K: np.ndarray, rate: float, swing_height: float, max_step: float
+    robot,
+    planned: np.ndarray,
+    theta_K: np.ndarray,
+    rate: float,
+    swing_height: float,
+    max_step: float,
+    swing: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) bool: the samples of the planned single supports that are kicks, not steps
     (`SteppingConfig` "Kicks"): the human's swing sole rises above `swing_height` [m] and lands,
     `LANDING_SETTLE_SECONDS` after the single support, within `max_step` [m] of where it lifted (in the stance
-    sole's frame, x and y, by forward kinematics of θ_K (N, nj) at `rate` [Hz], as `human_swing`)."""
+    sole's frame, x and y, by forward kinematics of θ_K (N, nj) at `rate` [Hz], as `human_swing`). `swing`:
+    `human_swing(robot, planned, theta_K)` if the caller has it."""
     planned = np.asarray(planned, dtype=int)
     out = np.zeros(len(planned), dtype=bool)
     single = np.flatnonzero(planned != 0)
@@ -161,7 +168,8 @@ def kick_supports(
     ends = last[starts]
     settle = int(round(LANDING_SETTLE_SECONDS * rate))
     data = robot.model.createData()
-    swing = human_swing(robot, planned, theta_K, data=data)
+    if swing is None:
+        swing = human_swing(robot, planned, theta_K, data=data)
     lift = human_swing(robot, planned, theta_K, samples=starts, at=starts, data=data)
     land = human_swing(
         robot, planned, theta_K, samples=starts, at=np.minimum(ends + settle, len(planned) - 1), data=data

@@ -107,9 +107,10 @@ class SteppingConfig:
             return robot.config.swing_follow_human
         return bool(self.swing_follow_human)
 
-    def kick_options(self, robot: RobotModel) -> tuple[bool, float]:
-        """(follow the human's swing, pace) in a kick, None resolved to the robot's `[stepping]`: a kick's swing
-        follows where every step's does (`follows_human`); an explicit `swing_follow_human` holds for kicks too."""
+    def kick_options(self, robot: RobotModel) -> tuple[bool, float, float]:
+        """(follow the human's swing, pace, balance weight factor) in a kick, None resolved to the robot's
+        `[stepping]`: a kick's swing follows where every step's does (`follows_human`); an explicit
+        `swing_follow_human` holds for kicks too."""
         follow = self.kick_follow_human
         if follow is None:
             follow = (
@@ -117,12 +118,8 @@ class SteppingConfig:
             )
         follow = follow or self.follows_human(robot)
         pace = robot.config.kick_pace if self.kick_pace is None else self.kick_pace
-        return bool(follow), float(pace)
-
-    def kick_weight(self, robot: RobotModel) -> float:
-        """The factor on the QP's balance weight in a kick's episode, None resolved to the robot's `[stepping]`."""
         w = robot.config.kick_balance_weight if self.kick_balance_weight is None else self.kick_balance_weight
-        return float(w)
+        return bool(follow), float(pace), float(w)
 
     def __post_init__(self) -> None:
         if self.kick_balance_weight is not None and not (
