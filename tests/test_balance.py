@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from wbc.balance import SupportPolygon, ZMPLead, convex_hull, plan_support
+from wbc import jit
+from wbc.balance import (
+    BalanceConfig,
+    BalanceReference,
+    MeasuredPolygon,
+    SupportPolygon,
+    ZMPLead,
+    blend_lambda,
+    convex_hull,
+    plan_support,
+)
+from wbc.balance.polygon import clamp_xy, distance_xy, lambda_tick
 from wbc.errors import ConfigError, WbcError
 
 
@@ -55,6 +68,94 @@ def test_hull_equals_scipy_and_clamp_and_distance_are_exact():
             assert abs(d[0] * dc[1] - d[1] * dc[0]) < 1e-12
             if poly.distance(x) >= 0.05:
                 assert c is x
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+def test_compiled_polygon_kernels_give_the_python_numbers():
+    """d(x), the clamp and a tick's λ with its ZMP lead (`lambda_tick`), compiled, equal `SupportPolygon`'s,
+    `blend_lambda`'s and `ZMPLead`'s floats exactly, inside and outside random polygons."""
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        poly = SupportPolygon.from_points(rng.normal(size=(8, 2)) * 0.1)
+        rows, segments = poly.kernel_arrays()
+        xs = rng.normal(size=(60, 2)) * 0.2
+        for x0, x1 in xs.tolist():
+            assert distance_xy(x0, x1, rows, segments) == poly.distance((x0, x1))
+            for margin in (0.0, 0.01, 0.5):  # (0.5: the shrunk polygon is empty)
+                assert clamp_xy(x0, x1, rows, poly.centre, margin) == poly.clamp_xy(x0, x1, margin)
+        lead, state = ZMPLead(0.05, 8.0, 0.002), np.zeros(5)
+        d_min = 0.02
+        for i, z in enumerate(np.cumsum(xs * 0.05, axis=0)):
+            if i == 30:
+                lead.forget()
+                state[:] = 0.0
+            d, lam_zmp, lam = lambda_tick(
+                z, rows, segments, poly.centre_depth, d_min, 0.05, lead.alpha, 0.002, state
+            )
+            want_zmp = blend_lambda(poly.distance(z), poly.centre_depth, d_min)
+            want = max(want_zmp, blend_lambda(poly.distance(lead.update(z)), poly.centre_depth, d_min))
+            assert (d, lam_zmp, lam) == (poly.distance(z), want_zmp, want)
+            np.testing.assert_array_equal(state, lead.state)
+        assert (
+            lambda_tick(z, rows, segments, poly.centre_depth, d_min, 0.0, 0.0, 1.0, state)[1:]
+            == (want_zmp,) * 2
+        )
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+def test_measured_polygon_compiled_check_keeps_and_rebuilds_as_the_python_one():
+    """`MeasuredPolygon.update_sides` with its compiled check and without: the same polygon kept or rebuilt on
+    every call, through sensor points jittering below and above `tol`, a ZMP near the edge, NaN points and
+    the loaded sides changing."""
+    rng = np.random.default_rng(9)
+    fast, slow = MeasuredPolygon(), MeasuredPolygon(compiled=False)
+    assert (fast.compiled, slow.compiled) == (True, False)
+    sole = np.array([[0.1, 0.04, 0.0], [0.1, -0.04, 0.0], [-0.05, 0.04, 0.0], [-0.05, -0.04, 0.0]])
+    base = np.stack([sole + (0.0, 0.1, 0.0), sole + (0.0, -0.1, 0.0)])
+    rebuilt = 0
+    for i in range(3000):
+        loaded = [["left", "right"], ["left"], ["right"], []][(i // 300) % 4]
+        points = base + rng.normal(size=base.shape) * (1e-4 if i % 5 else 1e-3)
+        zmp = None if i % 11 == 0 else rng.normal(size=2) * 0.03 + (0.02, 0.0)
+        if i % 97 == 5:  # a NaN point beside others past `tol`: numpy's maximum is NaN, the polygon kept
+            points[:, :, :2] += 1e-3
+            points[1, 2, 0], zmp = np.nan, None
+        before = fast.value
+        got, want = fast.update_sides(loaded, points, zmp), slow.update_sides(loaded, points, zmp)
+        assert (got is None) == (want is None)
+        if got is not None:
+            np.testing.assert_array_equal(got.vertices, want.vertices)
+            if zmp is not None:  # (the compiled check leaves d(x_ZMP) cached in the polygon)
+                assert got.distance(zmp) == want.distance(zmp)
+            rebuilt += got is not before
+    assert 300 < rebuilt < 2100  # (of 2400 calls with a loaded sole: both kept and rebuilt)
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+def test_compiled_balance_reference_gives_the_python_numbers():
+    """`BalanceReference.step` compiled equals its Python path bit for bit: the ZMP P-controller with its speed
+    bound, weight shifts onto one foot's polygon, the height regulator and the clamped commanded ZMP."""
+    rng = np.random.default_rng(5)
+    both = [BalanceReference(BalanceConfig(), compiled=c) for c in (True, False)]
+    assert [b.compiled for b in both] == [True, False]
+    feet = [SupportPolygon.from_points(rng.normal(size=(6, 2)) * 0.04 + (0.0, y)) for y in (0.1, -0.1)]
+    double = SupportPolygon.from_points(np.vstack([f.vertices for f in feet]))
+    for b in both:
+        b.reset(np.array([0.01, 0.02, 0.68]))
+    zmp = np.zeros(2)
+    for i in range(3000):
+        shift = feet[(i // 500) % 2] if (i // 250) % 3 == 1 else None
+        polygon = feet[0] if (i // 100) % 5 == 4 else double  # (a target outside: the clamp, at its speed)
+        zmp = zmp + rng.normal(size=2) * 0.004
+        for b in both:
+            b.height_target = 0.66 + 0.02 * math.sin(i * 0.01)
+        out = [b.step(0.002, polygon, zmp, shift) for b in both]
+        np.testing.assert_array_equal(out[0][0], out[1][0])
+        np.testing.assert_array_equal(out[0][1], out[1][1])
+        for name in ("target", "p", "v", "z_cmd"):
+            np.testing.assert_array_equal(
+                getattr(both[0], name), getattr(both[1], name), err_msg=f"{name} at {i}"
+            )
 
 
 def test_weight_shift_stays_in_the_double_support_before_its_step():

@@ -11,6 +11,7 @@ from conftest import mocap_file
 
 from wbc import jit
 from wbc.balance import AnkleDamping, BalanceReference, CoGStabilizer, stabilizers
+from wbc.balance import reference as balance_reference
 from wbc.closed_loop import ImitationConfig, with_options
 from wbc.metrics import foot_lifts
 from wbc.mocap.prepare import load_reference
@@ -352,4 +353,22 @@ def test_compiled_stabilizers_equal_the_python_path(robot, monkeypatch):
     for name in ("q", "cog_offset", "cog_error", "zmp"):
         np.testing.assert_allclose(
             np.array(getattr(fast, name)), np.array(getattr(slow, name)), rtol=0, atol=1e-12, err_msg=name
+        )
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+def test_compiled_balance_reference_and_lambda_equal_the_python_path(robot, monkeypatch):
+    """The balance reference (Eqs. 3-7) and λ with its ZMP lead (Eq. 16) as compiled calls give a closed run
+    the Python path's numbers bit for bit: 131_01's first 3 s, through a weight shift, a lift and a single
+    support."""
+    ref = load_reference(robot, mocap_file("131_01.bvh"), 500.0)
+    cfg = ImitationConfig(controller="qp", seconds=3.0)
+    _, fast = run_imitation(robot, ref, cfg)
+    monkeypatch.setattr(balance_reference, "AVAILABLE", False)
+    _, slow = run_imitation(robot, ref, cfg)
+    assert fast.steps and fast.steps[0]["lifted"]  # (the run has a single support)
+    assert len(fast.t) == len(slow.t)
+    for name in ("q", "cog_ref", "lam", "zmp", "margin"):
+        np.testing.assert_array_equal(
+            np.array(getattr(fast, name)), np.array(getattr(slow, name)), err_msg=name
         )

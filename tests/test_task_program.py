@@ -174,8 +174,10 @@ def test_gains_and_targets_set_any_way_reach_the_program() -> None:
 
 _FIRST_TICKS = """
 import json, sys
+import numpy as np
 from tasks import kernels, program
 from wbc import fastqp
+from wbc.balance import polygon, reference as balance_reference
 from wbc.controller import QPConfig, QPController
 from wbc.model import RobotModel
 from wbc.reference import Reference
@@ -185,12 +187,13 @@ from wbc.reference import AnalyticController
 
 robot = RobotModel(sys.argv[1])
 ctrls = [QPController(robot, QPConfig()), AnalyticController(robot)]
-used = (program._run, kernels.frame_rows_local, fastqp.solve_tasks)
+used = (program._run, kernels.frame_rows_local, fastqp.solve_tasks, polygon.lambda_tick, balance_reference._balance_step)
 before = [len(k.signatures) for k in used]
 for ctrl in ctrls:
     state = KinematicState(robot)
     for support in ("double", "left", "double", "right"):
-        ctrl.step(state, Reference(theta_K=robot.q_nominal[7:].copy(), support=support))
+        zmp = state.p_world_com[:2].copy()  # (a measured ZMP: the compiled λ with its lead)
+        ctrl.step(state, Reference(theta_K=robot.q_nominal[7:].copy(), support=support, zmp=zmp))
 print(json.dumps([before, [len(k.signatures) for k in used]]))
 """
 
@@ -198,7 +201,8 @@ print(json.dumps([before, [len(k.signatures) for k in used]]))
 @pytest.mark.parametrize("robot_name", ["g1", "talos"])
 def test_no_control_tick_compiles(robot_name) -> None:
     """In a fresh process, the QP and analytic controllers load every compiled kernel their ticks call at
-    construction (`tasks.program.warm_up`, `tasks.kernels.warm_up`, `wbc.fastqp.warm_up`): their first ticks,
+    construction (`tasks.program.warm_up`, `tasks.kernels.warm_up`, `wbc.fastqp.warm_up`, `wbc.balance.polygon.
+    warm_up`, `BalanceReference`'s): their first ticks,
     in double and single support, add no compiled signature (a live loop's first tick stalled 0.83 s past its
     watchdog when the row kernel compiled there)."""
     import json

@@ -41,6 +41,7 @@ from wbc.balance import (
     SteppingConfig,
     SupportPreview,
 )
+from wbc.balance import polygon as polygon_kernels
 from wbc.balance.contact_wrench import TorqueWrenchEstimator
 from wbc.balance.preview import human_swing, kick_supports
 from wbc.balance.support import LivePlan, runs_bounds
@@ -457,6 +458,8 @@ class ClosedLoop:
         )
         self.balance = getattr(controller, "balance", None)
         self.measured = MeasuredPolygon()
+        if self.measured.compiled:
+            polygon_kernels.warm_up()
         self.wrench = TorqueWrenchEstimator(robot) if cfg.zmp_source == "torques" else None
         self.min_force = 0.02 * robot.mass * GRAVITY
         self.total_force = robot.mass * GRAVITY  # the last tick's measured load on both soles [N]
@@ -558,8 +561,7 @@ class ClosedLoop:
         t_kin = time.perf_counter() - t0
         # 2. measure
         feet, zmp, loaded, points = self._measure(rs)
-        pts = [f.points for s, f in zip(SIDES, feet, strict=True) if s in loaded]
-        polygon = self.measured.update(tuple(loaded), np.concatenate(pts) if pts else np.zeros((0, 3)), zmp)
+        polygon = self.measured.update_sides(loaded, points, zmp)
         com = rs.p_world_com if rs.p_world_com is not None else kin.p_world_com.copy()
         if stepper is not None:  # (the CoG velocity is used only to decide a lift)
             prev = self._com_prev
@@ -747,8 +749,8 @@ class ClosedLoop:
         log_.zmp.append(_NAN2 if zmp is None else zmp)
         if self._zmp_sensors is not None:
             log_.zmp_sensors.append(self._zmp_sensors)
-        # (no copies: the balance reference and the stabilizer make new arrays when these change)
-        log_.cog_ref.append(balance.p if balance is not None else _NAN3)
+        # (the stabilizer makes new arrays when these change; the balance reference's are written in place)
+        log_.cog_ref.append(balance.p.copy() if balance is not None else _NAN3)
         log_.cog_offset.append(stab.offset if stab is not None else _ZERO3)
         log_.cog_error.append(stab.error if stab is not None else _ZERO3)
         log_.lam.append(float(self.info.get("lambda", np.nan)))

@@ -31,6 +31,8 @@ from scipy.linalg.lapack import dgesv
 from tasks.base import Task
 from tasks.kinematic import AngularMomentumTask, CoGTask, FootContactTask, FrameTask, PostureTask
 from wbc.balance import BalanceConfig, BalanceReference, SupportPolygon, ZMPLead, blend_lambda
+from wbc.balance import polygon as polygon_kernels
+from wbc.balance.polygon import lambda_tick
 from wbc.errors import ConfigError, SolverError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
@@ -283,6 +285,9 @@ class ControllerBase:
         if lead is None:  # (QPConfig: its default)
             lead = LAMBDA_LEAD
         self.zmp_lead = ZMPLead(lead, cfg.lambda_lead_cutoff, cfg.dt) if lead > 0.0 else None
+        self._no_lead = np.zeros(5)  # (`lambda_tick`'s lead state when there is no lead: not read)
+        if self.balance.compiled:
+            polygon_kernels.warm_up()
 
     def reset(self) -> None:
         """Forget the support phase and the balance reference (the next step re-initializes both)."""
@@ -347,7 +352,8 @@ class ControllerBase:
         if ref.p_com_des is None and ref.zmp_preview is not None:
             p_des, v_des = self.balance.step_preview(self.config.dt, ref.zmp_preview, zmp)
         elif ref.p_com_des is None:
-            p_des, v_des = self.balance.step(self.config.dt, polygon, zmp, self._target_polygon)
+            self.balance.advance(self.config.dt, polygon, zmp, self._target_polygon)
+            p_des, v_des = self.balance.p, self.balance.v  # (views: the CoG task copies them)
         else:
             p_des = np.asarray(ref.p_com_des, dtype=float)
             v_des = np.zeros(3) if ref.v_com_des is None else np.asarray(ref.v_com_des, dtype=float)
@@ -358,7 +364,15 @@ class ControllerBase:
         self.cog.set_target(p_des, v_des)
         if self.uses_posture:
             self.posture.set_target(ref.theta_K, ref.theta_dot_K)
-        if ref.lam is None:
+        if ref.lam is None and self.balance.compiled and (ref.zmp is not None or self.zmp_lead is None):
+            rows, segments = polygon.kernel_arrays()
+            lead = self.zmp_lead
+            d, self.lam_measured, lam = lambda_tick(
+                zmp, rows, segments, polygon.centre_depth, self.config.d_min,
+                *((0.0, 0.0, 1.0, self._no_lead) if lead is None else (lead.lead, lead.alpha, lead.dt, lead.state)),
+            )  # fmt: skip
+            self.zmp_distance = d
+        elif ref.lam is None:
             depth, d_min = polygon.centre_depth, self.config.d_min
             self.zmp_distance = polygon.distance(zmp)
             lam = self.lam_measured = blend_lambda(self.zmp_distance, depth, d_min)

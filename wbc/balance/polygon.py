@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 
+from wbc.config import SIDES
 from wbc.errors import ConfigError, WbcError
+from wbc.jit import AVAILABLE, njit
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -38,7 +40,17 @@ class SupportPolygon:
     Edge normals and offsets are computed once, so d(x) of one point is a handful of operations.
     """
 
-    __slots__ = ("vertices", "_arrays", "_centre", "_rows", "_segments", "_lengths", "_depth", "_last")
+    __slots__ = (
+        "vertices",
+        "_arrays",
+        "_centre",
+        "_rows",
+        "_segments",
+        "_lengths",
+        "_depth",
+        "_last",
+        "_kernel",
+    )
 
     def __init__(self, vertices: np.ndarray):
         v = np.asarray(vertices, dtype=float)
@@ -60,6 +72,7 @@ class SupportPolygon:
             cx += (x0 + x1) * c
             cy += (y0 + y1) * c
         self._arrays: tuple[np.ndarray, ...] | None = None  # (normals, offsets, edges, lengths), on demand
+        self._kernel: tuple[np.ndarray, np.ndarray] | None = None  # (rows, segments) as arrays, on demand
         self._centre = np.array((cx / (3.0 * cross), cy / (3.0 * cross)))
         # (n_x, n_y, offset) per edge: d(x) and the clamp of one point loop over a few edges
         self._rows = rows
@@ -86,6 +99,13 @@ class SupportPolygon:
             seg = np.array(self._segments)
             self._arrays = (rows[:, :2], rows[:, 2], seg[:, 2:4], np.array(self._lengths))
         return self._arrays
+
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows (K, 3): n_x, n_y, offset; segments (K, 5): vertex x, y, edge x, y, |edge|²) for the compiled
+        kernels (`distance_xy`, `clamp_xy`), the same floats as the per-tick Python calls use; built once."""
+        if self._kernel is None:
+            self._kernel = (np.array(self._rows), np.array(self._segments))
+        return self._kernel
 
     @property
     def normals(self) -> np.ndarray:
@@ -177,13 +197,19 @@ class MeasuredPolygon:
     """The measured support polygon of the loaded feet, recomputed only when the loaded feet change, a
     sensor point moved by more than `tol` [m], or the ZMP is within `edge` [m] of the cached polygon's
     boundary (so margins near the edge are exact). The convex hull is the costly part of a tick's
-    read-out; the imitation pipeline and the live loop both use this."""
+    read-out; the imitation pipeline and the live loop both use this.
 
-    def __init__(self, tol: float = 5e-4, edge: float = 2e-3):
+    `update_sides` (both soles' points as one array, the loaded sides) checks a cached polygon in one compiled
+    call (`_holds`, with numba): the same decision as `update`'s."""
+
+    def __init__(self, tol: float = 5e-4, edge: float = 2e-3, compiled: bool = True):
         self.tol, self.edge = tol, edge
         self.key: tuple = ()
         self.points: np.ndarray | None = None
         self.value: SupportPolygon | None = None
+        self.compiled = compiled and AVAILABLE
+        self._sides: dict[tuple, np.ndarray] = {}  # the loaded sides' indices in SIDES, per key
+        self._no_zmp = np.zeros(2)
 
     def update(self, key: tuple, points: np.ndarray, zmp: np.ndarray | None) -> SupportPolygon | None:
         """`key` names the loaded feet (empty: none, returns None); `points` (N, ≥2) their sensor points."""
@@ -198,6 +224,175 @@ class MeasuredPolygon:
         if stale:
             self.key, self.points, self.value = key, pts.copy(), SupportPolygon.from_points(pts)
         return self.value
+
+    def update_sides(
+        self, loaded: list[str], points: np.ndarray, zmp: np.ndarray | None
+    ) -> SupportPolygon | None:
+        """`update` for the loaded sides (names from `SIDES`, in its order) and both soles' sensor points
+        (2, P, 3) [m], left then right."""
+        if not loaded:
+            return None
+        key = tuple(loaded)
+        sides = self._sides.get(key)
+        if sides is None:
+            sides = self._sides[key] = np.array([SIDES.index(s) for s in key], dtype=np.int64)
+        value = self.value
+        if self.compiled and key == self.key and value is not None and self.points is not None:
+            rows, segments = value.kernel_arrays()
+            if zmp is None:
+                if (
+                    _holds(
+                        points, sides, self.points, self.tol, self._no_zmp, False, rows, segments, self.edge
+                    )
+                    == 0.0
+                ):
+                    return value
+            else:
+                d = _holds(points, sides, self.points, self.tol, zmp, True, rows, segments, self.edge)
+                if d == d:
+                    value._last = (
+                        float(zmp[0]),
+                        float(zmp[1]),
+                        d,
+                    )  # (d(x) of the ZMP, which a tick asks again)
+                    return value
+        pts = points[sides[0]] if len(sides) == 1 else points[sides].reshape(-1, points.shape[2])
+        return self.update(key, pts, zmp)
+
+
+@njit
+def _holds(points, sides, cached, tol, zmp, has_zmp, rows, segments, edge) -> float:
+    """Whether `MeasuredPolygon.update` keeps its cached polygon: the loaded sides' points (2, P, 3) within
+    `tol` of the cached (N, 2) (a NaN difference keeps it, as numpy's NaN maximum compares false) and the ZMP
+    not within `edge` of its boundary. Kept: d(x_ZMP) [m] (0 without a ZMP); else NaN (also for a NaN
+    d(x_ZMP), which `update` then decides)."""
+    worst, nan, k = 0.0, False, 0
+    for s in sides:
+        for i in range(points.shape[1]):
+            for c in range(2):
+                diff = abs(points[s, i, c] - cached[k, c])
+                if diff != diff:
+                    nan = True
+                elif diff > worst:
+                    worst = diff
+            k += 1
+    if not nan and worst > tol:
+        return math.nan
+    if not has_zmp:
+        return 0.0
+    d = distance_xy(zmp[0], zmp[1], rows, segments)
+    return math.nan if d < edge else d
+
+
+@njit
+def distance_xy(x0: float, x1: float, rows: np.ndarray, segments: np.ndarray) -> float:
+    """`SupportPolygon.distance` of (x0, x1) [m] on its `kernel_arrays`, compiled (the same operations in the
+    same order)."""
+    d = rows[0, 0] * x0 + rows[0, 1] * x1 - rows[0, 2]
+    for k in range(1, rows.shape[0]):
+        s = rows[k, 0] * x0 + rows[k, 1] * x1 - rows[k, 2]
+        if s < d:
+            d = s
+    if d < 0.0:
+        best = math.inf
+        for k in range(segments.shape[0]):
+            rx, ry = x0 - segments[k, 0], x1 - segments[k, 1]
+            ex, ey = segments[k, 2], segments[k, 3]
+            t = (rx * ex + ry * ey) / segments[k, 4]
+            if 0.0 > t:  # (min(max(t, 0), 1) as Python's min and max take their arguments, NaN included)
+                t = 0.0
+            if 1.0 < t:
+                t = 1.0
+            dx, dy = rx - t * ex, ry - t * ey
+            q = dx * dx + dy * dy
+            if q < best:
+                best = q
+        d = -math.sqrt(best)
+    return d
+
+
+@njit
+def clamp_xy(
+    x0: float, x1: float, rows: np.ndarray, centre: np.ndarray, margin: float
+) -> tuple[float, float]:
+    """`SupportPolygon.clamp_xy` on its `kernel_arrays` rows and centre, compiled (the same operations)."""
+    n = rows.shape[0]
+    k = 0
+    while k < n and rows[k, 0] * x0 + rows[k, 1] * x1 - rows[k, 2] - margin >= 0.0:
+        k += 1
+    if k == n:  # inside the shrunk polygon
+        return x0, x1
+    c0, c1 = centre[0], centre[1]
+    d0, d1 = x0 - c0, x1 - c1
+    reach = 1.0
+    for k in range(n):
+        slack = rows[k, 0] * c0 + rows[k, 1] * c1 - rows[k, 2] - margin
+        if slack <= 0.0:
+            return c0, c1
+        rate = rows[k, 0] * d0 + rows[k, 1] * d1
+        if rate < 0.0:
+            r = slack / -rate
+            if r < reach:
+                reach = r
+    return c0 + reach * d0, c1 + reach * d1
+
+
+@njit
+def _blend(d: float, d_center: float, d_min: float) -> float:
+    """`blend_lambda`, compiled."""
+    if d <= d_min or d_center <= d_min:
+        return 1.0
+    lam = (d_center - d) / (d_center - d_min)
+    if 0.0 > lam:
+        lam = 0.0
+    if 1.0 < lam:
+        lam = 1.0
+    return lam
+
+
+@njit
+def lambda_tick(
+    zmp: np.ndarray,
+    rows: np.ndarray,
+    segments: np.ndarray,
+    d_center: float,
+    d_min: float,
+    lead: float,
+    alpha: float,
+    dt: float,
+    lead_state: np.ndarray,
+) -> tuple[float, float, float]:
+    """A tick's λ (Eq. 16) in one compiled call: (d(x_ZMP) [m], λ at the measured ZMP, λ at the nearer of it
+    and its `ZMPLead` point); `lead` 0: no lead (the last two equal). `lead_state` is the lead's
+    (`ZMPLead.state`), advanced here as `ZMPLead.update` does."""
+    zx, zy = zmp[0], zmp[1]
+    d = distance_xy(zx, zy, rows, segments)
+    lam_zmp = _blend(d, d_center, d_min)
+    if lead <= 0.0:
+        return d, lam_zmp, lam_zmp
+    rx, ry = lead_state[3], lead_state[4]
+    if lead_state[0] != 0.0:
+        rx += alpha * ((zx - lead_state[1]) / dt - rx)
+        ry += alpha * ((zy - lead_state[2]) / dt - ry)
+    lead_state[0], lead_state[1], lead_state[2], lead_state[3], lead_state[4] = 1.0, zx, zy, rx, ry
+    lam = _blend(distance_xy(zx + lead * rx, zy + lead * ry, rows, segments), d_center, d_min)
+    return d, lam_zmp, (lam if lam > lam_zmp else lam_zmp)
+
+
+_WARM: list[bool] = [False]
+
+
+def warm_up() -> None:
+    """Load `lambda_tick` and `_holds` from numba's cache (compiled on a machine's first run) for the argument
+    types a tick passes, on a scratch polygon: a controller's and a closed loop's construction call it, so that
+    no control tick pays for it."""
+    if _WARM[0]:
+        return
+    rows, segments = SupportPolygon(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])).kernel_arrays()
+    lambda_tick(np.zeros(2), rows, segments, 0.1, 0.02, 0.05, 0.5, 0.002, np.zeros(5))
+    _holds(np.zeros((2, 4, 3)), np.zeros(1, dtype=np.int64), np.zeros((4, 2)), 5e-4, np.zeros(2), True, rows,
+           segments, 2e-3)  # fmt: skip
+    _WARM[0] = True
 
 
 def blend_lambda(d: float, d_center: float, d_min: float) -> float:
@@ -228,21 +423,20 @@ class ZMPLead:
             )
         self.lead, self.dt = lead, dt
         self.alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff))
-        self._prev: tuple[float, float] | None = None
-        self._rate = (0.0, 0.0)
+        # (known: 1 after the first update, the last point x, y [m], the rate x, y [m/s]), as `lambda_tick`
+        # advances it too
+        self.state = np.zeros(5)
 
     def forget(self) -> None:
-        self._prev = None
-        self._rate = (0.0, 0.0)
+        self.state[:] = 0.0
 
     def update(self, p_world_zmp: np.ndarray) -> tuple[float, float]:
         """This tick's measured ZMP (2,) [m] in, the point `lead` ahead (x, y) [m] out."""
         x, y = float(p_world_zmp[0]), float(p_world_zmp[1])
-        rx, ry = self._rate
-        if self._prev is not None:
+        known, px, py, rx, ry = self.state.tolist()
+        if known:
             a, dt = self.alpha, self.dt
-            rx += a * ((x - self._prev[0]) / dt - rx)
-            ry += a * ((y - self._prev[1]) / dt - ry)
-            self._rate = (rx, ry)
-        self._prev = (x, y)
+            rx += a * ((x - px) / dt - rx)
+            ry += a * ((y - py) / dt - ry)
+        self.state[:] = (1.0, x, y, rx, ry)
         return x + self.lead * rx, y + self.lead * ry

@@ -6,9 +6,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from wbc.balance.polygon import SupportPolygon
+from wbc.balance.polygon import SupportPolygon, clamp_xy
 from wbc.balance.preview import ZMPPreview
+from wbc.jit import AVAILABLE, njit, py_hypot
+
+_WARM: list[bool] = [False]  # `_balance_step` loaded in this process
 
 
 def zmp_from_model(
@@ -58,26 +62,80 @@ class BalanceReference:
     separate PD height regulator.
     """
 
-    def __init__(self, config: BalanceConfig | None = None):
+    def __init__(self, config: BalanceConfig | None = None, compiled: bool = True):
         self.config = config or BalanceConfig()
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.target = np.zeros(2)  # c*: the CoG ground target
-        self.z_cmd = np.zeros(2)
+        # the state, one array (the compiled step's): c* (2), p (3), v (3), z_cmd (2); `target`, `p`, `v` and
+        # `z_cmd` are views of it, written in place by every step (copy one to keep it)
+        self._state = np.zeros(10)
+        self._target, self._p, self._v, self._z_cmd = (
+            self._state[0:2],
+            self._state[2:5],
+            self._state[5:8],
+            self._state[8:10],
+        )
         self.height_target = 0.0
         self.initialized = False
         self.preview: ZMPPreview | None = None  # set by `step_preview`, restarted after a plain `step`
         self._previewing = False
         self.correction = np.zeros(2)  # [m] the feedback of the measured ZMP on the preview's CoG
         self.zmp_planned = np.zeros(2)  # [m] the preview model's ZMP of this tick
+        # `advance` in one compiled call (`_balance_step`); the Python path is the reference it is tested
+        # against (tests/test_balance.py)
+        self.compiled = compiled and AVAILABLE
+        if self.compiled:
+            cfg = self.config
+            self._gains = np.array(
+                (cfg.gamma, cfg.k_dcm, cfg.k_height, cfg.d_height, cfg.zmp_margin, cfg.max_target_speed,
+                 cfg.shift_speed, cfg.g), dtype=float,
+            )  # fmt: skip
+            if not _WARM[0]:  # (loaded from numba's cache now, not in a control tick)
+                rows, z2 = np.array([[1.0, 0.0, -1.0], [0.0, 1.0, -1.0]]), np.zeros(2)
+                _balance_step(np.zeros(10), self._gains, 0.002, rows, z2, False, z2, z2, 0.7)
+                _WARM[0] = True
+
+    @property
+    def target(self) -> np.ndarray:
+        """c*: the CoG ground target (2,) [m]."""
+        return self._target
+
+    @target.setter
+    def target(self, value: ArrayLike) -> None:
+        self._target[:] = value
+
+    @property
+    def p(self) -> np.ndarray:
+        """The desired CoG (3,) [m]."""
+        return self._p
+
+    @p.setter
+    def p(self, value: ArrayLike) -> None:
+        self._p[:] = value
+
+    @property
+    def v(self) -> np.ndarray:
+        """The desired CoG velocity (3,) [m/s]."""
+        return self._v
+
+    @v.setter
+    def v(self, value: ArrayLike) -> None:
+        self._v[:] = value
+
+    @property
+    def z_cmd(self) -> np.ndarray:
+        """The commanded ZMP (2,) [m]."""
+        return self._z_cmd
+
+    @z_cmd.setter
+    def z_cmd(self, value: ArrayLike) -> None:
+        self._z_cmd[:] = value
 
     def reset(
         self, p_com: np.ndarray, zmp: np.ndarray | None = None, v_com: np.ndarray | None = None
     ) -> None:
-        self.p = np.array(p_com, dtype=float)
-        self.v = np.zeros(3) if v_com is None else np.array(v_com, dtype=float)
-        self.target = self.p[:2].copy()
-        self.z_cmd = self.target.copy()
+        self.p = np.asarray(p_com, dtype=float)
+        self.v = 0.0 if v_com is None else np.asarray(v_com, dtype=float)
+        self.target = self.p[:2]
+        self.z_cmd = self.target
         self.height_target = float(self.p[2])
         self.initialized = True
 
@@ -88,13 +146,40 @@ class BalanceReference:
         zmp_measured: np.ndarray,
         target_polygon: SupportPolygon | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s].
+        """Advance by dt [s]; returns the desired CoG position and velocity, each (3,) [m, m/s] (copies).
 
         `polygon` is the support polygon (where the ZMP can be); `target_polygon`, if given, where the CoG
         should go (a weight shift onto one foot: x_P is that foot's centre), else `polygon`.
         """
-        cfg = self.config
+        self.advance(dt, polygon, zmp_measured, target_polygon)
+        return self.p.copy(), self.v.copy()
+
+    def advance(
+        self,
+        dt: float,
+        polygon: SupportPolygon,
+        zmp_measured: np.ndarray,
+        target_polygon: SupportPolygon | None = None,
+    ) -> None:
+        """`step` without the copies: the desired CoG is then `p` and `v` (views, until the next step)."""
         self._previewing = False
+        if self.compiled:
+            rows, _ = polygon.kernel_arrays()
+            shifting = target_polygon is not None
+            goal = target_polygon.centre if shifting else polygon.centre  # type: ignore[union-attr]
+            _balance_step(
+                self._state,
+                self._gains,
+                dt,
+                rows,
+                polygon.centre,
+                shifting,
+                goal,
+                zmp_measured,
+                self.height_target,
+            )
+            return
+        cfg = self.config
         # on Python floats: 2- and 3-vectors, where numpy's per-call cost dominates
         tx, ty = self.target.tolist()
         if target_polygon is None:
@@ -120,7 +205,7 @@ class BalanceReference:
         if norm > limit:
             sx, sy = sx * limit / norm, sy * limit / norm
         tx, ty = tx + sx, ty + sy
-        self.target = np.array((tx, ty))
+        self.target = (tx, ty)
         px, py, pz = self.p.tolist()
         vx, vy, vz = self.v.tolist()
         a_z = cfg.k_height * (self.height_target - pz) - cfg.d_height * vz
@@ -129,12 +214,11 @@ class BalanceReference:
         zcx, zcy = polygon.clamp_xy(
             tx + k * (px + vx / omega - tx), ty + k * (py + vy / omega - ty), cfg.zmp_margin
         )
-        self.z_cmd = np.array((zcx, zcy))
+        self.z_cmd = (zcx, zcy)
         w2 = omega * omega
         vx, vy, vz = vx + w2 * (px - zcx) * dt, vy + w2 * (py - zcy) * dt, vz + a_z * dt  # Eqs. 3-4
-        self.v = np.array((vx, vy, vz))
-        self.p = np.array((px + vx * dt, py + vy * dt, pz + vz * dt))
-        return self.p.copy(), self.v.copy()
+        self.v = (vx, vy, vz)
+        self.p = (px + vx * dt, py + vy * dt, pz + vz * dt)
 
     def step_preview(
         self, dt: float, zmp_window: np.ndarray, zmp_measured: np.ndarray
@@ -166,8 +250,55 @@ class BalanceReference:
         pz, vz = float(self.p[2]), float(self.v[2])
         a_z = cfg.k_height * (self.height_target - pz) - cfg.d_height * vz
         vz += a_z * dt
-        self.v = np.array((float(cd[0]), float(cd[1]), vz))
-        self.p = np.array((float(c[0]) + cx, float(c[1]) + cy, pz + vz * dt))
-        self.target = self.p[:2].copy()
+        self.v = (float(cd[0]), float(cd[1]), vz)
+        self.p = (float(c[0]) + cx, float(c[1]) + cy, pz + vz * dt)
+        self.target = self.p[:2]
         self.z_cmd = p_plan
         return self.p.copy(), self.v.copy()
+
+
+@njit
+def _balance_step(state, gains, dt, rows, centre, shifting, goal, zmp, height_target):  # noqa: PLR0913
+    """`BalanceReference.advance` on its state array (c*, p, v, z_cmd), compiled: the same operations in the same
+    order (Python's `math.hypot` as `py_hypot`). `gains`: γ, k_dcm, k_height, d_height, zmp_margin,
+    max_target_speed, shift_speed, g; `rows`, `centre`: the support polygon's (`SupportPolygon.kernel_arrays`);
+    `goal`: the weight shift's x_P when `shifting`."""
+    gamma, k_dcm, k_height, d_height, margin = gains[0], gains[1], gains[2], gains[3], gains[4]
+    tx, ty = state[0], state[1]
+    if not shifting:  # Eqs. 6-7
+        mx, my = clamp_xy(
+            tx + gamma * (centre[0] - zmp[0]) * dt,
+            ty + gamma * (centre[1] - zmp[1]) * dt,
+            rows,
+            centre,
+            margin,
+        )
+        sx, sy = mx - tx, my - ty
+        speed = gains[5]
+    else:
+        sx, sy = goal[0] - tx, goal[1] - ty
+        speed = gains[6]
+    norm = py_hypot(sx, sy)
+    limit = speed * dt
+    if norm > limit:
+        sx, sy = sx * limit / norm, sy * limit / norm
+    tx, ty = tx + sx, ty + sy
+    px, py, pz, vx, vy, vz = state[2], state[3], state[4], state[5], state[6], state[7]
+    a_z = k_height * (height_target - pz) - d_height * vz
+    num = a_z + gains[7]
+    if 1e-9 > num:  # (max(num, 1e-9) as Python's max takes its arguments)
+        num = 1e-9
+    den = pz
+    if 1e-3 > den:
+        den = 1e-3
+    omega = math.sqrt(num / den)  # Eq. 5
+    k = 1.0 + k_dcm / omega
+    zcx, zcy = clamp_xy(
+        tx + k * (px + vx / omega - tx), ty + k * (py + vy / omega - ty), rows, centre, margin
+    )
+    w2 = omega * omega
+    vx, vy, vz = vx + w2 * (px - zcx) * dt, vy + w2 * (py - zcy) * dt, vz + a_z * dt  # Eqs. 3-4
+    state[0], state[1] = tx, ty
+    state[2], state[3], state[4] = px + vx * dt, py + vy * dt, pz + vz * dt
+    state[5], state[6], state[7] = vx, vy, vz
+    state[8], state[9] = zcx, zcy
