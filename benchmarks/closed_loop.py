@@ -60,7 +60,7 @@ STAGES = (  # (owner, attribute, label)
     (sim.Plant, "step", "MuJoCo step"),
     (inproc.InProcessRobot, "_sample", "robot state (in-process read of the plant)"),
     (closed_loop.ClosedLoop, "_measure", "measure: sole sensors, ZMP (Eq. 1)"),
-    (balance.MeasuredPolygon, "update", "measured support polygon"),
+    (balance.MeasuredPolygon, "update_sides", "measured support polygon"),
     (stabilizers.CoGStabilizer, "update", "CoG stabilizer (measured CoG, DCM, admittance)"),
     (stabilizers.AnkleDamping, "offsets", "foot damping (ankle offsets)"),
     (stabilizers.ServoDeflection, "offsets", "servo deflection (while stepping)"),

@@ -198,6 +198,10 @@ class QPController(ControllerBase):
         self._swing_lift: dict[str, pin.SE3] = {}
         self._swing_lateral: tuple[str, float] | None = None  # (swing side, offset from the stance sole [m])
         self._swing_share = 0.0  # the planned swing's share of the human's (1 − λⁿ, low-passed)
+        self._swing_off = False  # every swing entry off (double support), as `step` left them
+        self._hard_contacts: dict[
+            tuple[str, str], list
+        ] = {}  # the stack's hard contacts per (support, main foot)
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         if self.pelvis is not None:
             self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)
@@ -272,13 +276,16 @@ class QPController(ControllerBase):
             polygon, _, lam = self.prepare(state, ref)
             F = self.main_foot(ref)
             stack = self.stack
+            contacts = self._hard_contacts.get((ref.support, F))
+            if contacts is None:  # (the main foot's task first: it is eliminated)
+                sides = [F, "right" if F == "left" else "left"] if ref.support == "double" else [ref.support]
+                contacts = self._hard_contacts[(ref.support, F)] = [self.contacts[s] for s in sides]
+            stack.hard_contacts = contacts
             if ref.support == "double":
-                stack.hard_contacts = [self.contacts[F], self.contacts["right" if F == "left" else "left"]]
                 self._swing_lateral = None
-            else:
-                stack.hard_contacts = [self.contacts[ref.support]]
             swing = None if ref.support == "double" else ("left" if ref.support == "right" else "right")
-            for side, entry in self.e_swing.items():
+            # (in double support every swing entry is off; set once, on the first such tick)
+            for side, entry in () if swing is None and self._swing_off else self.e_swing.items():
                 entry.weight = cfg.w_swing if side == swing else 0.0
                 # With a swing-sole task the swing leg's θ̇_K goes to the legs' imitation level (strict mode; the
                 # weighted QP has no levels, and its w_swing = 1 already ranks it with the imitation). Both in
@@ -338,6 +345,7 @@ class QPController(ControllerBase):
                     if hold < 1.0:
                         self.swing_foot[side].set_target(pin.SE3(R, p))
                         foot.weight = cfg.w_swing_foot * (1.0 - hold)
+            self._swing_off = swing is None
             lam_n = lam**cfg.n
             self.e_balance.weight = cfg.w_balance * ref.balance_weight
             self.upper_cog.follow(self.cog)
