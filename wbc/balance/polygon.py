@@ -239,23 +239,12 @@ class MeasuredPolygon:
         value = self.value
         if self.compiled and key == self.key and value is not None and self.points is not None:
             rows, segments = value.kernel_arrays()
-            if zmp is None:
-                if (
-                    _holds(
-                        points, sides, self.points, self.tol, self._no_zmp, False, rows, segments, self.edge
-                    )
-                    == 0.0
-                ):
-                    return value
-            else:
-                d = _holds(points, sides, self.points, self.tol, zmp, True, rows, segments, self.edge)
-                if d == d:
-                    value._last = (
-                        float(zmp[0]),
-                        float(zmp[1]),
-                        d,
-                    )  # (d(x) of the ZMP, which a tick asks again)
-                    return value
+            z = self._no_zmp if zmp is None else zmp
+            d = _holds(points, sides, self.points, self.tol, z, zmp is not None, rows, segments, self.edge)
+            if d == d:  # kept
+                if zmp is not None:  # (d(x_ZMP) cached in the polygon: a tick asks it again)
+                    value._last = (float(zmp[0]), float(zmp[1]), d)
+                return value
         pts = points[sides[0]] if len(sides) == 1 else points[sides].reshape(-1, points.shape[2])
         return self.update(key, pts, zmp)
 

@@ -23,9 +23,10 @@ def zmp_from_model(
     return p_com[:2] - a_com[:2] / omega2
 
 
-@dataclass
+@dataclass(frozen=True)
 class BalanceConfig:
-    """Gains of the balance reference. Units: 1/s (γ, k_dcm), 1/s² and 1/s (height PD), m."""
+    """Gains of the balance reference. Units: 1/s (γ, k_dcm), 1/s² and 1/s (height PD), m. Frozen: a
+    `BalanceReference` reads them once (`dataclasses.replace` makes another)."""
 
     gamma: float = 0.3  # ZMP P-controller γ_x = γ_y (Eqs. 6-7); faster loops overshoot on fast arm motions
     k_dcm: float = 3.0  # divergent-component feedback that keeps the integrated pendulum bounded
