@@ -749,10 +749,10 @@ class ClosedLoop:
         log_.zmp.append(_NAN2 if zmp is None else zmp)
         if self._zmp_sensors is not None:
             log_.zmp_sensors.append(self._zmp_sensors)
-        # (the stabilizer makes new arrays when these change; the balance reference's are written in place)
+        # (the balance reference's and the compiled stabilizer's arrays are written in place)
         log_.cog_ref.append(balance.p.copy() if balance is not None else _NAN3)
-        log_.cog_offset.append(stab.offset if stab is not None else _ZERO3)
-        log_.cog_error.append(stab.error if stab is not None else _ZERO3)
+        log_.cog_offset.append(stab.offset.copy() if stab is not None else _ZERO3)
+        log_.cog_error.append(stab.error.copy() if stab is not None else _ZERO3)
         log_.lam.append(float(self.info.get("lambda", np.nan)))
         log_.phase.append(code)
         log_.margin.append(polygon.distance(zmp) if polygon is not None and zmp is not None else -np.inf)

@@ -240,6 +240,8 @@ class CoGStabilizer:
             # the kernel's state: c_m (3), v_m (3), xi_m (2), z_m (2), z_d (2), offset (3), rate (3), error (3);
             # flags: c_m known, z_m known, running
             self._buf = np.zeros(21)
+            cuts = (0, 3, 6, 8, 10, 12, 15, 18, 21)
+            self._outputs = tuple(self._buf[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True))
             self._flags = np.zeros(3, dtype=np.int64)
             self._sensor_points = np.array(self._points)  # (2, 4, 3) in the sole frames
             self._limits = np.array(
@@ -397,14 +399,10 @@ class CoGStabilizer:
             self._sensor_points, self._limits, dt, engaged, balance.initialized, balance.p, balance.v,
             balance.z_cmd, normals, offsets, centre, has_polygon, buf, flags,
         )  # fmt: skip
-        self.c_m = buf[0:3].copy() if flags[0] else None
-        self.v_m = buf[3:6].copy()
-        self.xi_m = buf[6:8].copy()
-        self.z_m = buf[8:10].copy() if flags[1] else None
-        self.z_d = buf[10:12].copy()
-        self.offset = buf[12:15].copy()
-        self.rate = buf[15:18].copy()
-        self.error = buf[18:21].copy()
+        # (views of the kernel's state, current until the next update: a caller that keeps one copies it)
+        c_m, self.v_m, self.xi_m, z_m, self.z_d, self.offset, self.rate, self.error = self._outputs
+        self.c_m = c_m if flags[0] else None
+        self.z_m = z_m if flags[1] else None
         self.running = bool(flags[2])
         return self.offset, self.rate
 
