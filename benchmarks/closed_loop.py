@@ -49,6 +49,7 @@ DEFAULT_DIR = Path(os.environ.get("WBC_MOCAP_DIR", REPO.parent / "shared" / "moc
 STAGES = (  # (owner, attribute, label)
     (controller.QPController, "step", "controller.step (all of the QP controller)"),
     (controller.QPController, "prepare", "  prepare: balance reference, λ (Eqs. 3-7, 16)"),
+    (fastqp, "solve_program", "  row program, joint-rate bounds and QP (one compiled call)"),
     (qp.QPSolver, "_tick_program", "  row program (contact and task rows, compiled)"),
     (qp.QPSolver, "_task_rows", "  task rows"),
     (qp.QPSolver, "_level_rows", "  task rows (strict, every level)"),

@@ -18,7 +18,8 @@ same run. Each configuration also reports its correctness on the timed ticks: th
 violation [rad], foot drift [m] and the CoM RMS error [m], and the share of ticks whose QP needed the
 backend (a bound active) rather than the exact equality-only shortcut or the bound active set.
 `-residuals` configurations build the rows task by task (`Task.residual`) instead of the compiled row program
-(`tasks.program`): the same numbers, for the before/after in one run.
+(`tasks.program`), `-unfused` ones the row program, the joint-rate bounds and the QP as three compiled calls
+instead of one (`wbc.fastqp.solve_program`): the same numbers, for the before/after in one run.
 
 `--breakdown` times the stages of each of our configurations' tick in one more pass over the same ticks (not
 interleaved; each stage wrapped, which adds ~0.3 µs per call): the targets, the kinematics update, the solver
@@ -67,6 +68,7 @@ class OurG1:
         hard: bool,
         shortcut=True,
         row_programs=True,
+        fused=True,
     ):
         self.robot, self.tg = robot, tg
         gain = 1.0 / wl.DT
@@ -96,6 +98,7 @@ class OurG1:
             shortcut=shortcut,
             tolerance=1e-9,
             row_programs=row_programs,
+            fused=fused,
         )
         self.backend_ticks = 0
         self.active_set_ticks = 0
@@ -137,6 +140,7 @@ class OurG1:
 
 #: the solver's stages `--breakdown` wraps: (owner, attribute, label)
 SOLVER_STAGES = (
+    (fastqp, "solve_program", "  row program, joint-rate bounds and QP (one compiled call)"),
     (QPSolver, "_tick_program", "  row program (contact and task rows, compiled)"),
     (QPSolver, "_contact_rows", "  contact rows"),
     (QPSolver, "_joint_bounds", "  joint-rate bounds"),
@@ -181,8 +185,9 @@ def correctness(robot: RobotModel, tg: wl.Targets, qs: np.ndarray, ks: np.ndarra
 
 
 def our(robot: RobotModel, tg: wl.Targets, name: str) -> OurG1:
-    """Our configuration `name`: qp-MODE-BACKEND-FEET[-noshortcut][-residuals] (`-residuals`: the task rows from
-    each task's `residual`, not the compiled row program)."""
+    """Our configuration `name`: qp-MODE-BACKEND-FEET[-noshortcut][-residuals][-unfused] (`-residuals`: the task
+    rows from each task's `residual`, not the compiled row program; `-unfused`: the row program, the bounds and
+    the QP as three calls, not `fastqp.solve_program`'s one)."""
     _, mode, backend, feet, *rest = name.split("-")
     return OurG1(
         robot,
@@ -192,6 +197,7 @@ def our(robot: RobotModel, tg: wl.Targets, name: str) -> OurG1:
         feet == "hard",
         shortcut="noshortcut" not in rest,
         row_programs="residuals" not in rest,
+        fused="unfused" not in rest,
     )
 
 
@@ -204,6 +210,7 @@ ALL = [
 ALL += [
     "qp-weighted-daqp-hard-noshortcut",
     "qp-weighted-daqp-hard-residuals",
+    "qp-weighted-daqp-hard-unfused",
     "qp-strict-daqp-hard-residuals",
 ]
 ALL += ["placo-hard", "placo-soft"]

@@ -47,6 +47,18 @@ def combined_rate_bounds(bounds: list[Bounds], state: KinematicState) -> tuple[n
     """The joint-rate bounds of `bounds` intersected, in one compiled pass when they are the controllers' pair
     [JointPositionLimits, JointVelocityLimits] (the same numbers as each `joint_rate_bounds` then
     np.maximum/np.minimum); None for any other list (the caller intersects them)."""
+    args = rate_bounds_args(bounds)
+    if args is None:
+        return None
+    n = len(args[0])
+    lb, ub = np.empty(n), np.empty(n)
+    _rate_bounds(state.q, *args, lb, ub)
+    return lb, ub
+
+
+def rate_bounds_args(bounds: list[Bounds]) -> tuple[np.ndarray, np.ndarray, float, np.ndarray] | None:
+    """`_rate_bounds`' constant arguments (q_lower/dt, q_upper/dt [rad/s], dt [s], v_max [rad/s]) when `bounds`
+    is the controllers' pair [JointPositionLimits, JointVelocityLimits] and numba is there, else None."""
     if (
         len(bounds) != 2
         or type(bounds[0]) is not JointPositionLimits
@@ -55,10 +67,7 @@ def combined_rate_bounds(bounds: list[Bounds], state: KinematicState) -> tuple[n
     ):
         return None
     pos, vel = bounds[0], bounds[1]
-    n = len(pos.q_lower)
-    lb, ub = np.empty(n), np.empty(n)
-    _rate_bounds(state.q, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, lb, ub)
-    return lb, ub
+    return pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max
 
 
 class JointVelocityLimits(Bounds):

@@ -106,16 +106,21 @@ def warm_up() -> None:
     tick pays for it (a live loop's first tick would otherwise stall past its watchdogs)."""
     if _WARM[0] or not AVAILABLE:
         return
-    nv = 7
+    _run(*scratch_args(7))
+    _WARM[0] = True
+
+
+def scratch_args(nv: int) -> tuple:
+    """`_run`'s arguments for an empty program over nv velocities, of the types `RowProgram.kernel_args` gives
+    (for the warm-ups of `_run` and of the kernels that call it)."""
     poses = np.zeros((1, 12))
     poses.flags.writeable = False  # (as `KinematicState.frame_poses`)
     c3 = np.zeros(3)
-    _run(
+    return (
         np.zeros((0, 8), dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, nv)), poses,
         np.zeros((6, nv), order="F"), c3, np.zeros((3, nv)), np.zeros(nv + 1), np.zeros((6, nv)), c3,
         np.zeros((0, nv)), np.zeros(0),
     )  # fmt: skip
-    _WARM[0] = True
 
 
 class RowProgram:
@@ -189,11 +194,34 @@ class RowProgram:
         self.dense_counts = np.array(counts[n_c : n_c + n_d], dtype=np.int64)
         self.dense_rows = (self.A[rows_c:], self.b[rows_c : rows_c + rows_d])
         self.selection_b = self.b[rows_c + rows_d :]
+        # (the contact rows, the dense rows, the main contact's rows) for a kernel that splits A and b itself
+        self.split = (rows_c, rows_d, int(counts[0]) if n_c else 0)
+        self.fusable = self.compiled and not self.external  # all its rows from `kernel_args`' one call
         self._built = True
 
     def stale(self) -> bool:
         """True once some task's row layout changed since the program was made (`tasks.base.layout_epoch`)."""
         return self.epoch != layout_epoch()
+
+    def build(self, state: Any) -> RowProgram:
+        """Lay the program out (once, on its first `run` otherwise); returns it."""
+        if not self._built:
+            self._build(state)
+        return self
+
+    def kernel_args(self, state: Any) -> tuple:
+        """`_run`'s arguments at `state`, this tick's gains and targets copied in (a built, compiled program):
+        for `run`, or for a kernel that calls `_run` first (`wbc.fastqp.solve_program`)."""
+        np.concatenate(self._params, out=self._used)  # this tick's gains and targets, in one copy
+        com = state.p_world_com
+        if self.centroidal:  # (A_G refreshes the CoG that `com` views: the value of before, copied)
+            com, A_G = com.copy(), state.A_G
+        else:
+            A_G = self._no_A_G
+        return (
+            *(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world),
+            *(com, state.J_com, state.q, A_G, state.p_world_com, self.A, self.b),
+        )
 
     def run(self, state: Any) -> None:
         """Every group's rows at `state` (a `KinematicState` with `frame_poses`)."""
@@ -201,14 +229,7 @@ class RowProgram:
             self._build(state)
         A, b = self.A, self.b
         if self.compiled:
-            np.concatenate(self._params, out=self._used)  # this tick's gains and targets, in one copy
-            com = state.p_world_com
-            if self.centroidal:  # (A_G refreshes the CoG that `com` views: the value of before, copied)
-                com, A_G = com.copy(), state.A_G
-            else:
-                A_G = self._no_A_G
-            _run(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world,
-                 com, state.J_com, state.q, A_G, state.p_world_com, A, b)  # fmt: skip
+            _run(*self.kernel_args(state))
         for task, r0, m, values_only in self.external:
             A_t, b_t = task.residual(state)
             if not values_only:
@@ -216,4 +237,4 @@ class RowProgram:
             b[r0 : r0 + m] = b_t
 
 
-__all__ = ["CENTROIDAL", "COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram", "warm_up"]
+__all__ = ["CENTROIDAL", "COG", "EXTERNAL", "FRAME", "SELECTION", "RowProgram", "scratch_args", "warm_up"]

@@ -10,9 +10,12 @@ import pinocchio as pin
 import pytest
 
 from tasks.kinematic import AngularMomentumTask, CoGTask, FootContactTask, FrameTask, PostureTask
+from tasks.limits import JointPositionLimits, JointVelocityLimits
 from tasks.program import RowProgram
+from wbc import fastqp
 from wbc.controller import QPConfig, QPController
 from wbc.model import RobotModel
+from wbc.qp import QPSolver, TaskStack
 from wbc.reference import Reference
 from wbc.state import KinematicState
 
@@ -149,6 +152,73 @@ def test_the_qp_with_row_programs_answers_as_without(robot_name, mode) -> None:
     assert on.solver._programs and not off.solver._programs
 
 
+@pytest.mark.parametrize("robot_name", ["g1", "talos"])
+def test_the_fused_qp_answers_as_the_calls_one_by_one(robot_name, monkeypatch) -> None:
+    """The weighted QP's row program, joint-rate bounds and QP in one compiled call (`fastqp.solve_program`) give
+    the joint rates of the three calls, bit for bit, every tick: changing targets, λ and supports, joints driven
+    into their limits (bounds active)."""
+    calls = []
+    fused_call = fastqp.solve_program
+    monkeypatch.setattr(fastqp, "solve_program", lambda *a: calls.append(1) or fused_call(*a))
+    robot = RobotModel(robot_name)
+    cfg = QPConfig()
+    on, off = QPController(robot, cfg), QPController(robot, dataclasses.replace(cfg, fused=False))
+    s_on, s_off = KinematicState(robot), KinematicState(robot)
+    q_on, q_off = robot.q_nominal.copy(), robot.q_nominal.copy()
+    rng = np.random.default_rng(5)
+    theta = robot.q_nominal[7:].copy()
+    at_bound = 0
+    for k in range(240):
+        support = ("double", "left", "double", "right")[k // 60]
+        theta = np.clip(theta + 0.05 * rng.normal(size=robot.nj), robot.q_lower - 0.2, robot.q_upper + 0.2)
+        ref = Reference(
+            theta_K=theta, theta_dot_K=np.zeros(robot.nj), support=support, lam=float(rng.uniform())
+        )
+        s_on.update(q_on)
+        s_off.update(q_off)
+        n = len(calls)
+        v_on, v_off = on.step(s_on, ref), off.step(s_off, ref)
+        assert len(calls) == n + 1, k  # (the fused call, once; none for `off`)
+        assert np.array_equal(v_on, v_off), (k, np.abs(v_on - v_off).max())
+        at_bound += on.solver.info.active_set_hits > 0
+        q_on = pin.integrate(robot.model, q_on, v_on * cfg.dt)
+        q_off = pin.integrate(robot.model, q_off, v_off * cfg.dt)
+    assert at_bound > 20, at_bound
+
+
+def test_a_task_without_a_program_or_other_bounds_take_the_calls_one_by_one(monkeypatch) -> None:
+    """The fused call needs every row from the program and the controllers' pair of bounds: with a task that has
+    no program, or another list of bounds, the solver makes the calls one by one, with the same answer as a
+    solver that never fuses."""
+    calls = []
+    fused_call = fastqp.solve_program
+    monkeypatch.setattr(fastqp, "solve_program", lambda *a: calls.append(1) or fused_call(*a))
+    robot = RobotModel("g1")
+    state = KinematicState(robot)
+    q = robot.q_nominal.copy()
+    q[7:] += 0.1
+    state.update(q)
+    feet = [FootContactTask(robot, s) for s in ("left", "right")]
+    for foot in feet:
+        foot.hold(state)
+
+    def solver(posture_type, bounds, fused):
+        posture = posture_type(robot, gain=1.0 / 0.002)
+        posture.set_target(robot.q_nominal[7:])
+        stack = TaskStack(bounds=bounds)
+        stack.hard_contacts = feet
+        stack.add(CoGTask(gain=10.0), level=1, weight=10.0)
+        stack.add(posture, level=1, weight=1.0)
+        return QPSolver(stack, fused=fused)
+
+    pair = [JointPositionLimits(robot, 0.002), JointVelocityLimits(robot)]
+    for posture_type, bounds in ((PostureTask, pair), (_PlainPosture, pair), (PostureTask, pair[:1])):
+        n = len(calls)
+        v = solver(posture_type, bounds, True).solve(state)
+        assert len(calls) == n + (posture_type is PostureTask and len(bounds) == 2)
+        assert np.array_equal(v, solver(posture_type, bounds, False).solve(state))
+
+
 def test_gains_and_targets_set_any_way_reach_the_program() -> None:
     """A gain set as an attribute, a target set through `set_target`, through its attribute or followed from
     another task: the program's rows are the residuals' (the parameters are kept in place)."""
@@ -187,7 +257,10 @@ from wbc.reference import AnalyticController
 
 robot = RobotModel(sys.argv[1])
 ctrls = [QPController(robot, QPConfig()), AnalyticController(robot)]
-used = (program._run, kernels.frame_rows_local, fastqp.solve_tasks, polygon.lambda_tick, balance_reference._balance_step)
+used = (
+    program._run, kernels.frame_rows_local, fastqp.solve_tasks, fastqp.solve_program, polygon.lambda_tick,
+    balance_reference._balance_step,
+)
 before = [len(k.signatures) for k in used]
 for ctrl in ctrls:
     state = KinematicState(robot)
@@ -203,7 +276,8 @@ def test_no_control_tick_compiles(robot_name) -> None:
     """In a fresh process, the QP and analytic controllers load every compiled kernel their ticks call at
     construction (`tasks.program.warm_up`, `tasks.kernels.warm_up`, `wbc.fastqp.warm_up`, `wbc.balance.polygon.
     warm_up`, `BalanceReference`'s): their first ticks,
-    in double and single support, add no compiled signature (a live loop's first tick stalled 0.83 s past its
+    in double and single support, add no compiled signature (`fastqp.solve_program` included:
+    `fastqp.warm_up_program`) (a live loop's first tick stalled 0.83 s past its
     watchdog when the row kernel compiled there)."""
     import json
     import subprocess

@@ -81,6 +81,8 @@ class QPConfig:
     # the contact and task rows by one compiled row program (tasks.program) instead of task by task (the same
     # numbers: off is for comparing)
     row_programs: bool = True
+    # weighted mode: the row program, the joint-rate bounds and the QP in one compiled call (the same numbers)
+    fused: bool = True
     joint_limits: bool = True
     velocity_limits: bool = True
     velocity_scale: float = 1.0
@@ -241,6 +243,7 @@ class QPController(ControllerBase):
                 tolerance=cfg.tolerance,
                 shortcut=cfg.shortcut,
                 row_programs=cfg.row_programs,
+                fused=cfg.fused,
             )
         self.fallback_count = 0
         self._fallback_logged = False

@@ -34,6 +34,8 @@ import logging
 
 import numpy as np
 
+from tasks.limits import _rate_bounds
+from tasks.program import _run, scratch_args
 from wbc.jit import AVAILABLE
 from wbc.jit import njit as _njit
 
@@ -699,6 +701,30 @@ def _finish(x, Sb, sb, nb, elim, J0, e0, E, e, lb, ub, fixed, theta_fixed, statu
     return status, iters, eq_res, viol
 
 
+@_njit
+def solve_program(
+    ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b,
+    rows_c, rows_d, n_main, lower_rate, upper_rate, dt, v_max, lb, ub,
+    w_task, rows_task, mu, sel_idx, w2_task, len_task, fixed, theta_fixed, reg_rel, tol, max_iter, v,
+):  # fmt: skip
+    """A weighted QP's whole tick in one call: the row program (`tasks.program._run`, its arguments first, as
+    `RowProgram.kernel_args` gives them), the joint-rate bounds (`tasks.limits._rate_bounds`, into lb, ub)
+    and `solve_tasks` on them. A and b hold the hard contacts' `rows_c` rows (the main contact's first, its
+    `n_main` eliminated when 6), the dense tasks' `rows_d` rows, then the selection tasks' values (b only).
+    The same operations as the three calls (`RowProgram.run`, `combined_rate_bounds`, `solve_tasks`), without
+    the Python between them. numba's cache of this file does not see an edit of `_run` or `_rate_bounds` (files
+    of their own): delete `wbc/__pycache__/fastqp.solve_program*` after one
+    (`test_the_fused_qp_answers_as_the_calls_one_by_one` fails on a stale cache)."""
+    _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b)
+    _rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub)
+    k0 = 6 if n_main == 6 else 0
+    dense = rows_c + rows_d
+    return solve_tasks(
+        A[rows_c:dense], b[rows_c:dense], w_task, rows_task, mu, sel_idx, b[dense:], w2_task, len_task,
+        A[:k0], b[:k0], A[k0:rows_c], b[k0:rows_c], lb, ub, fixed, theta_fixed, reg_rel, tol, max_iter, v,
+    )  # fmt: skip
+
+
 _warm = False
 
 
@@ -745,8 +771,26 @@ def warm_up() -> None:
         *(2 * one, 3, J0, np.zeros(6), np.zeros((0, nv)), np.zeros(0), -np.ones(nj), np.ones(nj)),
         *(1e-9, 1e-6, 30, np.empty(nv)),
     )
-    from tasks.limits import _rate_bounds  # (the joint-rate bounds' kernel, compiled here too)
-
     ones = np.ones(nj)
     _rate_bounds(np.zeros(nv + 1), -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj))
     _warm = True
+
+
+_warm_program = False
+
+
+def warm_up_program() -> None:
+    """Load `solve_program` (and `tasks.program._run` inside it) for the argument types `QPSolver` passes, once
+    per process (`QPSolver` calls it at construction with the row programs on)."""
+    global _warm_program
+    if _warm_program or not AVAILABLE:
+        return
+    nv, nj = 8, 2
+    ones, i1 = np.ones(nj), np.ones(1, dtype=np.int64)
+    rows = scratch_args(nv)[:-1]  # (no rows in A; b holds the selection task's values)
+    solve_program(  # type: ignore[call-arg]
+        *rows, np.zeros(nj), 0, 0, 0, -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj),
+        np.zeros(0), np.zeros(0, dtype=np.int64), 1e-6, np.arange(6, nv, dtype=np.int64), np.ones(1), nj * i1,
+        np.zeros(nj, dtype=np.bool_), np.zeros(nj), 0.0, 1e-9, 30, np.empty(nv),
+    )  # fmt: skip
+    _warm_program = True

@@ -31,7 +31,7 @@ from scipy.linalg.lapack import dgesv, dposv
 from tasks import program
 from tasks.base import Bounds, Inequality, Task
 from tasks.kinematic import FrameTask
-from tasks.limits import combined_rate_bounds
+from tasks.limits import combined_rate_bounds, rate_bounds_args
 from tasks.program import RowProgram
 from wbc import fastqp
 from wbc.errors import ConfigError, SolverError
@@ -135,6 +135,7 @@ class QPSolver:
         eliminate: bool = False,
         compiled: bool = True,
         row_programs: bool = True,
+        fused: bool = True,
     ):
         """`eliminate`: solve over θ̇ with the main contact eliminated (v = S θ̇ + s₀) instead of over v with
         every hard contact as equality rows. Both give the same optimum; over v costs fewer operations per
@@ -147,7 +148,12 @@ class QPSolver:
 
         `row_programs` (compiled path): the contact and task rows of the tasks that describe themselves by
         arrays (`Task.program`) in one compiled call per set of tasks (`tasks.program.RowProgram`) instead of
-        each task's `residual`; the same numbers (tested bit for bit)."""
+        each task's `residual`; the same numbers (tested bit for bit).
+
+        `fused` (weighted mode, row programs): the row program, the joint-rate bounds and the QP in one compiled
+        call (`fastqp.solve_program`) when the tick's tasks all have programs and the bounds are the controllers'
+        pair [JointPositionLimits, JointVelocityLimits]; the same numbers as the calls one by one (tested bit for
+        bit), without the Python between them."""
         if mode not in MODES:
             raise ConfigError(f"unknown QP mode {mode!r}; valid modes: {', '.join(MODES)}")
         check_backend(backend)
@@ -174,6 +180,9 @@ class QPSolver:
         self.row_programs = row_programs
         if self.compiled and row_programs:
             program.warm_up()
+            fastqp.warm_up_program()
+        self.fused = fused
+        self._lb_ub: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
 
     # -- problem data ------------------------------------------------------------------------------
@@ -294,6 +303,11 @@ class QPSolver:
         active = self.stack.active()
         if self.mode == "weighted":
             plan = self._unheld_plan(active)
+            if self.fused:
+                prog = self._tick_program(state, plan, run=False)
+                rate = rate_bounds_args(self.stack.bounds)
+                if prog is not None and prog.fusable and rate is not None:
+                    return self._solve_fused(state, prog, plan, rate)
         elif self.stack.hard_contacts:
             plan = self._levels_plan(state, active)
         else:
@@ -381,6 +395,37 @@ class QPSolver:
     def _slack(self) -> float:
         """A compiled QP's largest accepted equality residual and bound violation."""
         return max(1e-6, 1e3 * self.tol)
+
+    def _solve_fused(
+        self, state: KinematicState, prog: RowProgram, plan: tuple, rate: tuple
+    ) -> np.ndarray | None:
+        """The weighted QP's tick as one compiled call (`fastqp.solve_program`): the row program's rows, the
+        joint-rate bounds and the QP, the numbers of the calls one by one; None when it needs the backend."""
+        dense, sel, sel_idx, sel_len, ws, w2s = plan
+        ws[:] = [en.weight for en in dense]  # (as `_stacked`)
+        w2s[:] = [en.weight * en.weight for en in sel]
+        nj, nv = state.robot.nj, state.robot.nv
+        fixed, theta_fixed = self._no_fixed(nj)
+        lb, ub = self._bounds_scratch(nj)
+        v = np.empty(nv)
+        status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
+            *prog.kernel_args(state), *prog.split, *rate, lb, ub,
+            *(ws, prog.dense_counts, self.damping, sel_idx, w2s, sel_len, fixed, theta_fixed),
+            *(0.0, self.tol, self.max_active_set_iterations, v),
+        )  # fmt: skip
+        if status < 0 or not self._accept(eq_res, viol):
+            return None
+        info = self.info
+        info.shortcut_hits += status == 0
+        info.active_set_hits += status == 1
+        return v
+
+    def _bounds_scratch(self, nj: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lb, ub) (nj) the fused call writes and reads within the call (no caller keeps them)."""
+        t = self._lb_ub.get(nj)
+        if t is None:
+            t = self._lb_ub[nj] = (np.empty(nj), np.empty(nj))
+        return t
 
     def _accept(self, eq_res: float, viol: float) -> bool:
         """Record a compiled QP's measured residuals (the tick's largest); False if out of tolerance."""
@@ -480,11 +525,11 @@ class QPSolver:
             self._fixed_template[nj] = t
         return t
 
-    def _tick_program(self, state: KinematicState, plan: tuple | None) -> RowProgram | None:
+    def _tick_program(self, state: KinematicState, plan: tuple | None, run: bool = True) -> RowProgram | None:
         """This tick's rows of the hard contacts and of the tasks of `plan` (the weighted QP's entries, or
-        every level's of a strict hierarchy; None: the contacts alone), run once (`tasks.program`); None with
-        `row_programs` off or no `frame_poses` in the state. The program is made once per plan and set of
-        contacts (the plans are kept), and again after a row layout change."""
+        every level's of a strict hierarchy; None: the contacts alone), run once (`tasks.program`; `run`
+        False: built, not run); None with `row_programs` off or no `frame_poses` in the state. The program is
+        made once per plan and set of contacts (the plans are kept), and again after a row layout change."""
         if not self.row_programs or state.frame_poses is None:
             return None
         contacts = self.stack.hard_contacts
@@ -494,7 +539,10 @@ class QPSolver:
             dense, sel = (plan[0], plan[1]) if plan is not None else ([], [])
             prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
             self._programs[key] = prog
-        prog.run(state)
+        if run:
+            prog.run(state)
+        else:
+            prog.build(state)
         return prog
 
     def _contact_rows(self, state: KinematicState, nv: int, prog: RowProgram | None = None):
