@@ -149,7 +149,7 @@ def test_the_qp_with_row_programs_answers_as_without(robot_name, mode) -> None:
         assert np.array_equal(v_on, v_off), (k, np.abs(v_on - v_off).max())
         q_on = pin.integrate(robot.model, q_on, v_on * cfg.dt)
         q_off = pin.integrate(robot.model, q_off, v_off * cfg.dt)
-    assert on.solver._programs and not off.solver._programs
+    assert on.solver.programs and not off.solver.programs
 
 
 @pytest.mark.parametrize("robot_name", ["g1", "talos"])

@@ -182,7 +182,7 @@ class QPSolver:
             program.warm_up()
             fastqp.warm_up_program()
         self.fused = fused
-        self._lb_ub: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._fused_calls: dict[tuple, tuple] = {}  # per (entries, contacts, bounds): see _fused_call
         self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
 
     # -- problem data ------------------------------------------------------------------------------
@@ -302,12 +302,11 @@ class QPSolver:
         nv, nj = state.robot.nv, state.robot.nj
         active = self.stack.active()
         if self.mode == "weighted":
-            plan = self._unheld_plan(active)
             if self.fused:
-                prog = self._tick_program(state, plan, run=False)
-                rate = rate_bounds_args(self.stack.bounds)
-                if prog is not None and prog.fusable and rate is not None:
-                    return self._solve_fused(state, prog, plan, rate)
+                call = self._fused_call(state, active)
+                if call is not None:
+                    return self._solve_fused(state, call)
+            plan = self._unheld_plan(active)
         elif self.stack.hard_contacts:
             plan = self._levels_plan(state, active)
         else:
@@ -396,22 +395,53 @@ class QPSolver:
         """A compiled QP's largest accepted equality residual and bound violation."""
         return max(1e-6, 1e3 * self.tol)
 
-    def _solve_fused(
-        self, state: KinematicState, prog: RowProgram, plan: tuple, rate: tuple
-    ) -> np.ndarray | None:
+    @property
+    def programs(self) -> list[RowProgram]:
+        """The row programs made so far (`tasks.program`), fused calls' included."""
+        return [*self._programs.values(), *(call[0] for call in self._fused_calls.values() if call)]
+
+    def _fused_call(self, state: KinematicState, active: list[StackEntry]) -> tuple | None:
+        """What `_solve_fused` needs for these entries, hard contacts and bounds, made once per set of them (the
+        objects are kept: their ids are the key); None when the tick cannot be fused (`fused`)."""
+        stack = self.stack
+        key = (
+            state.frame_poses is None,
+            *map(id, active),
+            0,
+            *map(id, stack.hard_contacts),
+            0,
+            *map(id, stack.bounds),
+        )
+        call = self._fused_calls.get(key)
+        if call is None or (call and call[0].stale()):
+            call = self._fused_calls[key] = self._make_fused_call(state, active) or ()  # (): not fusable
+        return call or None
+
+    def _make_fused_call(self, state: KinematicState, active: list[StackEntry]) -> tuple | None:
+        stack = self.stack
+        if not self.row_programs or state.frame_poses is None or rate_bounds_args(stack.bounds) is None:
+            return None
+        dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(active)
+        contacts = list(stack.hard_contacts)
+        prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
+        if not prog.build(state).fusable:
+            return None
+        nj = state.robot.nj
+        fixed, theta_fixed = self._no_fixed(nj)
+        lb_ub = (np.empty(nj), np.empty(nj))  # (written and read within the call)
+        tail = (sel_idx, w2s, sel_len, fixed, theta_fixed, 0.0)
+        return prog, dense, sel, ws, w2s, prog.split, lb_ub, tail, tuple(stack.bounds), contacts
+
+    def _solve_fused(self, state: KinematicState, call: tuple) -> np.ndarray | None:
         """The weighted QP's tick as one compiled call (`fastqp.solve_program`): the row program's rows, the
         joint-rate bounds and the QP, the numbers of the calls one by one; None when it needs the backend."""
-        dense, sel, sel_idx, sel_len, ws, w2s = plan
+        prog, dense, sel, ws, w2s, split, lb_ub, tail, (pos, vel), _ = call
         ws[:] = [en.weight for en in dense]  # (as `_stacked`)
         w2s[:] = [en.weight * en.weight for en in sel]
-        nj, nv = state.robot.nj, state.robot.nv
-        fixed, theta_fixed = self._no_fixed(nj)
-        lb, ub = self._bounds_scratch(nj)
-        v = np.empty(nv)
+        v = np.empty(state.robot.nv)
         status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
-            *prog.kernel_args(state), *prog.split, *rate, lb, ub,
-            *(ws, prog.dense_counts, self.damping, sel_idx, w2s, sel_len, fixed, theta_fixed),
-            *(0.0, self.tol, self.max_active_set_iterations, v),
+            *prog.kernel_args(state), *split, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, *lb_ub,
+            ws, prog.dense_counts, self.damping, *tail, self.tol, self.max_active_set_iterations, v,
         )  # fmt: skip
         if status < 0 or not self._accept(eq_res, viol):
             return None
@@ -419,13 +449,6 @@ class QPSolver:
         info.shortcut_hits += status == 0
         info.active_set_hits += status == 1
         return v
-
-    def _bounds_scratch(self, nj: int) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub) (nj) the fused call writes and reads within the call (no caller keeps them)."""
-        t = self._lb_ub.get(nj)
-        if t is None:
-            t = self._lb_ub[nj] = (np.empty(nj), np.empty(nj))
-        return t
 
     def _accept(self, eq_res: float, viol: float) -> bool:
         """Record a compiled QP's measured residuals (the tick's largest); False if out of tolerance."""
@@ -525,11 +548,11 @@ class QPSolver:
             self._fixed_template[nj] = t
         return t
 
-    def _tick_program(self, state: KinematicState, plan: tuple | None, run: bool = True) -> RowProgram | None:
+    def _tick_program(self, state: KinematicState, plan: tuple | None) -> RowProgram | None:
         """This tick's rows of the hard contacts and of the tasks of `plan` (the weighted QP's entries, or
-        every level's of a strict hierarchy; None: the contacts alone), run once (`tasks.program`; `run`
-        False: built, not run); None with `row_programs` off or no `frame_poses` in the state. The program is
-        made once per plan and set of contacts (the plans are kept), and again after a row layout change."""
+        every level's of a strict hierarchy; None: the contacts alone), run once (`tasks.program`); None with
+        `row_programs` off or no `frame_poses` in the state. The program is made once per plan and set of
+        contacts (the plans are kept), and again after a row layout change."""
         if not self.row_programs or state.frame_poses is None:
             return None
         contacts = self.stack.hard_contacts
@@ -539,10 +562,7 @@ class QPSolver:
             dense, sel = (plan[0], plan[1]) if plan is not None else ([], [])
             prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
             self._programs[key] = prog
-        if run:
-            prog.run(state)
-        else:
-            prog.build(state)
+        prog.run(state)
         return prog
 
     def _contact_rows(self, state: KinematicState, nv: int, prog: RowProgram | None = None):
