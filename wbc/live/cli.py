@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import signal
 import sys
 import threading
@@ -32,20 +33,35 @@ log = logging.getLogger(__name__)
 
 
 class _Signals:
-    """SIGINT/SIGTERM handlers for the duration of a command: the first sets `first`, later ones `again`."""
+    """SIGINT/SIGTERM handlers for the duration of a command: the first sets `first`, later ones `again`.
+
+    The handler only writes a byte to a pipe; a thread sets the events. Python runs a handler in the main
+    thread between two bytecodes, possibly inside `Event.wait` while it holds the event's lock, and an
+    `Event.set` there waits for that lock forever (a stream-replay hung so after its SIGINT;
+    `test_a_signal_during_an_event_wait_stops_the_command`)."""
 
     def __init__(self) -> None:
         self.first = threading.Event()
         self.again = threading.Event()
         self._old: dict[int, Any] = {}
+        self._pipe: tuple[int, int] | None = None
+        self._watcher: threading.Thread | None = None
 
     def _handle(self, signum: int, frame: object) -> None:
-        if self.first.is_set():
-            self.again.set()
-        self.first.set()
+        if self._pipe is not None:
+            os.write(self._pipe[1], b"s")
+
+    def _watch(self, fd: int) -> None:
+        while os.read(fd, 1):  # (b"": the write end closed by __exit__)
+            if self.first.is_set():
+                self.again.set()
+            self.first.set()
 
     def __enter__(self) -> _Signals:
         if threading.current_thread() is threading.main_thread():
+            self._pipe = os.pipe()
+            self._watcher = threading.Thread(target=self._watch, args=(self._pipe[0],), daemon=True)
+            self._watcher.start()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handle)
         return self
@@ -53,6 +69,13 @@ class _Signals:
     def __exit__(self, *exc: object) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        if self._pipe is not None:
+            r, w = self._pipe
+            self._pipe = None
+            os.close(w)
+            if self._watcher is not None:
+                self._watcher.join()
+            os.close(r)
 
 
 def _print_json(obj: dict) -> None:
