@@ -93,8 +93,9 @@ class Inequality(ABC):
 
 
 class ParamView:
-    """An array attribute of a task kept in its parameter array (`_<name>`, a view made once): reading it gives
-    that view (the next `set_target` changes it), setting it copies into it."""
+    """An array attribute kept in a larger array (`_<name>`, a view made once; a task's parameter array, the
+    balance reference's state): reading it gives that view (the next update changes it), setting it copies
+    into it."""
 
     def __set_name__(self, owner, name: str) -> None:
         self.attr = "_" + name

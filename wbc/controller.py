@@ -201,9 +201,8 @@ class QPController(ControllerBase):
         self._swing_lateral: tuple[str, float] | None = None  # (swing side, offset from the stance sole [m])
         self._swing_share = 0.0  # the planned swing's share of the human's (1 − λⁿ, low-passed)
         self._swing_off = False  # every swing entry off (double support), as `step` left them
-        self._hard_contacts: dict[
-            tuple[str, str], list
-        ] = {}  # the stack's hard contacts per (support, main foot)
+        # the stack's hard contacts per (support, main foot)
+        self._hard_contacts: dict[tuple[str, str], list] = {}
         self.e_balance = self.stack.add(self.cog, level=2, weight=cfg.w_balance)
         if self.pelvis is not None:
             self.stack.add(self.pelvis, level=2, weight=cfg.w_pelvis)

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
+from tasks.base import ParamView
 from wbc.balance.polygon import SupportPolygon, clamp_xy
 from wbc.balance.preview import ZMPPreview
 from wbc.jit import AVAILABLE, njit, py_hypot
@@ -94,41 +94,11 @@ class BalanceReference:
                 _balance_step(np.zeros(10), self._gains, 0.002, rows, z2, False, z2, z2, 0.7)
                 _WARM[0] = True
 
-    @property
-    def target(self) -> np.ndarray:
-        """c*: the CoG ground target (2,) [m]."""
-        return self._target
-
-    @target.setter
-    def target(self, value: ArrayLike) -> None:
-        self._target[:] = value
-
-    @property
-    def p(self) -> np.ndarray:
-        """The desired CoG (3,) [m]."""
-        return self._p
-
-    @p.setter
-    def p(self, value: ArrayLike) -> None:
-        self._p[:] = value
-
-    @property
-    def v(self) -> np.ndarray:
-        """The desired CoG velocity (3,) [m/s]."""
-        return self._v
-
-    @v.setter
-    def v(self, value: ArrayLike) -> None:
-        self._v[:] = value
-
-    @property
-    def z_cmd(self) -> np.ndarray:
-        """The commanded ZMP (2,) [m]."""
-        return self._z_cmd
-
-    @z_cmd.setter
-    def z_cmd(self, value: ArrayLike) -> None:
-        self._z_cmd[:] = value
+    # views of `_state` (`tasks.base.ParamView`: reading gives the view, setting copies into it)
+    target = ParamView()  # c*: the CoG ground target (2,) [m]
+    p = ParamView()  # the desired CoG (3,) [m]
+    v = ParamView()  # the desired CoG velocity (3,) [m/s]
+    z_cmd = ParamView()  # the commanded ZMP (2,) [m]
 
     def reset(
         self, p_com: np.ndarray, zmp: np.ndarray | None = None, v_com: np.ndarray | None = None
