@@ -712,9 +712,8 @@ def solve_program(
     and `solve_tasks` on them. A and b hold the hard contacts' `rows_c` rows (the main contact's first, its
     `n_main` eliminated when 6), the dense tasks' `rows_d` rows, then the selection tasks' values (b only).
     The same operations as the three calls (`RowProgram.run`, `combined_rate_bounds`, `solve_tasks`), without
-    the Python between them. numba's cache of this file does not see an edit of `_run` or `_rate_bounds` (files
-    of their own): delete `wbc/__pycache__/fastqp.solve_program*` after one
-    (`test_the_fused_qp_answers_as_the_calls_one_by_one` fails on a stale cache)."""
+    the Python between them. (An edit of `_run` or `_rate_bounds`, in files of their own, recompiles it:
+    `wbc.jit.KernelCache`.)"""
     _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b)
     _rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub)
     k0 = 6 if n_main == 6 else 0
