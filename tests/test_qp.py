@@ -450,6 +450,119 @@ def test_compiled_qp_is_exact_on_random_problems():
     assert sum(s_ < 0 for s_ in all_status) <= 2, sorted(all_status)
 
 
+def _kkt_cholesky_textbook(K, rhs, nf, m, sol):
+    """`fastqp._eq_solve_chol` as the textbook writes it, one sum at a time (the reference its four-at-a-time
+    sums must give bit for bit)."""
+    L = np.zeros((nf, nf))
+    dmax = max([0.0, *(K[i, i] for i in range(nf))])
+    for j in range(nf):
+        s = K[j, j]
+        for p in range(j):
+            s -= L[j, p] * L[j, p]
+        if not (s > 1e-7 * dmax):
+            return False
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, nf):
+            s = K[i, j]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            L[i, j] = s * (1.0 / L[j, j])
+    Y = np.empty((nf, m + 1))
+    for c in range(m + 1):
+        for i in range(nf):
+            s = rhs[i] if c == m else K[nf + c, i]
+            for p in range(i):
+                s -= L[i, p] * Y[p, c]
+            Y[i, c] = s / L[i, i]
+    if m > 0:
+        S, t = np.empty((m, m)), np.empty(m)
+        for a in range(m):
+            for b in range(a, m):
+                s = 0.0
+                for i in range(nf):
+                    s += Y[i, a] * Y[i, b]
+                S[a, b] = S[b, a] = s
+            s = 0.0
+            for i in range(nf):
+                s += Y[i, a] * Y[i, m]
+            t[a] = s - rhs[nf + a]
+        smax = max(S[a, a] for a in range(m))
+        Ls = np.zeros((m, m))
+        for j in range(m):
+            s = S[j, j]
+            for p in range(j):
+                s -= Ls[j, p] * Ls[j, p]
+            if not (s > 1e-10 * smax):
+                return False
+            Ls[j, j] = np.sqrt(s)
+            for i in range(j + 1, m):
+                s = S[i, j]
+                for p in range(j):
+                    s -= Ls[i, p] * Ls[j, p]
+                Ls[i, j] = s / Ls[j, j]
+        nu = np.empty(m)
+        for i in range(m):
+            s = t[i]
+            for p in range(i):
+                s -= Ls[i, p] * nu[p]
+            nu[i] = s / Ls[i, i]
+        for i in range(m - 1, -1, -1):
+            s = nu[i]
+            for p in range(i + 1, m):
+                s -= Ls[p, i] * nu[p]
+            nu[i] = s / Ls[i, i]
+        sol[nf:] = nu
+        for i in range(nf):
+            s = Y[i, m]
+            for a in range(m):
+                s -= Y[i, a] * nu[a]
+            Y[i, m] = s
+    for i in range(nf - 1, -1, -1):
+        s = Y[i, m]
+        for p in range(i + 1, nf):
+            s -= L[p, i] * sol[p]
+        sol[i] = s / L[i, i]
+    scale = max([1.0, *(abs(x) for x in rhs)])
+    worst = 0.0
+    for i in range(nf + m):
+        s = -rhs[i]
+        for j in range(nf + m):
+            s += K[i, j] * sol[j]
+        if abs(s) > worst:
+            worst = abs(s)
+    return worst <= 1e-11 * scale
+
+
+def test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit():
+    """`fastqp._eq_solve_chol` against the same algorithm one sum at a time in Python, on random KKT systems of
+    every size up to the tick's (29 free rates, up to 12 equalities, 4 and not 4 dividing them): the same
+    accept/refuse, the same solution to the bit, dependent equalities and a NaN right-hand side included."""
+    from wbc import fastqp
+
+    rng = np.random.default_rng(11)
+    accepted = 0
+    for trial in range(400):
+        nf, m = int(rng.integers(1, 32)), int(rng.integers(0, 13))
+        A = rng.normal(size=(nf + 3, nf)) * rng.uniform(0.01, 100.0)
+        H = A.T @ A + np.diag(rng.uniform(0.0, 1.0, nf)) * (trial % 3)
+        H = 0.5 * (H + H.T)
+        E = rng.normal(size=(m, nf))
+        if trial % 7 == 0 and m > 1:
+            E[1] = E[0]
+        K = np.zeros((nf + m, nf + m))
+        K[:nf, :nf], K[nf:, :nf], K[:nf, nf:] = H, E, E.T
+        rhs = rng.normal(size=nf + m)
+        if trial % 11 == 0:
+            rhs[rng.integers(nf + m)] = np.nan
+        want, got = np.full(nf + m, 7.0), np.full(nf + m, 7.0)
+        ok = _kkt_cholesky_textbook(K, rhs, nf, m, want)
+        assert fastqp._eq_solve_chol(K, rhs, nf, m, got) == ok, (nf, m)
+        if ok:
+            np.testing.assert_array_equal(got, want)
+            accepted += 1
+    assert accepted > 150, accepted
+
+
 def test_compiled_regularized_level_equals_its_kkt_solution():
     """A strict upper level (rank-deficient rows + 1e-12 regularization, equalities, no diagonal term) solved
     in the range of its rows and equalities is the least-norm optimum of the level, with the main contact

@@ -54,6 +54,8 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
     for i in range(nf):
         if K[i, i] > dmax:
             dmax = K[i, i]
+    # (the sums below run four rows or columns at a time, each in its own order: the textbook loops' numbers,
+    # without waiting on one sum's additions: test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit)
     for j in range(nf):
         s = K[j, j]
         for p in range(j):
@@ -63,14 +65,41 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
         ljj = np.sqrt(s)
         L[j, j] = ljj
         inv = 1.0 / ljj
-        for i in range(j + 1, nf):
+        i0 = j + 1
+        while i0 + 4 <= nf:
+            i = i0
+            s0, s1, s2, s3 = K[i, j], K[i + 1, j], K[i + 2, j], K[i + 3, j]
+            for p in range(j):
+                ljp = L[j, p]
+                s0 -= L[i, p] * ljp
+                s1 -= L[i + 1, p] * ljp
+                s2 -= L[i + 2, p] * ljp
+                s3 -= L[i + 3, p] * ljp
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 * inv, s1 * inv, s2 * inv, s3 * inv
+            i0 += 4
+        for i in range(i0, nf):
             s = K[i, j]
             for p in range(j):
                 s -= L[i, p] * L[j, p]
             L[i, j] = s * inv
     # Y = L⁻¹ [Eᵀ, rhs_x] (forward substitution), columns 0..m-1: Eᵀ, column m: rhs of the H rows
     Y = np.empty((nf, m + 1))
-    for c in range(m + 1):
+    c0 = 0
+    while c0 + 4 <= m + 1:
+        c = c0
+        for i in range(nf):
+            s0, s1, s2 = K[nf + c, i], K[nf + c + 1, i], K[nf + c + 2, i]
+            s3 = rhs[i] if c + 3 == m else K[nf + c + 3, i]
+            for p in range(i):
+                lip = L[i, p]
+                s0 -= lip * Y[p, c]
+                s1 -= lip * Y[p, c + 1]
+                s2 -= lip * Y[p, c + 2]
+                s3 -= lip * Y[p, c + 3]
+            lii = L[i, i]
+            Y[i, c], Y[i, c + 1], Y[i, c + 2], Y[i, c + 3] = s0 / lii, s1 / lii, s2 / lii, s3 / lii
+        c0 += 4
+    for c in range(c0, m + 1):
         for i in range(nf):
             s = rhs[i] if c == m else K[nf + c, i]
             for p in range(i):
@@ -140,9 +169,24 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
         if a > scale:
             scale = a
     worst = 0.0
-    for i in range(nf + m):
+    N = nf + m
+    i0 = 0
+    while i0 + 4 <= N:
+        i = i0
+        s0, s1, s2, s3 = -rhs[i], -rhs[i + 1], -rhs[i + 2], -rhs[i + 3]
+        for j in range(N):
+            x = sol[j]
+            s0 += K[i, j] * x
+            s1 += K[i + 1, j] * x
+            s2 += K[i + 2, j] * x
+            s3 += K[i + 3, j] * x
+        for a in (abs(s0), abs(s1), abs(s2), abs(s3)):
+            if a > worst:  # (a NaN sum passes as in the row-by-row loop)
+                worst = a
+        i0 += 4
+    for i in range(i0, N):
         s = -rhs[i]
-        for j in range(nf + m):
+        for j in range(N):
             s += K[i, j] * sol[j]
         if abs(s) > worst:
             worst = abs(s)
