@@ -450,87 +450,58 @@ def test_compiled_qp_is_exact_on_random_problems():
     assert sum(s_ < 0 for s_ in all_status) <= 2, sorted(all_status)
 
 
-def _kkt_cholesky_textbook(K, rhs, nf, m, sol):
-    """`fastqp._eq_solve_chol` as the textbook writes it, one sum at a time (the reference its four-at-a-time
-    sums must give bit for bit)."""
-    L = np.zeros((nf, nf))
-    dmax = max([0.0, *(K[i, i] for i in range(nf))])
-    for j in range(nf):
-        s = K[j, j]
-        for p in range(j):
-            s -= L[j, p] * L[j, p]
-        if not (s > 1e-7 * dmax):
-            return False
-        L[j, j] = np.sqrt(s)
-        for i in range(j + 1, nf):
-            s = K[i, j]
-            for p in range(j):
-                s -= L[i, p] * L[j, p]
-            L[i, j] = s * (1.0 / L[j, j])
-    Y = np.empty((nf, m + 1))
+def _minus_dots(s: float, xs, ys) -> float:
+    """s − Σ xᵢ yᵢ, one product at a time in order."""
+    for x, y in zip(xs, ys, strict=True):
+        s -= x * y
+    return s
+
+
+def _cholesky_textbook(S: np.ndarray, rel: float, divide: bool) -> np.ndarray | None:
+    """The lower Cholesky factor of S one sum at a time, None if a pivot is not above rel · max diag S; below
+    the diagonal a division by the pivot (`divide`) or a product with its inverse, as the kernel has them."""
+    n = S.shape[0]
+    L = np.zeros((n, n))
+    top = max([0.0, *np.diag(S)])
+    for j in range(n):
+        d = _minus_dots(S[j, j], L[j, :j], L[j, :j])
+        if not d > rel * top:
+            return None
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = _minus_dots(S[i, j], L[i, :j], L[j, :j])
+            L[i, j] = s / L[j, j] if divide else s * (1.0 / L[j, j])
+    return L
+
+
+def _kkt_cholesky_textbook(K, rhs, nf, m, sol) -> bool:
+    """`fastqp._eq_solve_chol` as the textbook writes it, one sum at a time (the reference that its
+    four-at-a-time sums must give bit for bit)."""
+    L = _cholesky_textbook(K[:nf, :nf], 1e-7, divide=False)
+    if L is None:
+        return False
+    Y = np.empty((nf, m + 1))  # L⁻¹ [Eᵀ, rhs_x]
     for c in range(m + 1):
         for i in range(nf):
-            s = rhs[i] if c == m else K[nf + c, i]
-            for p in range(i):
-                s -= L[i, p] * Y[p, c]
-            Y[i, c] = s / L[i, i]
+            Y[i, c] = _minus_dots(rhs[i] if c == m else K[nf + c, i], L[i, :i], Y[:i, c]) / L[i, i]
     if m > 0:
-        S, t = np.empty((m, m)), np.empty(m)
-        for a in range(m):
-            for b in range(a, m):
-                s = 0.0
-                for i in range(nf):
-                    s += Y[i, a] * Y[i, b]
-                S[a, b] = S[b, a] = s
-            s = 0.0
-            for i in range(nf):
-                s += Y[i, a] * Y[i, m]
-            t[a] = s - rhs[nf + a]
-        smax = max(S[a, a] for a in range(m))
-        Ls = np.zeros((m, m))
-        for j in range(m):
-            s = S[j, j]
-            for p in range(j):
-                s -= Ls[j, p] * Ls[j, p]
-            if not (s > 1e-10 * smax):
-                return False
-            Ls[j, j] = np.sqrt(s)
-            for i in range(j + 1, m):
-                s = S[i, j]
-                for p in range(j):
-                    s -= Ls[i, p] * Ls[j, p]
-                Ls[i, j] = s / Ls[j, j]
+        S = np.array([[-_minus_dots(0.0, Y[:, a], Y[:, b]) for b in range(m)] for a in range(m)])
+        t = np.array([-_minus_dots(0.0, Y[:, a], Y[:, m]) - rhs[nf + a] for a in range(m)])
+        Ls = _cholesky_textbook(S, 1e-10, divide=True)
+        if Ls is None:
+            return False
         nu = np.empty(m)
         for i in range(m):
-            s = t[i]
-            for p in range(i):
-                s -= Ls[i, p] * nu[p]
-            nu[i] = s / Ls[i, i]
+            nu[i] = _minus_dots(t[i], Ls[i, :i], nu[:i]) / Ls[i, i]
         for i in range(m - 1, -1, -1):
-            s = nu[i]
-            for p in range(i + 1, m):
-                s -= Ls[p, i] * nu[p]
-            nu[i] = s / Ls[i, i]
+            nu[i] = _minus_dots(nu[i], Ls[i + 1 :, i], nu[i + 1 :]) / Ls[i, i]
         sol[nf:] = nu
-        for i in range(nf):
-            s = Y[i, m]
-            for a in range(m):
-                s -= Y[i, a] * nu[a]
-            Y[i, m] = s
+        Y[:, m] = [_minus_dots(Y[i, m], Y[i, :m], nu) for i in range(nf)]
     for i in range(nf - 1, -1, -1):
-        s = Y[i, m]
-        for p in range(i + 1, nf):
-            s -= L[p, i] * sol[p]
-        sol[i] = s / L[i, i]
-    scale = max([1.0, *(abs(x) for x in rhs)])
-    worst = 0.0
-    for i in range(nf + m):
-        s = -rhs[i]
-        for j in range(nf + m):
-            s += K[i, j] * sol[j]
-        if abs(s) > worst:
-            worst = abs(s)
-    return worst <= 1e-11 * scale
+        sol[i] = _minus_dots(Y[i, m], L[i + 1 :, i], sol[i + 1 : nf]) / L[i, i]
+    residual = [abs(-_minus_dots(-rhs[i], -K[i], sol)) for i in range(nf + m)]
+    worst = max([0.0, *(r for r in residual if r > 0.0)])  # (NaN sums pass, as in the kernel)
+    return worst <= 1e-11 * max([1.0, *np.abs(rhs)])
 
 
 def test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit():
