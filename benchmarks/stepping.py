@@ -1,7 +1,7 @@
 """Support changes at the human's pace: walks, kicks, a bend and upper-body clips, per robot and controller.
 
     python benchmarks/stepping.py [--json OUT.json] [--robots g1,talos] [--controllers qp,qp-strict,analytic]
-        [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...] [--perturb K [--perturb-rad E]]
+        [--clips 131_01.bvh,...] [--mocap DIR] [--set FIELD=VALUE ...] [--perturb K [--perturb-rad E]] [--laps N]
 
 Each run is `wbc imitate`'s closed loop with default options at time scale 1 (qp-strict with its default, the
 Section II stack `eq13`, the one that stands), whole clips. Per run: fell and the fall time, the balance
@@ -18,6 +18,10 @@ MSR high arm wave (a01) and the NTU RGB+D take (S002): every recording in ``../s
 change of rounding moved TALOS's edge share on cmu-13_26 by 0.4 points), so a figure near its target is judged
 by its spread. Each row then has `perturbed`: the runs, how many fell, and [min, median, max] of the edge share,
 the apex ratio, the tempo ratio and Δ_KIN over the K runs; a second table prints them.
+
+`--laps N` plays each recording N times in a row (`load_reference(..., laps=N)`: a long session on one clip, as
+`wbc stream-replay --loop` streams it). TALOS falls in the second lap of cmu-13_26 under qp in 3 of 5 runs with
+`--laps 2 --perturb 4` (its feet turn on the floor by yaw slip in the first lap: CHANGELOG).
 """
 
 from __future__ import annotations
@@ -115,7 +119,10 @@ def main() -> int:
     argtypes.add_set(ap)
     ap.add_argument("--perturb", type=int, default=0, metavar="K", help="K more runs per row, θ_K perturbed")
     ap.add_argument("--perturb-rad", type=float, default=1e-9, metavar="E", help="the perturbation's σ [rad]")
+    ap.add_argument("--laps", type=int, default=1, metavar="N", help="each recording N times in a row")
     args = ap.parse_args()
+    if args.laps < 1:
+        ap.error(f"--laps must be >= 1, got {args.laps}")
     if args.perturb < 0 or not args.perturb_rad > 0:
         ap.error(f"--perturb must be >= 0 and --perturb-rad > 0, got {args.perturb} and {args.perturb_rad}")
     overrides = dict(args.set)
@@ -128,13 +135,19 @@ def main() -> int:
         print("| controller | clip | " + " | ".join(KEYS) + " | wall [s] |")
         print("|---|---|" + "---:|" * (len(KEYS) + 1))
         for clip in [c for c in args.clips.split(",") if c]:
-            ref = load_reference(robot, args.mocap / clip, 500.0)
+            ref = load_reference(robot, args.mocap / clip, 500.0, laps=args.laps)
             for controller in [c for c in args.controllers.split(",") if c]:
                 cfg = with_options(ImitationConfig(controller=controller), overrides)
                 t0 = time.perf_counter()
                 metrics, _ = run_imitation(robot, ref, cfg)
                 wall = time.perf_counter() - t0
-                row = {"robot": name, "controller": controller, "clip": clip, "wall_s": wall}
+                row = {
+                    "robot": name,
+                    "controller": controller,
+                    "clip": clip,
+                    "laps": args.laps,
+                    "wall_s": wall,
+                }
                 row.update({k: metrics.get(k) for k in KEYS})
                 if args.perturb:
                     row["perturbed"] = perturbed(robot, ref, cfg, args.perturb, args.perturb_rad)

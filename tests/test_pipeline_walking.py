@@ -13,6 +13,7 @@ from wbc import jit
 from wbc.balance import AnkleDamping, BalanceReference, CoGStabilizer, stabilizers
 from wbc.balance import reference as balance_reference
 from wbc.closed_loop import ImitationConfig, with_options
+from wbc.errors import ConfigError
 from wbc.metrics import foot_lifts
 from wbc.mocap.prepare import load_reference
 from wbc.pipeline import run_imitation
@@ -43,6 +44,27 @@ def test_load_reference_cuts_a_part_of_the_recording(robot):
     assert part.t[-1] - part.t[0] == pytest.approx(2 * (6.9 - 4.13), abs=2e-3)
     i = int(np.searchsorted(full.t, part.t[0]))
     np.testing.assert_array_equal(part.theta[:10], full.theta[i : i + 10])
+
+
+def test_load_reference_plays_the_recording_laps_times(robot):
+    """`laps`: the recording's frames again after its last one (a frame period later), retargeted as one clip:
+    twice the motion samples; the second lap's joint angles the first's (within the resampling of a lap that is
+    not a whole number of control ticks) once the seam's rate-limited jump is over, the same supports."""
+    one = load_reference(robot, mocap_file("131_01.bvh"), 500.0)
+    two = load_reference(robot, mocap_file("131_01.bvh"), 500.0, laps=2)
+    assert len(two.t_mocap) == 2 * len(one.t_mocap)
+    period = one.t_mocap[-1] - one.t_mocap[0] + float(np.median(np.diff(one.t_mocap)))
+    assert two.t[-1] - two.t[0] == pytest.approx(period + one.t[-1] - one.t[0], abs=2e-3)
+    i = int(np.searchsorted(two.t, two.t[0] + period - 1e-9))
+    n = min(len(one.t), len(two.t) - i)
+    settled = slice(1000, n)  # 2 s after the seam
+    assert np.abs(two.theta[i:][settled] - one.theta[settled]).max() < 0.05
+    assert np.mean(two.phase[i:][settled] == one.phase[settled]) > 0.99
+    assert two.source == one.source + " x2"
+    with pytest.raises(
+        ConfigError, match=r"laps must be a whole number >= 1 \(1 plays the recording once\), got 0"
+    ):
+        load_reference(robot, mocap_file("131_01.bvh"), 500.0, laps=0)
 
 
 def _on_the_spot(robot) -> SimpleNamespace:

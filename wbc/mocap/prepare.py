@@ -69,6 +69,26 @@ def limit_rate(theta: np.ndarray, dt: float, max_rate: float) -> tuple[np.ndarra
     return out, limited
 
 
+def repeat_skeleton(skeleton, laps: int):
+    """The skeleton's frames `laps` times in a row (a `wbc.mocap.skeleton.Skeleton`), each lap one frame
+    period [s] (the median) after the last frame of the one before; the skeleton itself when `laps` is 1."""
+    if laps == 1:
+        return skeleton
+    t = np.asarray(skeleton.times, dtype=float)
+    period = (t[-1] - t[0]) + (float(np.median(np.diff(t))) if len(t) > 1 else 1.0)
+    tile = lambda a: None if a is None else np.concatenate([a] * laps)  # noqa: E731
+    return dataclasses.replace(
+        skeleton,
+        joint_positions=tile(skeleton.joint_positions),
+        times=np.concatenate([t + k * period for k in range(laps)]),
+        valid=tile(skeleton.valid),
+        confidence=tile(skeleton.confidence),
+        part_orientations=tile(skeleton.part_orientations),
+        source=f"{skeleton.source} x{laps}",
+        meta={**skeleton.meta, "laps": laps},
+    )
+
+
 ROBOT_MOTION_SUFFIXES = (".pkl", ".pickle", ".csv")
 
 
@@ -148,6 +168,7 @@ def load_reference(
     time_scale: float = 1.0,
     start: float = 0.0,
     stop: float | None = None,
+    laps: int = 1,
 ):
     """The motion reference at the control rate: a mocap file retargeted to the robot, with support phases
     inferred from the human's feet, or a robot-space motion (`is_robot_motion`: a GMR pickle, its NPZ form, a
@@ -156,7 +177,8 @@ def load_reference(
     rates are limited to `max_rate` [rad/s] (see `limit_rate`; a warning says how many samples).
     `time_scale` > 1 plays the motion that many times slower. `start`, `stop` [s of the recording, from its
     first frame] keep a part of it (e.g. the walk in 131_01.bvh), cut after retargeting and support inference
-    so that both see the whole recording."""
+    so that both see the whole recording. `laps` > 1 plays a recording's frames that many times in a row
+    (`repeat_skeleton`: a long session on one clip, as `wbc stream-replay --loop` streams it), before all else."""
     from wbc.mocap import infer_support, load_motion
     from wbc.mocap.default_motion import default_motion
     from wbc.mocap.retarget import Retargeter, make_reference
@@ -166,6 +188,8 @@ def load_reference(
             f"start={start} s, stop={stop} s: expected 0 <= start < stop (seconds of the recording from its "
             "first frame; stop None for its end)"
         )
+    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 1:
+        raise ConfigError(f"laps must be a whole number >= 1 (1 plays the recording once), got {laps!r}")
     if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(
             f"time_scale must be a finite number > 0 (1 plays the motion as recorded), got {time_scale}"
@@ -173,11 +197,17 @@ def load_reference(
     if motion is not None and is_robot_motion(motion):  # a robot-space motion: no retargeting
         from wbc.mocap.robot_motion import load_robot_motion
 
+        if laps != 1:
+            raise ConfigError(
+                f"laps={laps}: only a human recording can be repeated, and {motion} is a robot motion"
+            )
+
         robot_motion = load_robot_motion(motion)
         source = robot_motion.source
         ref = robot_reference(robot, robot_motion, rate, time_scale)
     else:
         skeleton = default_motion() if motion is None else load_motion(motion, format=fmt, scale=scale)
+        skeleton = repeat_skeleton(skeleton, laps)
         source = skeleton.source
         result = Retargeter(robot, mirror=mirror).retarget(skeleton)
         # support phases on the recording's own clock: infer_support's thresholds are a human's foot speeds
