@@ -419,7 +419,8 @@ class QPSolver:
 
     def _make_fused_call(self, state: KinematicState, active: list[StackEntry]) -> tuple | None:
         stack = self.stack
-        if not self.row_programs or state.frame_poses is None or rate_bounds_args(stack.bounds) is None:
+        rates = rate_bounds_args(stack.bounds)
+        if not self.row_programs or state.frame_poses is None or rates is None:
             return None
         dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(active)
         contacts = list(stack.hard_contacts)
@@ -430,18 +431,18 @@ class QPSolver:
         fixed, theta_fixed = self._no_fixed(nj)
         lb_ub = (np.empty(nj), np.empty(nj))  # (written and read within the call)
         tail = (sel_idx, w2s, sel_len, fixed, theta_fixed, 0.0)
-        return prog, dense, sel, ws, w2s, prog.split, lb_ub, tail, tuple(stack.bounds), contacts
+        return prog, dense, sel, ws, w2s, prog.split, rates, lb_ub, tail, (tuple(stack.bounds), contacts)
 
     def _solve_fused(self, state: KinematicState, call: tuple) -> np.ndarray | None:
         """The weighted QP's tick as one compiled call (`fastqp.solve_program`): the row program's rows, the
         joint-rate bounds and the QP, the numbers of the calls one by one; None when it needs the backend."""
-        prog, dense, sel, ws, w2s, split, lb_ub, tail, (pos, vel), _ = call
+        prog, dense, sel, ws, w2s, split, rates, lb_ub, tail, _ = call
         ws[:] = [en.weight for en in dense]  # (as `_stacked`)
         w2s[:] = [en.weight * en.weight for en in sel]
         v = np.empty(state.robot.nv)
         status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
-            *prog.kernel_args(state), *split, pos._lower_rate, pos._upper_rate, pos.dt, vel.v_max, *lb_ub,
-            ws, prog.dense_counts, self.damping, *tail, self.tol, self.max_active_set_iterations, v,
+            *prog.kernel_args(state), *split, *rates, *lb_ub, ws, prog.dense_counts, self.damping, *tail,
+            self.tol, self.max_active_set_iterations, v,
         )  # fmt: skip
         if status < 0 or not self._accept(eq_res, viol):
             return None
