@@ -11,9 +11,10 @@ log = logging.getLogger(__name__)
 
 
 class QuietGc:
-    """Keeps Python's cyclic garbage collector out of a real-time loop: on entry everything allocated so far
-    is collected and frozen and automatic collection is disabled; `idle(budget)` runs a young-generation
-    collection at most every `every` calls when the budget [s] exceeds `min_budget` [s]. Restored on exit."""
+    """Keeps Python's cyclic garbage collector out of a real-time loop: on entry the young generations are
+    collected, everything allocated so far is frozen and automatic collection is disabled; `idle(budget)` runs
+    a young-generation collection at most every `every` calls when the budget [s] exceeds `min_budget` [s].
+    Restored on exit."""
 
     def __init__(self, every: int = 500, min_budget: float = 1e-3) -> None:
         self.every, self.min_budget = every, min_budget
@@ -22,7 +23,9 @@ class QuietGc:
 
     def __enter__(self) -> QuietGc:
         self._enabled = gc.isenabled()
-        gc.collect()
+        # (not a full collection: it scans every object of the process, 60 ms in a run's process, and the
+        # oldest generation's garbage frozen here is collected after the exit's unfreeze)
+        gc.collect(1)
         gc.freeze()
         gc.disable()
         return self
