@@ -273,7 +273,7 @@ class QPController(ControllerBase):
     def step(self, state: KinematicState, ref: Reference) -> np.ndarray:
         cfg = self.config
         try:
-            if not math.isfinite(float(state.q @ state.q)):  # NaN, inf (or absurd: |q| > 1e154)
+            if not math.isfinite(state.q.dot(state.q)):  # NaN, inf (or absurd: |q| > 1e154)
                 raise SolverError("the robot state q is not finite")
             polygon, _, lam = self.prepare(state, ref)
             F = self.main_foot(ref)
@@ -372,7 +372,7 @@ class QPController(ControllerBase):
                     stack.inequalities.append(self._polygon_constraint)
                 self._polygon_constraint.set_polygon(polygon)
             v = self.solver.solve(state)
-            if not math.isfinite(float(v @ v)):
+            if not math.isfinite(v.dot(v)):
                 raise SolverError("the QP returned a non-finite velocity")
         except SolverError as exc:
             return self._fallback(state, str(exc))

@@ -38,13 +38,14 @@ class KinematicState:
         self.tick = 0  # incremented by every update; tasks key their per-tick caches on it
         self._A_G_tick = -1
         self._A_G = np.zeros((6, robot.nv))
+        self._com = self.data.com[0]  # (a view into data, current after every pinocchio pass, as oMf)
         self.update(self.q)
 
     def update(self, q: np.ndarray) -> None:
         self.q = np.asarray(q, dtype=float)
         self.J_com = pin.jacobianCenterOfMass(self.model, self.data, self.q, False)  # also runs FK and CoM
         pin.updateFramePlacements(self.model, self.data)
-        self.p_world_com = self.data.com[0]
+        self.p_world_com = self._com
         self._jac.clear()
         self.tick += 1
 
