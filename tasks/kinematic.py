@@ -132,6 +132,10 @@ class FrameTask(Task):
         """Target = where the frame is now."""
         self.set_target(state.T_world_frame(self.frame_id))
 
+    def target_views(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R_des (3, 3), p_des (3,) [m]): views of the target, current after every `set_target`."""
+        return self._R_des, self._p_des
+
     def _delta(self, state: KinematicState) -> pin.SE3:
         return self.T_des.actInv(state.oMf[self.frame_id])
 

@@ -179,10 +179,13 @@ _FOOT_DAMPING_CLIP = {"g1": "a13_s01_e01_skeleton3D.txt", "talos": "cmu-13_26.bv
 
 def test_foot_damping_on_both_feet_keeps_the_soles_flatter(robot):
     """The ankle damping engaged on both feet too (`stabilizer.ankle_when` "auto"), at its both-feet gain: a
-    lower edge share than at the step's gain, and than with it only in a step; no fall in any."""
+    lower edge share than at the step's gain, and than with it only in a step; no fall in any. (With the held
+    soles' follow off, `stabilizer.sole_follow_tau` 0: with it TALOS's soles stay as flat at either gain on
+    cmu-13_26, 1.45 / 1.44 %.)"""
     ref = load_reference(robot, mocap_file(_FOOT_DAMPING_CLIP[robot.config.name]), 500.0)
+    base = with_options(ImitationConfig(controller="qp"), {"stabilizer.sole_follow_tau": 0.0})
     runs = [
-        run_imitation(robot, ref, with_options(ImitationConfig(controller="qp"), options))[0]
+        run_imitation(robot, ref, with_options(base, options))[0]
         for options in (
             {},
             {"stabilizer.ankle_damping_both_feet": 5.0},

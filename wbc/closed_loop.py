@@ -8,7 +8,8 @@
    a simulator's; else at those of the commanded kinematics), the measured support polygon of the loaded
    soles, the CoG;
 3. support decision (`wbc.balance.Stepper`, only for a motion with planned single supports);
-4. balance: the landed sole's new hold and the stabilizer's CoG correction (`wbc.balance.stabilizers`);
+4. balance: the landed sole's new hold, the stabilizer's CoG correction (`wbc.balance.stabilizers`) and, in
+   double support, both holds after soles that slid together on the floor (`wbc.balance.SoleFollower`);
 5. controller (`QPController`, `AnalyticController`, or none: `direct` copies θ_K), its θ̇ integrated into
    q_cmd;
 6. command limits: joint position limits (the live loop adds the step and velocity limits), then the
@@ -36,6 +37,7 @@ from wbc.balance import (
     CoGStabilizer,
     MeasuredPolygon,
     ServoDeflection,
+    SoleFollower,
     StabilizerConfig,
     Stepper,
     SteppingConfig,
@@ -450,6 +452,19 @@ class ClosedLoop:
             if st.zmp_admittance > 0.0 and controller is not None and (stepping or self._dcm_always)
             else None
         )
+        self.follower = (
+            SoleFollower(
+                robot,
+                self.dt,
+                st.sole_follow_tau,
+                st.sole_follow_share,
+                st.sole_follow_tilt_deg,
+                st.sole_follow_deadband,
+                st.sole_follow_deadband_deg,
+            )
+            if st.sole_follow_tau > 0.0 and controller is not None
+            else None
+        )
         gain_step, gain_both = st.ankle_gain(True), st.ankle_gain(False)
         self.ankle = (
             AnkleDamping(robot, gain_step, st.ankle_deadband, gain_both_feet=gain_both)
@@ -463,6 +478,7 @@ class ClosedLoop:
         self.wrench = TorqueWrenchEstimator(robot) if cfg.zmp_source == "torques" else None
         self.min_force = 0.02 * robot.mass * GRAVITY
         self.total_force = robot.mass * GRAVITY  # the last tick's measured load on both soles [N]
+        self._loads = (0.0, 0.0)  # the last tick's measured load on each sole [N]
         self.runlog = RunLog()
         if self.stepper is not None:
             self.runlog.steps = self.stepper.steps
@@ -531,7 +547,7 @@ class ClosedLoop:
             forces = rs.forces.reshape(8)
         pts = points.reshape(8, 3)
         f = forces.tolist()
-        loads = (f[0] + f[1] + f[2] + f[3], f[4] + f[5] + f[6] + f[7])
+        loads = self._loads = (f[0] + f[1] + f[2] + f[3], f[4] + f[5] + f[6] + f[7])
         total = loads[0] + loads[1]
         self.total_force = total
         zmp = None if total <= 1e-6 else forces @ pts[:, :2] / total
@@ -622,6 +638,7 @@ class ClosedLoop:
             contact = stepper.level(feet, controller.contact_targets()) if stepper is not None else None
             offset = rate = None
             stab = self.stabilizer
+            measured = None  # the soles' placements at q_meas, when the stabilizer computed them this tick
             if stab is not None:
                 engaged = not sample.settling and (self._dcm_always or active)
                 if engaged or stab.running:  # (idle: no cost)
@@ -634,6 +651,18 @@ class ClosedLoop:
                         dt,
                         engaged,
                     )
+                    measured = stab.measured_soles()
+            holds = None
+            follower = self.follower
+            if follower is not None:
+                if code == 0 and contact is None and not sample.settling and rs.p_world_base is not None:
+                    holds = follower.update(
+                        follower.measure(q_meas) if measured is None else measured,
+                        controller.hold_views(),
+                        self._loads,
+                    )
+                else:  # (out of double support, or a hold moved by the stepper: the offsets are taken anew)
+                    follower.forget()
             zwin, swing_target = None, None
             pv = self.preview
             if pv is not None and sample.index is not None and not sample.settling:
@@ -697,6 +726,7 @@ class ClosedLoop:
                 cog_offset=offset,
                 cog_offset_rate=rate,
                 contact_target=contact,
+                sole_holds=holds,
                 zmp_preview=zwin,
                 swing_target=swing_target,
                 swing_human=swing_human,

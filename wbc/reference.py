@@ -166,6 +166,9 @@ class Reference:
     cog_offset_rate: np.ndarray | None = None
     # (side, pose): a new target for that sole's contact task (the stepper levelling a landed sole); None: none
     contact_target: tuple[str, pin.SE3] | None = None
+    # ((side, pose), ...): new targets for held soles that slid or turned on the floor (`wbc.balance.SoleFollower`);
+    # the held polygon moves with them. None: none
+    sole_holds: tuple[tuple[str, pin.SE3], ...] | None = None
     # (·, 2) [m]: the planned reference ZMP at this sample and the next ones (`wbc.balance.SupportPreview`):
     # the balance reference previews it (`BalanceReference.step_preview`) instead of the weight shifts of
     # `shift_to`; None: the reactive reference of Eqs. 3-7
@@ -308,6 +311,11 @@ class ControllerBase:
         """The contact tasks' current targets (where each sole is held), by side."""
         return {s: c.T_des for s, c in self.contacts.items()}
 
+    def hold_views(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """The contact targets as arrays ((R (3, 3), p (3,) [m]) per side, [left, right]): views, current after
+        every change of a target (for compiled kernels: no pinocchio object per tick)."""
+        return tuple(self.contacts[s].target_views() for s in ("left", "right"))
+
     @property
     def support_polygon(self) -> SupportPolygon | None:
         """The support polygon of the held soles (the commanded ZMP is clamped into it); None before the first
@@ -319,6 +327,16 @@ class ControllerBase:
         pts = np.vstack([state.sole_sensors_world(s)[:, :2] for s in sides])
         return SupportPolygon.from_points(pts)
 
+    def held_polygon(self, support: str) -> SupportPolygon:
+        """The support polygon of the soles' sensor points where the contact tasks hold them."""
+        sides = ("left", "right") if support == "double" else (support,)
+        soles = self.robot.config.soles
+        pts = []
+        for s in sides:
+            T = self.contacts[s].T_des
+            pts.append((T.rotation @ soles[s].sensors.T).T[:, :2] + T.translation[:2])
+        return SupportPolygon.from_points(np.vstack(pts))
+
     def prepare(self, state: KinematicState, ref: Reference) -> tuple[SupportPolygon, np.ndarray, float]:  # noqa: C901
         """Set the task targets for this tick; returns (polygon, ZMP, λ)."""
         if ref.support not in SUPPORTS:
@@ -327,6 +345,9 @@ class ControllerBase:
         if ref.contact_target is not None:
             side, T = ref.contact_target
             self.contacts[side].set_target(T)
+        if ref.sole_holds:
+            for side, T in ref.sole_holds:
+                self.contacts[side].set_target(T)
         if ref.support != self._support:
             if self._support is None:
                 self.hold_feet(state)
@@ -337,6 +358,10 @@ class ControllerBase:
             self._polygon = self.polygon(state, ref.support)  # the held feet do not move: computed on change
             if self.zmp_lead is not None:
                 self.zmp_lead.forget()
+        elif ref.sole_holds:  # held soles moved: the polygon of where they are held now
+            self._polygon = self.held_polygon(ref.support)
+            if shift is not None and shift == self._polygon_key:
+                self._target_polygon = self.held_polygon(shift)
         if shift != self._polygon_key:  # the weight shift's goal: one foot's polygon
             self._target_polygon = None if shift is None else self.polygon(state, shift)
             self._polygon_key = shift

@@ -67,6 +67,16 @@ class StabilizerConfig:
     ankle_deadband: float = 0.5
     ankle_when: str = "auto"
     deflection_roles: tuple[str, ...] = ("hip_abduction",)
+    # [s] in double support, the held soles follow the measured ones when both slide or turn on the floor together
+    # (`wbc.balance.SoleFollower`; 0: never, the holds stay where the soles were put), while each carries at
+    # least `sole_follow_share` of the weight and is tilted at most `sole_follow_tilt_deg`, beyond the dead
+    # bands [m, deg]. TALOS qp, two laps of cmu-13_26 (`benchmarks/stepping.py --laps 2 --perturb 11`): 9 falls
+    # in 12 runs → none; the whole clips' table unchanged in falls, 40 of its 60 rows identical (CHANGELOG)
+    sole_follow_tau: float = 1.5
+    sole_follow_share: float = 0.2
+    sole_follow_tilt_deg: float = 3.0
+    sole_follow_deadband: float = 0.01
+    sole_follow_deadband_deg: float = 1.0
 
     def __post_init__(self) -> None:
         from wbc.config import ROLES
@@ -84,6 +94,17 @@ class StabilizerConfig:
                 raise ConfigError(
                     f"{name} must be a finite number >= 0 [rad/(s·m)]; got {getattr(self, name)!r}"
                 )
+        for name in ("sole_follow_tau", "sole_follow_deadband", "sole_follow_deadband_deg"):
+            if not (getattr(self, name) >= 0.0 and math.isfinite(getattr(self, name))):
+                raise ConfigError(f"{name} must be a finite number >= 0; got {getattr(self, name)!r}")
+        if not 0.0 <= self.sole_follow_share <= 1.0:
+            raise ConfigError(
+                f"sole_follow_share must be a share of the weight in [0, 1]; got {self.sole_follow_share!r}"
+            )
+        if not 0.0 < self.sole_follow_tilt_deg < 90.0:
+            raise ConfigError(
+                f"sole_follow_tilt_deg must be in (0, 90) [deg]; got {self.sole_follow_tilt_deg!r}"
+            )
         unknown = [r for r in self.deflection_roles if r not in ROLES]
         if unknown:
             raise ConfigError(f"unknown deflection_roles {unknown}; valid: {', '.join(ROLES)}")
@@ -223,6 +244,7 @@ class CoGStabilizer:
         self.robot = robot
         self.data = robot.model.createData()  # its own: the controller's data holds the commanded robot
         self.frames = [robot.sole_frame_id[s] for s in SIDES]
+        self._soles = [(self.data.oMf[f].rotation, self.data.oMf[f].translation) for f in self.frames]
         self._points = [np.asarray(robot.config.soles[s].sensors, dtype=float).tolist() for s in SIDES]
         self.gain, self.admittance, self.max_offset, self.leak = gain, admittance, max_offset, leak
         self.tau, self.tau_z, self.g = velocity_cutoff, zmp_cutoff, g
@@ -284,8 +306,16 @@ class CoGStabilizer:
             r0, r1, _ = T.rotation.tolist()
             zx += w * (tx + r0[0] * px + r0[1] * py + r0[2] * pz)
             zy += w * (ty + r1[0] * px + r1[1] * py + r1[2] * pz)
+        for fid, load in zip(self.frames, loads, strict=True):  # (both placed: `measured_soles`)
+            if load <= 0.0:
+                pin.updateFramePlacement(model, data, fid)
         self.error = np.array((ex, ey, ez))
         return np.array((qx + ex, qy + ey, qz + ez)), (zx, zy)
+
+    def measured_soles(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The soles' placements (R (3, 3), p (3,) [m]) at the measured configuration of the last `update`
+        (or `measure` with the soles loaded), [left, right]: views into this stabilizer's pinocchio data."""
+        return self._soles
 
     def update(
         self,
