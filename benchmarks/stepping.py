@@ -20,8 +20,9 @@ by its spread. Each row then has `perturbed`: the runs, how many fell, and [min,
 the apex ratio, the tempo ratio and Δ_KIN over the K runs; a second table prints them.
 
 `--laps N` plays each recording N times in a row (`load_reference(..., laps=N)`: a long session on one clip, as
-`wbc stream-replay --loop` streams it). TALOS falls in the second lap of cmu-13_26 under qp in 3 of 5 runs with
-`--laps 2 --perturb 4` (its feet turn on the floor by yaw slip in the first lap: CHANGELOG).
+`wbc stream-replay --loop` streams it). TALOS's feet turn and slide on the floor in the first lap of cmu-13_26;
+with `--set stabilizer.sole_follow_tau=0` (the held soles left where they were put) it falls in the second lap
+under qp in 9 of 12 runs with `--laps 2 --perturb 11`, in none with the default follow (CHANGELOG).
 """
 
 from __future__ import annotations
