@@ -32,7 +32,7 @@ def _yaw(R: np.ndarray) -> float:
 
 def _follower(robot) -> SoleFollower:
     """A fast follow (τ = 50 ms) with dead bands of 2 mm and 0.2° (the tests' numbers assume them)."""
-    return SoleFollower(robot, DT, tau=0.05, deadband=0.002, deadband_deg=0.2)
+    return SoleFollower(robot, DT, tau=0.05, deadband=0.002, deadband_deg=0.2, period=DT)
 
 
 def _holds():
@@ -55,11 +55,13 @@ def _relative(holds):
 def test_both_soles_slid_together_the_holds_follow_rigidly_to_the_dead_band(robot):
     follower = _follower(robot)
     holds = _holds()
-    assert follower.update(holds, holds, (400.0, 350.0)) is None  # (the first tick: the offsets taken, none)
+    assert (
+        follower.update(None, holds, holds, (400.0, 350.0)) is None
+    )  # (the first tick: the offsets taken, none)
     measured = _moved(holds, 12.0, (0.04, -0.03))
     rel0 = _relative(holds)
     for _ in range(2000):
-        new = follower.update(measured, holds, (400.0, 350.0))
+        new = follower.update(None, measured, holds, (400.0, 350.0))
         if new is None:
             break
         assert [s for s, _ in new] == ["left", "right"]
@@ -75,11 +77,24 @@ def test_both_soles_slid_together_the_holds_follow_rigidly_to_the_dead_band(robo
     np.testing.assert_allclose(rel[1], rel0[1], atol=1e-9)
 
 
-def test_the_first_tick_moves_dt_over_tau_of_the_excess(robot):
+def test_the_holds_move_every_period_by_period_over_tau_of_the_excess(robot):
+    """Checked every tick until the offsets are taken, then every `period`: 10 ticks of 2 ms."""
     follower = SoleFollower(robot, DT, tau=0.5, deadband=0.0, deadband_deg=0.0)
     holds = _holds()
-    follower.update(holds, holds, (400.0, 400.0))
-    new = follower.update(_moved(holds, 0.0, (0.05, 0.0)), holds, (400.0, 400.0))
+    assert follower.every == 10
+    assert follower.update(None, holds, holds, (400.0, 400.0)) is None  # (the offsets taken)
+    measured = _moved(holds, 0.0, (0.05, 0.0))
+    calls = [follower.update(None, measured, holds, (400.0, 400.0)) for _ in range(20)]
+    assert [k for k, new in enumerate(calls) if new is not None] == [9, 19]
+    for (_, T), (_, p) in zip(calls[9], holds, strict=True):
+        np.testing.assert_allclose(T.translation, p + np.array([0.05 * 10 * DT / 0.5, 0.0, 0.0]), atol=1e-15)
+
+
+def test_the_first_tick_moves_dt_over_tau_of_the_excess(robot):
+    follower = SoleFollower(robot, DT, tau=0.5, deadband=0.0, deadband_deg=0.0, period=DT)
+    holds = _holds()
+    follower.update(None, holds, holds, (400.0, 400.0))
+    new = follower.update(None, _moved(holds, 0.0, (0.05, 0.0)), holds, (400.0, 400.0))
     assert new is not None
     for (_, T), (R, p) in zip(new, holds, strict=True):
         np.testing.assert_allclose(T.translation, p + np.array([0.05 * DT / 0.5, 0.0, 0.0]), atol=1e-15)
@@ -92,11 +107,11 @@ def test_a_sole_that_landed_off_its_hold_keeps_that_offset(robot):
     follower = _follower(robot)
     holds = _holds()
     landed = [holds[0], (_Rz(8.0) @ holds[1][0], holds[1][1] + np.array([0.03, 0.0, 0.0]))]
-    assert follower.update(landed, holds, (400.0, 400.0)) is None
-    assert follower.update(landed, holds, (400.0, 400.0)) is None
+    assert follower.update(None, landed, holds, (400.0, 400.0)) is None
+    assert follower.update(None, landed, holds, (400.0, 400.0)) is None
     measured = [(R, p + np.array([0.0, 0.04, 0.0])) for R, p in landed]
     for _ in range(2000):
-        new = follower.update(measured, holds, (400.0, 400.0))
+        new = follower.update(None, measured, holds, (400.0, 400.0))
         if new is None:
             break
         holds = [(T.rotation, T.translation) for _, T in new]
@@ -112,7 +127,7 @@ def test_no_move_for_what_is_not_a_shared_slip(robot, case):
     follower = _follower(robot)
     holds = _holds()
     loads = (400.0, 400.0)
-    follower.update(holds, holds, loads)
+    follower.update(None, holds, holds, loads)
     if case == "one sole slid":
         measured = [holds[0], (_Rz(8.0), holds[1][1] + np.array([0.05, -0.02, 0.0]))]
     elif case == "opposite turns":
@@ -124,7 +139,7 @@ def test_no_move_for_what_is_not_a_shared_slip(robot, case):
     else:
         measured = _moved(holds, 10.0, (0.03, 0.0))
         measured[1] = (measured[1][0] @ pin.rpy.rpyToMatrix(0.0, math.radians(4.0), 0.0), measured[1][1])
-    assert follower.update(measured, holds, loads) is None
+    assert follower.update(None, measured, holds, loads) is None
     assert follower.moves == 0
 
 

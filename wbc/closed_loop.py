@@ -656,11 +656,7 @@ class ClosedLoop:
             follower = self.follower
             if follower is not None:
                 if code == 0 and contact is None and not sample.settling and rs.p_world_base is not None:
-                    holds = follower.update(
-                        follower.measure(q_meas) if measured is None else measured,
-                        controller.hold_views(),
-                        self._loads,
-                    )
+                    holds = follower.update(q_meas, measured, controller.hold_views(), self._loads)
                 else:  # (out of double support, or a hold moved by the stepper: the offsets are taken anew)
                     follower.forget()
             zwin, swing_target = None, None

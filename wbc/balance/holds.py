@@ -86,8 +86,8 @@ def _support_slip(Rm_l, pm_l, Rm_r, pm_r, Rh_l, ph_l, Rh_r, ph_r, load_l, load_r
 
 class SoleFollower:
     """Moves the held soles after the measured ones (module docstring), in double support: while both soles
-    carry at least `share` of the weight and are flat (tilt ≤ `tilt_deg`), both holds move together, by
-    dt/`tau` of the rigid motion both soles share (in yaw, and in x, y about the holds' midpoint) since the
+    carry at least `share` of the weight and are flat (tilt ≤ `tilt_deg`), both holds move together, every
+    `period` [s] by period/`tau` of the rigid motion both soles share (in yaw, and in x, y about the holds' midpoint) since the
     double support began, beyond the dead bands (`deadband` [m], `deadband_deg`); z, roll and pitch stay the
     holds'. Moved rigidly, the holds take the commanded robot along by its base, its joints left as they
     are: a hold that turned alone would turn its leg's servos, and the foot on the floor with them. A sole
@@ -103,13 +103,16 @@ class SoleFollower:
         tilt_deg: float = 3.0,
         deadband: float = 0.01,
         deadband_deg: float = 1.0,
+        period: float = 0.02,
     ):
         self.robot = robot
+        # (the holds move every `period` [s], by period/τ: their polygon is remade then, not every tick)
+        self.every = max(1, round(period / dt))
         self.data = robot.model.createData()  # (its own, when no stabilizer measured the soles this tick)
         self.frames = [robot.sole_frame_id[s] for s in SIDES]
         self.params = np.array(
             [
-                min(dt / tau, 1.0),
+                min(self.every * dt / tau, 1.0),
                 share,
                 math.cos(math.radians(tilt_deg)),
                 deadband,
@@ -120,11 +123,13 @@ class SoleFollower:
         self._base = np.zeros(7)  # (`_support_slip`'s: the soles' offsets from their holds when it was taken)
         self._own = [(self.data.oMf[f].rotation, self.data.oMf[f].translation) for f in self.frames]
         self.moves = 0  # ticks that moved the holds
+        self._wait = 0  # ticks since the last check
 
     def forget(self) -> None:
         """A tick out of double support (or with a hold moved otherwise): the next `update` takes the soles'
         offsets from their holds as they are then, and follows only how they change after."""
         self._base[0] = 0.0
+        self._wait = 0
 
     def measure(self, q_meas: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """The soles' placements (R (3, 3), p (3,) [m]) at the measured configuration (nq,), [left, right]."""
@@ -136,14 +141,21 @@ class SoleFollower:
 
     def update(
         self,
-        measured: list[tuple[np.ndarray, np.ndarray]],
+        q_meas: np.ndarray,
+        measured: list[tuple[np.ndarray, np.ndarray]] | None,
         holds: tuple[tuple[np.ndarray, np.ndarray], ...],
         loads: tuple[float, float],
     ) -> tuple[tuple[str, pin.SE3], ...] | None:
-        """Both soles' new holds ((side, pose), ...) for this tick of double support, or None: `measured` the
-        soles' placements [left, right] at the measured configuration, `holds` the held ones ((R, p) per side,
-        the controller's contact targets), `loads` [N] the soles' normal forces."""
-        (Rm_l, pm_l), (Rm_r, pm_r) = measured
+        """Both soles' new holds ((side, pose), ...) for this tick of double support, or None: `q_meas` (nq,)
+        the measured configuration, `measured` the soles' placements at it [left, right] if known (else they
+        are computed when needed), `holds` the held ones ((R, p) per side, the controller's contact targets),
+        `loads` [N] the soles' normal forces."""
+        if self._base[0] != 0.0:  # (the offsets taken: a check every `every` ticks)
+            self._wait += 1
+            if self._wait < self.every:
+                return None
+        self._wait = 0
+        (Rm_l, pm_l), (Rm_r, pm_r) = self.measure(q_meas) if measured is None else measured
         (Rh_l, ph_l), (Rh_r, ph_r) = holds
         out = self._out
         if not _support_slip(
