@@ -100,7 +100,7 @@ class SoleFollower:
         dt: float,
         tau: float,
         share: float = 0.2,
-        tilt_deg: float = 3.0,
+        tilt_deg: float = 1.0,
         deadband: float = 0.01,
         deadband_deg: float = 1.0,
         period: float = 0.02,

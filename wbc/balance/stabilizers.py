@@ -71,10 +71,10 @@ class StabilizerConfig:
     # (`wbc.balance.SoleFollower`; 0: never, the holds stay where the soles were put), while each carries at
     # least `sole_follow_share` of the weight and is tilted at most `sole_follow_tilt_deg`, beyond the dead
     # bands [m, deg]. TALOS qp, two laps of cmu-13_26 (`benchmarks/stepping.py --laps 2 --perturb 11`): 9 falls
-    # in 12 runs → none; the whole clips' table unchanged in falls, 40 of its 60 rows identical (CHANGELOG)
+    # in 12 runs → none; the whole clips' table unchanged in falls, 41 of its 60 rows identical (CHANGELOG)
     sole_follow_tau: float = 1.5
     sole_follow_share: float = 0.2
-    sole_follow_tilt_deg: float = 3.0
+    sole_follow_tilt_deg: float = 1.0
     sole_follow_deadband: float = 0.01
     sole_follow_deadband_deg: float = 1.0
 
