@@ -263,6 +263,7 @@ class ControllerBase:
         cfg = config
         self.cog = CoGTask(gain=cfg.cog_gain)
         self.contacts = {s: FootContactTask(robot, s, gain=cfg.foot_gain) for s in ("left", "right")}
+        self._hold_views = tuple(self.contacts[s].target_views() for s in ("left", "right"))
         self.posture = PostureTask(robot, gain=cfg.posture_gain)
         self.balance = BalanceReference(cfg.balance)
         self.pelvis: FrameTask | None = None
@@ -314,7 +315,7 @@ class ControllerBase:
     def hold_views(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
         """The contact targets as arrays ((R (3, 3), p (3,) [m]) per side, [left, right]): views, current after
         every change of a target (for compiled kernels: no pinocchio object per tick)."""
-        return tuple(self.contacts[s].target_views() for s in ("left", "right"))
+        return self._hold_views
 
     @property
     def support_polygon(self) -> SupportPolygon | None:
@@ -323,17 +324,19 @@ class ControllerBase:
         return self._polygon
 
     def polygon(self, state: KinematicState, support: str) -> SupportPolygon:
-        sides = ("left", "right") if support == "double" else (support,)
-        pts = np.vstack([state.sole_sensors_world(s)[:, :2] for s in sides])
-        return SupportPolygon.from_points(pts)
+        """The support polygon of the soles' sensor points where the commanded kinematics puts them."""
+        return self._sole_polygon(support, state.T_world_sole)
 
     def held_polygon(self, support: str) -> SupportPolygon:
         """The support polygon of the soles' sensor points where the contact tasks hold them."""
+        return self._sole_polygon(support, lambda s: self.contacts[s].T_des)
+
+    def _sole_polygon(self, support: str, placement) -> SupportPolygon:
         sides = ("left", "right") if support == "double" else (support,)
         soles = self.robot.config.soles
         pts = []
         for s in sides:
-            T = self.contacts[s].T_des
+            T = placement(s)
             pts.append((T.rotation @ soles[s].sensors.T).T[:, :2] + T.translation[:2])
         return SupportPolygon.from_points(np.vstack(pts))
 
