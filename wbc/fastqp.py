@@ -54,18 +54,37 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
     for i in range(nf):
         if K[i, i] > dmax:
             dmax = K[i, i]
-    # (the sums below run four rows or columns at a time, each in its own order: the textbook loops' numbers,
-    # without waiting on one sum's additions: test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit)
+    # (the sums below run two or four rows or columns at a time, each in its own order: the textbook loops'
+    # numbers, without waiting on one sum's additions: test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit)
     for j in range(nf):
+        # the pivot's sum beside the first four rows' below it
         s = K[j, j]
-        for p in range(j):
-            s -= L[j, p] * L[j, p]
-        if not (s > 1e-7 * dmax):  # ill-conditioned (or indefinite, NaN): the LU decides
-            return False
-        ljj = np.sqrt(s)
-        L[j, j] = ljj
-        inv = 1.0 / ljj
         i0 = j + 1
+        if i0 + 4 <= nf:
+            i = i0
+            s0, s1, s2, s3 = K[i, j], K[i + 1, j], K[i + 2, j], K[i + 3, j]
+            for p in range(j):
+                ljp = L[j, p]
+                s -= ljp * ljp
+                s0 -= L[i, p] * ljp
+                s1 -= L[i + 1, p] * ljp
+                s2 -= L[i + 2, p] * ljp
+                s3 -= L[i + 3, p] * ljp
+            if not (s > 1e-7 * dmax):  # ill-conditioned (or indefinite, NaN): the LU decides
+                return False
+            ljj = np.sqrt(s)
+            L[j, j] = ljj
+            inv = 1.0 / ljj
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 * inv, s1 * inv, s2 * inv, s3 * inv
+            i0 += 4
+        else:
+            for p in range(j):
+                s -= L[j, p] * L[j, p]
+            if not (s > 1e-7 * dmax):
+                return False
+            ljj = np.sqrt(s)
+            L[j, j] = ljj
+            inv = 1.0 / ljj
         while i0 + 4 <= nf:
             i = i0
             s0, s1, s2, s3 = K[i, j], K[i + 1, j], K[i + 2, j], K[i + 3, j]
@@ -77,18 +96,31 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
                 s3 -= L[i + 3, p] * ljp
             L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 * inv, s1 * inv, s2 * inv, s3 * inv
             i0 += 4
-        for i in range(i0, nf):
-            s = K[i, j]
+        if i0 + 2 <= nf:
+            i = i0
+            s0, s1 = K[i, j], K[i + 1, j]
             for p in range(j):
-                s -= L[i, p] * L[j, p]
-            L[i, j] = s * inv
-    # Y = L⁻¹ [Eᵀ, rhs_x] (forward substitution), columns 0..m-1: Eᵀ, column m: rhs of the H rows
+                ljp = L[j, p]
+                s0 -= L[i, p] * ljp
+                s1 -= L[i + 1, p] * ljp
+            L[i, j], L[i + 1, j] = s0 * inv, s1 * inv
+            i0 += 2
+        if i0 < nf:
+            i = i0
+            s0 = K[i, j]
+            for p in range(j):
+                s0 -= L[i, p] * L[j, p]
+            L[i, j] = s0 * inv
+    # Y = L⁻¹ [Eᵀ, rhs_x] (forward substitution), columns 0..m-1: Eᵀ, column m: rhs of the H rows; four, two
+    # then one column at a time
     Y = np.empty((nf, m + 1))
     c0 = 0
     while c0 + 4 <= m + 1:
         c = c0
         for i in range(nf):
-            s0, s1, s2 = K[nf + c, i], K[nf + c + 1, i], K[nf + c + 2, i]
+            s0 = rhs[i] if c == m else K[nf + c, i]
+            s1 = rhs[i] if c + 1 == m else K[nf + c + 1, i]
+            s2 = rhs[i] if c + 2 == m else K[nf + c + 2, i]
             s3 = rhs[i] if c + 3 == m else K[nf + c + 3, i]
             for p in range(i):
                 lip = L[i, p]
@@ -99,27 +131,57 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
             lii = L[i, i]
             Y[i, c], Y[i, c + 1], Y[i, c + 2], Y[i, c + 3] = s0 / lii, s1 / lii, s2 / lii, s3 / lii
         c0 += 4
-    for c in range(c0, m + 1):
+    if c0 + 2 <= m + 1:
+        c = c0
+        for i in range(nf):
+            s0 = rhs[i] if c == m else K[nf + c, i]
+            s1 = rhs[i] if c + 1 == m else K[nf + c + 1, i]
+            for p in range(i):
+                lip = L[i, p]
+                s0 -= lip * Y[p, c]
+                s1 -= lip * Y[p, c + 1]
+            lii = L[i, i]
+            Y[i, c], Y[i, c + 1] = s0 / lii, s1 / lii
+        c0 += 2
+    if c0 < m + 1:
+        c = c0
         for i in range(nf):
             s = rhs[i] if c == m else K[nf + c, i]
             for p in range(i):
                 s -= L[i, p] * Y[p, c]
             Y[i, c] = s / L[i, i]
-    # Schur complement S = E H⁻¹ Eᵀ = YᵀY (m×m), and E H⁻¹ rhs_x − rhs_e
     if m > 0:
         S = np.empty((m, m))
         t = np.empty(m)
+        # Schur complement S = E H⁻¹ Eᵀ = YᵀY (m×m), and t = E H⁻¹ rhs_x − rhs_e: row a's sums with columns
+        # b = a..m (b = m: t) four at a time
         for a in range(m):
-            for b in range(a, m):
+            b0 = a
+            while b0 + 4 <= m + 1:
+                s0 = s1 = s2 = s3 = 0.0
+                for i in range(nf):
+                    ya = Y[i, a]
+                    s0 += ya * Y[i, b0]
+                    s1 += ya * Y[i, b0 + 1]
+                    s2 += ya * Y[i, b0 + 2]
+                    s3 += ya * Y[i, b0 + 3]
+                for q, sq in ((0, s0), (1, s1), (2, s2), (3, s3)):
+                    b = b0 + q
+                    if b == m:
+                        t[a] = sq - rhs[nf + a]
+                    else:
+                        S[a, b] = sq
+                        S[b, a] = sq
+                b0 += 4
+            for b in range(b0, m + 1):
                 s = 0.0
                 for i in range(nf):
                     s += Y[i, a] * Y[i, b]
-                S[a, b] = s
-                S[b, a] = s
-            s = 0.0
-            for i in range(nf):
-                s += Y[i, a] * Y[i, m]
-            t[a] = s - rhs[nf + a]
+                if b == m:
+                    t[a] = s - rhs[nf + a]
+                else:
+                    S[a, b] = s
+                    S[b, a] = s
         # ν = S⁻¹ t by a Cholesky of S
         smax = 0.0
         for a in range(m):
@@ -228,12 +290,19 @@ def _eq_box(H, f, E, e, lb, ub, fixed, x_fixed, tol, max_iter, try_cholesky, x):
                 free[nf] = i
                 nf += 1
         N = nf + m
-        K = np.zeros((N, N))
+        K = np.empty((N, N))
+        for p in range(nf, N):
+            for q in range(nf, N):
+                K[p, q] = 0.0
         rhs = np.empty(N)
         for a in range(nf):
             i = free[a]
-            for b in range(nf):
-                K[a, b] = H[i, free[b]]
+            if nf == n:  # nothing held: H as it is (contiguous rows)
+                for b in range(n):
+                    K[a, b] = H[i, b]
+            else:
+                for b in range(nf):
+                    K[a, b] = H[i, free[b]]
             s = -f[i]
             if any_held:
                 for j in range(n):
@@ -242,7 +311,7 @@ def _eq_box(H, f, E, e, lb, ub, fixed, x_fixed, tol, max_iter, try_cholesky, x):
             rhs[a] = s
         for p in range(m):
             for b in range(nf):
-                w = E[p, free[b]]
+                w = E[p, free[b]] if nf < n else E[p, b]
                 K[nf + p, b] = w
                 K[b, nf + p] = w
             s = e[p]
