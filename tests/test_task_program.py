@@ -186,6 +186,18 @@ def test_the_fused_qp_answers_as_the_calls_one_by_one(robot_name, monkeypatch) -
     assert at_bound > 20, at_bound
 
 
+def _held_feet(robot: RobotModel, dtheta: float) -> tuple[KinematicState, list[FootContactTask]]:
+    """The state at the nominal posture with every joint moved by dtheta [rad], both soles held there."""
+    state = KinematicState(robot)
+    q = robot.q_nominal.copy()
+    q[7:] += dtheta
+    state.update(q)
+    feet = [FootContactTask(robot, s) for s in ("left", "right")]
+    for foot in feet:
+        foot.hold(state)
+    return state, feet
+
+
 def test_a_task_without_a_program_or_other_bounds_take_the_calls_one_by_one(monkeypatch) -> None:
     """The fused call needs every row from the program and the controllers' pair of bounds: with a task that has
     no program, or another list of bounds, the solver makes the calls one by one, with the same answer as a
@@ -194,13 +206,7 @@ def test_a_task_without_a_program_or_other_bounds_take_the_calls_one_by_one(monk
     fused_call = fastqp.solve_program
     monkeypatch.setattr(fastqp, "solve_program", lambda *a: calls.append(1) or fused_call(*a))
     robot = RobotModel("g1")
-    state = KinematicState(robot)
-    q = robot.q_nominal.copy()
-    q[7:] += 0.1
-    state.update(q)
-    feet = [FootContactTask(robot, s) for s in ("left", "right")]
-    for foot in feet:
-        foot.hold(state)
+    state, feet = _held_feet(robot, 0.1)
 
     def solver(posture_type, bounds, fused):
         posture = posture_type(robot, gain=1.0 / 0.002)
@@ -217,6 +223,49 @@ def test_a_task_without_a_program_or_other_bounds_take_the_calls_one_by_one(monk
         v = solver(posture_type, bounds, True).solve(state)
         assert len(calls) == n + (posture_type is PostureTask and len(bounds) == 2)
         assert np.array_equal(v, solver(posture_type, bounds, False).solve(state))
+
+
+@pytest.mark.parametrize("robot_name", ["g1", "talos"])
+def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stack(robot_name) -> None:
+    """The last tick's fused call is reused only for the same entries, contacts, bounds and row layout: with an
+    entry switched off and on, weights changed in place, an entry added and removed, the contacts list and the
+    bounds list edited in place and a task's mask changed, each tick's joint rates are those of a solver made
+    afresh for that tick."""
+    robot = RobotModel(robot_name)
+    state, feet = _held_feet(robot, 0.05)
+    hand = FrameTask(robot, robot.model.getFrameId(robot.model.frames[-1].name), gain=50.0)
+    hand.set_target(pin.SE3(state.oMf[hand.frame_id].rotation, state.oMf[hand.frame_id].translation + 0.02))
+    posture = PostureTask(robot, gain=1.0 / 0.002)
+    posture.set_target(robot.q_nominal[7:] + 0.3)
+    pair = [JointPositionLimits(robot, 0.002), JointVelocityLimits(robot)]
+    stack = TaskStack(bounds=list(pair))
+    stack.hard_contacts = list(feet)
+    e_cog = stack.add(CoGTask(gain=10.0), level=1, weight=10.0)
+    e_hand = stack.add(hand, level=1, weight=3.0)
+    stack.add(posture, level=1, weight=1.0)
+    kept = QPSolver(stack)
+    edits = [
+        lambda: None,
+        lambda: setattr(e_hand, "weight", 0.0),
+        lambda: setattr(e_hand, "weight", 3.0),
+        lambda: setattr(e_cog, "weight", 40.0),
+        lambda: stack.add(PostureTask(robot, joints=robot.joint_names[-3:], gain=20.0), weight=5.0),
+        lambda: stack.entries.pop(),
+        lambda: stack.hard_contacts.pop(),
+        lambda: stack.hard_contacts.append(feet[1]),
+        lambda: stack.bounds.pop(),
+        lambda: stack.bounds.append(pair[1]),
+        lambda: hand.set_mask(np.array([True, True, True, False, False, False])),
+        lambda: None,
+    ]
+    seen = set()
+    for k, edit in enumerate(edits):
+        edit()
+        v = kept.solve(state)
+        fresh = QPSolver(stack).solve(state)
+        assert np.array_equal(v, fresh), (k, np.abs(v - fresh).max())
+        seen.add(v.tobytes())
+    assert len(seen) >= 6  # (the edits change the answer)
 
 
 def test_gains_and_targets_set_any_way_reach_the_program() -> None:

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.linalg.lapack import dgesv, dposv
 
 from tasks import program
-from tasks.base import Bounds, Inequality, Task
+from tasks.base import Bounds, Inequality, Task, layout_epoch
 from tasks.kinematic import FrameTask
 from tasks.limits import combined_rate_bounds, rate_bounds_args
 from tasks.program import RowProgram
@@ -76,7 +76,7 @@ def check_backend(name: str) -> str:
     return name
 
 
-@dataclass
+@dataclass(eq=False)  # (entries are compared by identity: a plan or call is kept per set of them)
 class StackEntry:
     task: Task
     level: int = 1
@@ -107,6 +107,26 @@ class TaskStack:
             if e.weight > 0:
                 out.setdefault(e.level, []).append(e)
         return [out[k] for k in sorted(out)]
+
+
+class _FusedCall:
+    """A weighted tick's one compiled call (`QPSolver._solve_fused`), made once per set of entries, hard contacts
+    and bounds: the row program, the entries it stacks, their weights' arrays (and the values last copied in),
+    the call's constant arguments after the row program's and the objects it was made for."""
+
+    __slots__ = (
+        *("prog", "dense", "sel", "ws", "w2s", "w", "w2", "bounds_args", "tail"),
+        *("contacts", "bounds", "active", "no_poses", "epoch"),
+    )
+
+    def __init__(self, prog, dense, sel, ws, w2s, bounds_args, tail, contacts, bounds, epoch):
+        self.prog, self.dense, self.sel, self.ws, self.w2s = prog, dense, sel, ws, w2s
+        self.w: list[float] | None = None
+        self.w2: list[float] | None = None
+        self.bounds_args, self.tail = bounds_args, tail
+        self.contacts, self.bounds, self.epoch = contacts, bounds, epoch
+        self.active: list[StackEntry] = []
+        self.no_poses = False
 
 
 @dataclass
@@ -182,7 +202,8 @@ class QPSolver:
             program.warm_up()
             fastqp.warm_up_program()
         self.fused = fused
-        self._fused_calls: dict[tuple, tuple] = {}  # per (entries, contacts, bounds): see _fused_call
+        self._fused_calls: dict[tuple, _FusedCall | None] = {}  # per (entries, contacts, bounds): _fused_call
+        self._last_fused: _FusedCall | None = None
         self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
 
     # -- problem data ------------------------------------------------------------------------------
@@ -398,12 +419,26 @@ class QPSolver:
     @property
     def programs(self) -> list[RowProgram]:
         """The row programs made so far (`tasks.program`), fused calls' included."""
-        return [*self._programs.values(), *(call[0] for call in self._fused_calls.values() if call)]
+        return [
+            *self._programs.values(),
+            *(call.prog for call in self._fused_calls.values() if call is not None),
+        ]
 
-    def _fused_call(self, state: KinematicState, active: list[StackEntry]) -> tuple | None:
+    def _fused_call(self, state: KinematicState, active: list[StackEntry]) -> _FusedCall | None:
         """What `_solve_fused` needs for these entries, hard contacts and bounds, made once per set of them (the
-        objects are kept: their ids are the key); None when the tick cannot be fused (`fused`)."""
+        objects are kept: their ids are the key); None when the tick cannot be fused (`fused`). The last tick's
+        call is tried first: the same objects (compared by identity) and a layout that did not change."""
         stack = self.stack
+        last = self._last_fused
+        if (
+            last is not None
+            and last.active == active
+            and last.contacts == stack.hard_contacts
+            and last.bounds == stack.bounds
+            and (state.frame_poses is None) is last.no_poses
+            and last.epoch == layout_epoch()
+        ):
+            return last
         key = (
             state.frame_poses is None,
             *map(id, active),
@@ -412,17 +447,21 @@ class QPSolver:
             0,
             *map(id, stack.bounds),
         )
-        call = self._fused_calls.get(key)
-        if call is None or (call and call[0].stale()):
-            call = self._fused_calls[key] = self._make_fused_call(state, active) or ()  # (): not fusable
-        return call or None
+        calls = self._fused_calls
+        call = calls.get(key)
+        if key not in calls or (call is not None and call.prog.stale()):
+            call = calls[key] = self._make_fused_call(state, active)  # (None: not fusable)
+        if call is not None:
+            call.active, call.no_poses = list(active), state.frame_poses is None
+            self._last_fused = call
+        return call
 
-    def _make_fused_call(self, state: KinematicState, active: list[StackEntry]) -> tuple | None:
+    def _make_fused_call(self, state: KinematicState, active: list[StackEntry]) -> _FusedCall | None:
         stack = self.stack
         rates = rate_bounds_args(stack.bounds)
         if not self.row_programs or state.frame_poses is None or rates is None:
             return None
-        dense, sel, sel_idx, sel_len, ws, w2s = self._unheld_plan(active)
+        dense, sel, sel_idx, sel_len, _, _ = self._unheld_plan(active)
         contacts = list(stack.hard_contacts)
         prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
         if not prog.build(state).fusable:
@@ -430,23 +469,35 @@ class QPSolver:
         nj = state.robot.nj
         fixed, theta_fixed = self._no_fixed(nj)
         lb_ub = (np.empty(nj), np.empty(nj))  # (written and read within the call)
-        tail = (sel_idx, w2s, sel_len, fixed, theta_fixed, 0.0)
-        return prog, dense, sel, ws, w2s, prog.split, rates, lb_ub, tail, (tuple(stack.bounds), contacts)
+        ws, w2s = np.empty(len(dense)), np.empty(len(sel))  # (its own: only it writes them)
+        return _FusedCall(
+            prog, dense, sel, ws, w2s, (*prog.split, *rates, *lb_ub), (sel_idx, w2s, sel_len, fixed, theta_fixed, 0.0),
+            contacts, list(stack.bounds), prog.epoch,
+        )  # fmt: skip
 
-    def _solve_fused(self, state: KinematicState, call: tuple) -> np.ndarray | None:
+    def _solve_fused(self, state: KinematicState, call: _FusedCall) -> np.ndarray | None:
         """The weighted QP's tick as one compiled call (`fastqp.solve_program`): the row program's rows, the
         joint-rate bounds and the QP, the numbers of the calls one by one; None when it needs the backend."""
-        prog, dense, sel, ws, w2s, split, rates, lb_ub, tail, _ = call
-        ws[:] = [en.weight for en in dense]  # (as `_stacked`)
-        w2s[:] = [en.weight * en.weight for en in sel]
+        w = [en.weight for en in call.dense]  # (as `_stacked`; copied only when they changed)
+        if w != call.w:
+            call.ws[:] = call.w = w
+        w2 = [en.weight * en.weight for en in call.sel]
+        if w2 != call.w2:
+            call.w2s[:] = call.w2 = w2
         v = np.empty(state.robot.nv)
+        prog = call.prog
         status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
-            *prog.kernel_args(state), *split, *rates, *lb_ub, ws, prog.dense_counts, self.damping, *tail,
+            *prog.kernel_args(state), *call.bounds_args, call.ws, prog.dense_counts, self.damping, *call.tail,
             self.tol, self.max_active_set_iterations, v,
         )  # fmt: skip
-        if status < 0 or not self._accept(eq_res, viol):
-            return None
         info = self.info
+        if eq_res > info.max_eq_residual:  # (as `_accept`: a NaN is not recorded, and refused below)
+            info.max_eq_residual = eq_res
+        if viol > info.max_bound_violation:
+            info.max_bound_violation = viol
+        slack = max(1e-6, 1e3 * self.tol)  # (`_slack`)
+        if status < 0 or not (eq_res <= slack and viol <= slack):
+            return None
         info.shortcut_hits += status == 0
         info.active_set_hits += status == 1
         return v
