@@ -28,6 +28,32 @@ def bump_layout_epoch() -> None:
     _LAYOUT_EPOCH[0] += 1
 
 
+_ARENA_FLOATS = 1 << 15  # one arena's size (256 KiB): some hundreds of tasks
+_arenas: list[np.ndarray] = []
+_arena_used = [0]
+
+
+def param_array(n: int) -> np.ndarray:
+    """A task's parameter array: n zeros (float64), a view into a shared arena that is never moved, so that a
+    compiled row program whose tasks' parameters all lie in one arena reads them there, in place, instead of
+    copying them every tick (`tasks.program.RowProgram`). `arena_offset` finds it."""
+    if not _arenas or _arena_used[0] + n > _arenas[-1].shape[0]:
+        _arenas.append(np.zeros(max(_ARENA_FLOATS, n)))
+        _arena_used[0] = 0
+    start = _arena_used[0]
+    _arena_used[0] = start + n
+    return _arenas[-1][start : start + n]
+
+
+def arena_offset(params: np.ndarray) -> tuple[np.ndarray, int] | None:
+    """(arena, offset) of an array `param_array` made (its first element is arena[offset]), or None for any
+    other array (a copy, a task's own array)."""
+    base = next((a for a in _arenas if params.base is a), None)
+    if base is None or params.ndim != 1 or not params.flags.c_contiguous:
+        return None
+    return base, (params.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // 8
+
+
 class Task(ABC):
     """A velocity-level task A v ≈ b."""
 

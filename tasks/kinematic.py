@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from tasks import kernels
-from tasks.base import ParamGain, ParamView, Task, bump_layout_epoch
+from tasks.base import ParamGain, ParamView, Task, bump_layout_epoch, param_array
 from wbc.errors import ConfigError
 from wbc.model import RobotModel
 from wbc.state import KinematicState
@@ -31,7 +31,7 @@ class CoGTask(Task):
         joints: np.ndarray | None = None,
     ):
         # [gain, p_des (3), v_des (3)], kept in place (a compiled row program reads it: `tasks.program`)
-        self._params = np.zeros(7)
+        self._params = param_array(7)
         self._p_des, self._v_des = self._params[1:4], self._params[4:7]
         self.name, self.gain, self.axes = name, gain, np.asarray(axes, dtype=int)
         self.columns = None if joints is None else 6 + np.asarray(joints, dtype=int)
@@ -109,7 +109,7 @@ class FrameTask(Task):
         self.frame_id = int(frame)
         self.name = name or robot.model.frames[self.frame_id].name
         # [gain, R_des row by row (9), p_des (3)], kept in place (a compiled row program reads it)
-        self._params = np.zeros(13)
+        self._params = param_array(13)
         self._R_des, self._p_des = self._params[1:10].reshape(3, 3), self._params[10:13]
         self.gain = gain
         # Jlog6 makes J the exact derivative of the log6 error; at zero error Jlog6 = I, so a task held at
@@ -233,7 +233,7 @@ class PostureTask(Task):
         self.joint_ids = robot.indices(names)  # into the joint arrays (nj,)
         m = len(self.joint_ids)
         # [gain, θ_des (m), θ̇_des (m)], kept in place (a compiled row program reads it)
-        self._params = np.zeros(1 + 2 * m)
+        self._params = param_array(1 + 2 * m)
         self._theta_des, self._theta_dot_des = self._params[1 : 1 + m], self._params[1 + m :]
         self.name, self.gain = name, gain
         self.nv = robot.nv
@@ -305,7 +305,8 @@ class AngularMomentumTask(Task):
         self.height = float(p_com[2]) - z_sole
         self._scale = 1.0 / (self.mass * self.height**2)
         # [1 / (M h²), omega_des (3)], kept in place (a compiled row program reads it)
-        self._params = np.array([self._scale, 0.0, 0.0, 0.0])
+        self._params = param_array(4)
+        self._params[0] = self._scale
         self._omega_des = self._params[1:4]
 
     omega_des = ParamView()  # the target ω_G (3,) [rad/s]

@@ -5,9 +5,9 @@ few numpy operations or a compiled call, and their Python cost was most of the r
 described by arrays (`Task.program`: a frame pose, the CoG, a joint selection) is evaluated here instead, with
 the numbers of its `residual` (the same operations in the same order: `tests/test_task_program.py` checks them
 bit for bit); any other task (`Task.program` None) still gives its rows through `residual`, which the program
-copies into place. A task's per-tick parameters are gathered into the program's float array by
-one copy of the tasks' parameter arrays (``params``: the gain, then the targets, which each task keeps
-up to date in place) before the call.
+copies into place. A task's per-tick parameters (``params``: the gain, then the targets, which each task keeps
+up to date in place) are read where they are when every task's lie in one arena (`tasks.base.param_array`, where
+the library's tasks keep them), else gathered into the program's float array by one copy before each call.
 
 Kinds and their floats (after the gain, `floats[0]`):
 
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from tasks.base import Task, layout_epoch
+from tasks.base import Task, arena_offset, layout_epoch
 from tasks.kernels import frame_rows_local
 from wbc.jit import AVAILABLE, njit
 
@@ -157,8 +157,12 @@ class RowProgram:
         self.b = np.zeros(sum(counts))
         params = [spec["params"] for spec in self._specs if spec is not None and spec["kind"] != EXTERNAL]
         floats = np.zeros(max(sum(len(a) for a in params), 1))
+        # the tasks' parameters read where they are when they all lie in one arena (no copy per tick)
+        where = [arena_offset(a) for a in params]
+        arena = where[0][0] if where and where[0] is not None else None
+        self.in_place = arena is not None and all(w is not None and w[0] is arena for w in where)
         idx: list[int] = []
-        row = f0 = 0
+        row = f0 = k = 0
         self.centroidal = False  # a centroidal task met so far (then: after the loop, any)
         for t, (task, spec) in enumerate(zip(self.tasks, self._specs, strict=True)):
             m = counts[t]
@@ -179,14 +183,20 @@ class RowProgram:
                 # a CoG task on some joints: its other columns 0 (as `CoGTask.jacobian`)
                 if columns is not None:
                     self.colmask[t, np.asarray(columns, dtype=int)] = 1.0
+                if self.in_place:
+                    ints[_F0] = where[k][1]  # type: ignore[index]
                 f0 += len(spec["params"])
+                k += 1
                 self.centroidal = self.centroidal or spec["kind"] == CENTROIDAL
             row += m
-        self.floats = floats
-        self._params = params  # the tasks' own arrays, copied into `floats` by every run
-        self._used = floats[:f0]
-        self.idx = np.array(idx if idx else [0], dtype=np.int64)
         self.compiled = bool(params)
+        if self.in_place:
+            self.floats, self._params, self._used = arena, [], floats[:0]
+        else:
+            self.floats = floats
+            self._params = params  # the tasks' own arrays, copied into `floats` by every run
+            self._used = floats[:f0]
+        self.idx = np.array(idx if idx else [0], dtype=np.int64)
         self._no_A_G = np.zeros((6, self.nv))
         # the groups' views into A and b (made once: the arrays are the program's own)
         self.contact_counts = np.array(counts[:n_c], dtype=np.int64)
@@ -212,7 +222,8 @@ class RowProgram:
     def kernel_args(self, state: Any) -> tuple:
         """`_run`'s arguments at `state`, this tick's gains and targets copied in (a built, compiled program):
         for `run`, or for a kernel that calls `_run` first (`wbc.fastqp.solve_program`)."""
-        np.concatenate(self._params, out=self._used)  # this tick's gains and targets, in one copy
+        if self._params:  # this tick's gains and targets, in one copy (none when read in their arena)
+            np.concatenate(self._params, out=self._used)
         com = state.p_world_com
         if self.centroidal:  # (A_G refreshes the CoG that `com` views: the value of before, copied)
             com, A_G = com.copy(), state.A_G

@@ -268,6 +268,44 @@ def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stac
     assert len(seen) >= 6  # (the edits change the answer)
 
 
+def test_parameters_in_one_arena_are_read_in_place_and_any_others_copied() -> None:
+    """Tasks made by the library keep their parameters in one arena, which the program reads in place (no copy
+    per tick); tasks in two arenas, or one with a parameter array of its own, are copied in: the same rows
+    every way, after the targets change."""
+    from tasks import base
+
+    robot = RobotModel("g1")
+    state = KinematicState(robot)
+    cog, foot = CoGTask(gain=4.0), FrameTask(robot, robot.sole_frame_id["left"])
+    posture = PostureTask(robot, gain=3.0)
+    arena, offset = base.arena_offset(cog._params)
+    assert np.shares_memory(arena, posture._params) and arena[offset + 1 : offset + 4] is not cog.p_des
+    base.param_array(base._ARENA_FLOATS)  # (fills an arena: the next task's parameters lie in another)
+    other = CoGTask(gain=2.0, axes=(0, 1))
+    assert base.arena_offset(other._params)[0] is not arena
+    own = CoGTask(gain=4.0)  # (its parameters in an array of its own, as a task of before the arena)
+    own._params = np.array(own._params)
+    own._p_des, own._v_des = own._params[1:4], own._params[4:7]
+    assert base.arena_offset(own._params) is None and base.arena_offset(cog._params[1:4][::-1]) is None
+    progs = {
+        "one arena": RowProgram([foot], [cog], [posture], robot.nv),
+        "two arenas": RowProgram([foot], [cog, other], [posture], robot.nv),
+        "its own": RowProgram([foot], [own], [posture], robot.nv),
+    }
+    for prog in progs.values():
+        prog.run(state)
+    assert [p.in_place for p in progs.values()] == [True, False, False]
+    for p_des in ([0.1, -0.2, 0.7], [0.3, 0.0, 0.5]):
+        cog.p_des = other.p_des = own.p_des = np.array(p_des)
+        posture.theta_des = np.full(robot.nj, p_des[0])
+        foot.set_target(pin.SE3(np.eye(3), np.array(p_des)))
+        want_b = np.concatenate([foot.residual(state)[1], cog.residual(state)[1], posture.residual(state)[1]])
+        for name, prog in progs.items():
+            prog.run(state)
+            got = prog.b if name != "two arenas" else np.delete(prog.b, [9, 10])  # (`other`'s two rows)
+            assert np.array_equal(got, want_b), name
+
+
 def test_gains_and_targets_set_any_way_reach_the_program() -> None:
     """A gain set as an attribute, a target set through `set_target`, through its attribute or followed from
     another task: the program's rows are the residuals' (the parameters are kept in place)."""
