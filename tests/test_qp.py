@@ -500,8 +500,9 @@ def _kkt_cholesky_textbook(K, rhs, nf, m, sol) -> bool:
     for i in range(nf - 1, -1, -1):
         sol[i] = _minus_dots(Y[i, m], L[i + 1 :, i], sol[i + 1 : nf]) / L[i, i]
     residual = [abs(-_minus_dots(-rhs[i], -K[i], sol)) for i in range(nf + m)]
-    worst = max([0.0, *(r for r in residual if r > 0.0)])  # (NaN sums pass, as in the kernel)
-    return worst <= 1e-11 * max([1.0, *np.abs(rhs)])
+    if any(np.isnan(residual)):  # (a NaN residual refuses: the LU decides)
+        return False
+    return max(residual) <= 1e-11 * max([1.0, *np.abs(rhs)])
 
 
 def test_the_kkt_cholesky_is_the_textbook_loops_bit_for_bit():

@@ -45,6 +45,34 @@ _BIG = 1e20  # |bound| at or above this is no bound
 
 
 @_njit
+def _largest_residual(A, b, v, worst):
+    """max(worst, largest |A v − b|) over A's rows (NaN if one is NaN), each row's sum in column order, four
+    rows' sums at a time."""
+    k, nv = A.shape
+    p0 = 0
+    while p0 + 4 <= k:
+        p = p0
+        s0, s1, s2, s3 = -b[p], -b[p + 1], -b[p + 2], -b[p + 3]
+        for j in range(nv):
+            x = v[j]
+            s0 += A[p, j] * x
+            s1 += A[p + 1, j] * x
+            s2 += A[p + 2, j] * x
+            s3 += A[p + 3, j] * x
+        for a in (abs(s0), abs(s1), abs(s2), abs(s3)):
+            if not a <= worst and worst == worst:  # (a NaN stays)
+                worst = a
+        p0 += 4
+    for p in range(p0, k):
+        s = -b[p]
+        for j in range(nv):
+            s += A[p, j] * v[j]
+        if not abs(s) <= worst and worst == worst:
+            worst = abs(s)
+    return worst
+
+
+@_njit
 def _eq_solve_chol(K, rhs, nf, m, sol):
     """Range-space solve of the KKT system [[H, Eᵀ], [E, 0]] sol = rhs (H = K[:nf, :nf] SPD) by a Cholesky
     of H and of the Schur complement E H⁻¹ Eᵀ: ~n³/6 + n²m flops against 2(n+m)³/3 for the LU. Returns
@@ -230,28 +258,8 @@ def _eq_solve_chol(K, rhs, nf, m, sol):
         a = abs(rhs[i])
         if a > scale:
             scale = a
-    worst = 0.0
-    N = nf + m
-    i0 = 0
-    while i0 + 4 <= N:
-        i = i0
-        s0, s1, s2, s3 = -rhs[i], -rhs[i + 1], -rhs[i + 2], -rhs[i + 3]
-        for j in range(N):
-            x = sol[j]
-            s0 += K[i, j] * x
-            s1 += K[i + 1, j] * x
-            s2 += K[i + 2, j] * x
-            s3 += K[i + 3, j] * x
-        for a in (abs(s0), abs(s1), abs(s2), abs(s3)):
-            if a > worst:  # (a NaN sum passes as in the row-by-row loop)
-                worst = a
-        i0 += 4
-    for i in range(i0, N):
-        s = -rhs[i]
-        for j in range(N):
-            s += K[i, j] * sol[j]
-        if abs(s) > worst:
-            worst = abs(s)
+    # (K is (nf+m)-square: every row against all of sol; a NaN residual refuses, the LU decides)
+    worst = _largest_residual(K, rhs, sol, 0.0)
     return worst <= 1e-11 * scale
 
 
@@ -789,21 +797,19 @@ def _finish(x, Sb, sb, nb, elim, J0, e0, E, e, lb, ub, fixed, theta_fixed, statu
     n = nv - nb
     for j in range(n):
         v[nb + j] = x[j]
-    if elim:
-        for c in range(6):
-            s = sb[c]
-            for j in range(n):
-                s += Sb[c, j] * x[j]
-            v[c] = s
+    if elim:  # v_base = S_b x + s_b, its six sums side by side
+        s0, s1, s2, s3, s4, s5 = sb[0], sb[1], sb[2], sb[3], sb[4], sb[5]
+        for j in range(n):
+            xj = x[j]
+            s0 += Sb[0, j] * xj
+            s1 += Sb[1, j] * xj
+            s2 += Sb[2, j] * xj
+            s3 += Sb[3, j] * xj
+            s4 += Sb[4, j] * xj
+            s5 += Sb[5, j] * xj
+        v[0], v[1], v[2], v[3], v[4], v[5] = s0, s1, s2, s3, s4, s5
     # the solution checked in v against the problem as given: equalities (J0, E) and the joint bounds
-    eq_res = 0.0
-    for A, b in ((J0, e0), (E, e)):
-        for p in range(A.shape[0]):
-            s = -b[p]
-            for j in range(nv):
-                s += A[p, j] * v[j]
-            if not abs(s) <= eq_res:  # also NaN
-                eq_res = abs(s)
+    eq_res = _largest_residual(E, e, v, _largest_residual(J0, e0, v, 0.0))
     viol = 0.0
     for j in range(nv - 6):
         w = max(lb[j] - v[6 + j], v[6 + j] - ub[j])
