@@ -220,8 +220,12 @@ class RowProgram:
         return self
 
     def kernel_args(self, state: Any) -> tuple:
-        """`_run`'s arguments at `state`, this tick's gains and targets copied in (a built, compiled program):
-        for `run`, or for a kernel that calls `_run` first (`wbc.fastqp.solve_program`)."""
+        """`_run`'s arguments at `state`, this tick's gains and targets copied in (a built, compiled program)."""
+        return (self.ints, self.idx, *self.tick_args(state))
+
+    def tick_args(self, state: Any) -> tuple:
+        """`kernel_args` without the program's constant `ints` and `idx`, for a kernel that calls `_run` with them
+        packed (`wbc.fastqp.solve_program`)."""
         if self._params:  # this tick's gains and targets, in one copy (none when read in their arena)
             np.concatenate(self._params, out=self._used)
         com = state.p_world_com
@@ -230,8 +234,8 @@ class RowProgram:
         else:
             A_G = self._no_A_G
         return (
-            *(self.ints, self.idx, self.floats, self.colmask, state.frame_poses, state.J_world),
-            *(com, state.J_com, state.q, A_G, state.p_world_com, self.A, self.b),
+            *(self.floats, self.colmask, state.frame_poses, state.J_world, com, state.J_com, state.q, A_G),
+            *(state.p_world_com, self.A, self.b),
         )
 
     def run(self, state: Any) -> None:

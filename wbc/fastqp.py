@@ -822,25 +822,78 @@ def _finish(x, Sb, sb, nb, elim, J0, e0, E, e, lb, ub, fixed, theta_fixed, statu
 
 @_njit
 def solve_program(
-    ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b,
-    rows_c, rows_d, n_main, lower_rate, upper_rate, dt, v_max, lb, ub,
-    w_task, rows_task, mu, sel_idx, w2_task, len_task, fixed, theta_fixed, reg_rel, tol, max_iter, v,
-):  # fmt: skip
-    """A weighted QP's whole tick in one call: the row program (`tasks.program._run`, its arguments first, as
-    `RowProgram.kernel_args` gives them), the joint-rate bounds (`tasks.limits._rate_bounds`, into lb, ub)
-    and `solve_tasks` on them. A and b hold the hard contacts' `rows_c` rows (the main contact's first, its
-    `n_main` eliminated when 6), the dense tasks' `rows_d` rows, then the selection tasks' values (b only).
-    The same operations as the three calls (`RowProgram.run`, `combined_rate_bounds`, `solve_tasks`), without
-    the Python between them. (An edit of `_run` or `_rate_bounds`, in files of their own, recompiles it:
-    `wbc.jit.KernelCache`.)"""
+    lay, fp, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b, mu, tol, max_iter, v
+):
+    """A weighted QP's whole tick in one call: the row program (`tasks.program._run`), the joint-rate bounds
+    (`tasks.limits._rate_bounds`) and `solve_tasks` on them. The program's and the QP's constant arguments come
+    packed in two arrays (`pack_program`: `lay` its ints, `fp` its floats, the weights among them), then
+    `_run`'s own arrays and the state's (as `RowProgram.kernel_args` gives them, without the two packed). A and
+    b hold the hard contacts' rows (the main contact's first, eliminated when it has 6), the dense tasks' rows,
+    then the selection tasks' values (b only). The same operations as the three calls (`RowProgram.run`,
+    `combined_rate_bounds`, `solve_tasks`), without the Python between them, and some 20 arguments fewer to
+    convert per call than them unpacked. (An edit of `_run` or `_rate_bounds`, in files of their own,
+    recompiles it: `wbc.jit.KernelCache`.)"""
+    rows_c, rows_d, n_main, n_t, n_i, n_d, n_si, n_s = (
+        lay[0],
+        lay[1],
+        lay[2],
+        lay[3],
+        lay[4],
+        lay[5],
+        lay[6],
+        lay[7],
+    )
+    o = _PACK_HEADER
+    ints = lay[o : o + 8 * n_t].reshape((n_t, 8))
+    o += 8 * n_t
+    idx = lay[o : o + n_i]
+    rows_task = lay[o + n_i : o + n_i + n_d]
+    o += n_i + n_d
+    sel_idx = lay[o : o + n_si]
+    len_task = lay[o + n_si : o + n_si + n_s]
+    nj = v.shape[0] - 6
+    w_task = fp[1 : 1 + n_d]
+    w2_task = fp[1 + n_d : 1 + n_d + n_s]
+    f = 1 + n_d + n_s
+    lb = np.empty(nj)
+    ub = np.empty(nj)
     _run(ints, idx, floats, colmask, poses, J_world, com, J_com, q, A_G, com_after, A, b)
-    _rate_bounds(q, lower_rate, upper_rate, dt, v_max, lb, ub)
+    _rate_bounds(q, fp[f : f + nj], fp[f + nj : f + 2 * nj], fp[0], fp[f + 2 * nj : f + 3 * nj], lb, ub)
     k0 = 6 if n_main == 6 else 0
     dense = rows_c + rows_d
+    fixed = np.zeros(nj, np.bool_)
+    theta_fixed = np.zeros(nj)
     return solve_tasks(
         A[rows_c:dense], b[rows_c:dense], w_task, rows_task, mu, sel_idx, b[dense:], w2_task, len_task,
-        A[:k0], b[:k0], A[k0:rows_c], b[k0:rows_c], lb, ub, fixed, theta_fixed, reg_rel, tol, max_iter, v,
+        A[:k0], b[:k0], A[k0:rows_c], b[k0:rows_c], lb, ub, fixed, theta_fixed, 0.0, tol, max_iter, v,
     )  # fmt: skip
+
+
+_PACK_HEADER = (
+    8  # lay[:8]: rows_c, rows_d, n_main, tasks, idx entries, dense tasks, selected indices, selection tasks
+)
+
+
+def pack_program(
+    ints: np.ndarray,
+    idx: np.ndarray,
+    split: tuple[int, int, int],
+    rows_task: np.ndarray,
+    sel_idx: np.ndarray,
+    len_task: np.ndarray,
+    rates: tuple[np.ndarray, np.ndarray, float, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`solve_program`'s two packed arguments (lay int64, fp float64) and the weights' views into fp (w_task,
+    w2_task: written by the caller before a call). `ints`, `idx`, `split`: a built row program's
+    (`RowProgram.ints`, `idx`, `split`); `rows_task`: its dense tasks' row counts; `sel_idx`, `len_task`: the
+    selection tasks' indices into v and their lengths; `rates`: `tasks.limits.rate_bounds_args`' (copied: the
+    bounds as they are now)."""
+    lower_rate, upper_rate, dt, v_max = rates
+    n_d, n_s = len(rows_task), len(len_task)
+    head = [*split, ints.shape[0], len(idx), n_d, len(sel_idx), n_s]
+    lay = np.concatenate([head, ints.ravel(), idx, rows_task, sel_idx, len_task]).astype(np.int64)
+    fp = np.concatenate([[dt], np.zeros(n_d + n_s), lower_rate, upper_rate, v_max]).astype(float)
+    return lay, fp, fp[1 : 1 + n_d], fp[1 + n_d : 1 + n_d + n_s]
 
 
 _warm = False
@@ -904,11 +957,12 @@ def warm_up_program() -> None:
     if _warm_program or not AVAILABLE:
         return
     nv, nj = 8, 2
-    ones, i1 = np.ones(nj), np.ones(1, dtype=np.int64)
-    rows = scratch_args(nv)[:-1]  # (no rows in A; b holds the selection task's values)
-    solve_program(  # type: ignore[call-arg]
-        *rows, np.zeros(nj), 0, 0, 0, -ones, ones, 0.002, ones, np.empty(nj), np.empty(nj),
-        np.zeros(0), np.zeros(0, dtype=np.int64), 1e-6, np.arange(6, nv, dtype=np.int64), np.ones(1), nj * i1,
-        np.zeros(nj, dtype=np.bool_), np.zeros(nj), 0.0, 1e-9, 30, np.empty(nv),
+    ones = np.ones(nj)
+    rows = scratch_args(nv)  # (no rows in A; b holds the selection task's values)
+    lay, fp, _, w2 = pack_program(
+        rows[0], rows[1], (0, 0, 0), np.zeros(0, dtype=np.int64), np.arange(6, nv, dtype=np.int64),
+        np.full(1, nj, dtype=np.int64), (-ones, ones, 0.002, ones),
     )  # fmt: skip
+    w2[:] = 1.0
+    solve_program(lay, fp, *rows[2:11], np.zeros((0, nv)), np.zeros(nj), 1e-6, 1e-9, 30, np.empty(nv))
     _warm_program = True

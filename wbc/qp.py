@@ -111,22 +111,41 @@ class TaskStack:
 
 class _FusedCall:
     """A weighted tick's one compiled call (`QPSolver._solve_fused`), made once per set of entries, hard contacts
-    and bounds: the row program, the entries it stacks, their weights' arrays (and the values last copied in),
-    the call's constant arguments after the row program's and the objects it was made for."""
+    and bounds: the row program, the entries it stacks, the call's packed arguments (`fastqp.pack_program`:
+    lay, fp, and the weights' views into fp) and the objects it was made for (`attach`: the stack's entries,
+    of which `dense` and `sel` are those of a positive weight, and the weights last copied in)."""
 
     __slots__ = (
-        *("prog", "dense", "sel", "ws", "w2s", "w", "w2", "bounds_args", "tail"),
-        *("contacts", "bounds", "active", "no_poses", "epoch"),
+        *("prog", "dense", "sel", "ws", "w2s", "lay", "fp", "contacts", "bounds", "epoch"),
+        *("entries", "weights", "positive", "no_poses", "dense_at", "sel_at"),
     )
 
-    def __init__(self, prog, dense, sel, ws, w2s, bounds_args, tail, contacts, bounds, epoch):
+    def __init__(self, prog, dense, sel, ws, w2s, lay, fp, contacts, bounds, epoch):
         self.prog, self.dense, self.sel, self.ws, self.w2s = prog, dense, sel, ws, w2s
-        self.w: list[float] | None = None
-        self.w2: list[float] | None = None
-        self.bounds_args, self.tail = bounds_args, tail
+        self.lay, self.fp = lay, fp
         self.contacts, self.bounds, self.epoch = contacts, bounds, epoch
-        self.active: list[StackEntry] = []
+        self.entries: list[StackEntry] = []
+        self.weights: list[float] = []
+        self.positive: list[bool] = []
         self.no_poses = False
+        self.dense_at: list[int] = []
+        self.sel_at: list[int] = []
+
+    def attach(self, entries: list[StackEntry], weights: list[float], no_poses: bool) -> None:
+        """Made current for the stack's `entries` (their `weights`, in order)."""
+        self.entries, self.no_poses = list(entries), no_poses
+        at = {id(en): i for i, en in enumerate(entries)}
+        self.dense_at = [at[id(en)] for en in self.dense]
+        self.sel_at = [at[id(en)] for en in self.sel]
+        self.positive = [w > 0 for w in weights]
+        self.take(weights)
+
+    def take(self, weights: list[float]) -> None:
+        """This tick's weights (the entries', in order) copied in: w for the dense tasks, w² for the selection
+        tasks (as `QPSolver._stacked`)."""
+        self.weights = weights
+        self.ws[:] = [weights[i] for i in self.dense_at]
+        self.w2s[:] = [weights[i] * weights[i] for i in self.sel_at]
 
 
 @dataclass
@@ -320,13 +339,13 @@ class QPSolver:
         equalities; a held row whose columns are all fixed joints is implied by them and dropped (so the
         λ level's upper-body CoG rows, whose joints the upper-body imitation then fixes, do not make the
         held set dependent)."""
+        if self.mode == "weighted" and self.fused:
+            call = self._fused_call(state)
+            if call is not None:
+                return self._solve_fused(state, call)
         nv, nj = state.robot.nv, state.robot.nj
         active = self.stack.active()
         if self.mode == "weighted":
-            if self.fused:
-                call = self._fused_call(state, active)
-                if call is not None:
-                    return self._solve_fused(state, call)
             plan = self._unheld_plan(active)
         elif self.stack.hard_contacts:
             plan = self._levels_plan(state, active)
@@ -424,21 +443,29 @@ class QPSolver:
             *(call.prog for call in self._fused_calls.values() if call is not None),
         ]
 
-    def _fused_call(self, state: KinematicState, active: list[StackEntry]) -> _FusedCall | None:
-        """What `_solve_fused` needs for these entries, hard contacts and bounds, made once per set of them (the
-        objects are kept: their ids are the key); None when the tick cannot be fused (`fused`). The last tick's
-        call is tried first: the same objects (compared by identity) and a layout that did not change."""
+    def _fused_call(self, state: KinematicState) -> _FusedCall | None:
+        """What `_solve_fused` needs for this tick's entries (those of a positive weight), hard contacts and bounds,
+        made once per set of them (the objects are kept: their ids are the key), with this tick's weights copied
+        in; None when the tick cannot be fused (`fused`). The last tick's call is tried first: the same objects
+        (compared by identity), the same entries' weights positive and a layout that did not change."""
         stack = self.stack
+        entries = stack.entries
+        weights = [en.weight for en in entries]
         last = self._last_fused
         if (
             last is not None
-            and last.active == active
+            and last.entries == entries
             and last.contacts == stack.hard_contacts
             and last.bounds == stack.bounds
             and (state.frame_poses is None) is last.no_poses
             and last.epoch == layout_epoch()
         ):
-            return last
+            if weights == last.weights:
+                return last
+            if [w > 0 for w in weights] == last.positive:
+                last.take(weights)
+                return last
+        active = [en for en, w in zip(entries, weights, strict=True) if w > 0]
         key = (
             state.frame_poses is None,
             *map(id, active),
@@ -452,7 +479,7 @@ class QPSolver:
         if key not in calls or (call is not None and call.prog.stale()):
             call = calls[key] = self._make_fused_call(state, active)  # (None: not fusable)
         if call is not None:
-            call.active, call.no_poses = list(active), state.frame_poses is None
+            call.attach(entries, weights, state.frame_poses is None)
             self._last_fused = call
         return call
 
@@ -466,29 +493,17 @@ class QPSolver:
         prog = RowProgram(contacts, [en.task for en in dense], [en.task for en in sel], state.robot.nv)
         if not prog.build(state).fusable:
             return None
-        nj = state.robot.nj
-        fixed, theta_fixed = self._no_fixed(nj)
-        lb_ub = (np.empty(nj), np.empty(nj))  # (written and read within the call)
-        ws, w2s = np.empty(len(dense)), np.empty(len(sel))  # (its own: only it writes them)
-        return _FusedCall(
-            prog, dense, sel, ws, w2s, (*prog.split, *rates, *lb_ub), (sel_idx, w2s, sel_len, fixed, theta_fixed, 0.0),
-            contacts, list(stack.bounds), prog.epoch,
-        )  # fmt: skip
+        lay, fp, ws, w2s = fastqp.pack_program(
+            prog.ints, prog.idx, prog.split, prog.dense_counts, sel_idx, sel_len, rates
+        )
+        return _FusedCall(prog, dense, sel, ws, w2s, lay, fp, contacts, list(stack.bounds), prog.epoch)
 
     def _solve_fused(self, state: KinematicState, call: _FusedCall) -> np.ndarray | None:
         """The weighted QP's tick as one compiled call (`fastqp.solve_program`): the row program's rows, the
         joint-rate bounds and the QP, the numbers of the calls one by one; None when it needs the backend."""
-        w = [en.weight for en in call.dense]  # (as `_stacked`; copied only when they changed)
-        if w != call.w:
-            call.ws[:] = call.w = w
-        w2 = [en.weight * en.weight for en in call.sel]
-        if w2 != call.w2:
-            call.w2s[:] = call.w2 = w2
         v = np.empty(state.robot.nv)
-        prog = call.prog
         status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
-            *prog.kernel_args(state), *call.bounds_args, call.ws, prog.dense_counts, self.damping, *call.tail,
-            self.tol, self.max_active_set_iterations, v,
+            call.lay, call.fp, *call.prog.tick_args(state), self.damping, self.tol, self.max_active_set_iterations, v
         )  # fmt: skip
         info = self.info
         if eq_res > info.max_eq_residual:  # (as `_accept`: a NaN is not recorded, and refused below)
