@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import mocap_file, role_joint, xfail_on_talos
+from conftest import mocap_file, role_joint
 
 from wbc.balance import SteppingConfig
 from wbc.balance.stabilizers import StabilizerConfig
@@ -103,12 +103,9 @@ def test_seconds_and_min_single_support_are_checked(seconds):
         SteppingConfig(swing_follow_land_speed=min(seconds, 0.0))
 
 
-def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(request, robot, references, tmp_path):
-    xfail_on_talos(
-        request, robot, "qp-strict on cmu-13_26 (3 s) has no tick without a ZMP to count (0 ticks)"
-    )
+def test_a_tick_without_a_zmp_is_counted_and_metrics_json_is_strict(robot, references, tmp_path):
     """qp-strict (eq19) on the first 3 s of cmu-13_26 has ticks with no sole loaded (it falls: 43 such ticks
-    at 1.21-1.30 s on the G1): they count as outside the polygon and in zmp_missing_ticks; the least margin is
+    at 1.21-1.30 s on the G1, 50 on TALOS): they count as outside the polygon and in zmp_missing_ticks; the least margin is
     over the ticks with a ZMP, and metrics.json is strict JSON (it held -Infinity)."""
     import json
 
