@@ -9,6 +9,7 @@ hierarchy and the analytic (pseudoinverse) path.
 
 from __future__ import annotations
 
+import weakref
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -29,27 +30,31 @@ def bump_layout_epoch() -> None:
 
 
 _ARENA_FLOATS = 1 << 15  # one arena's size (256 KiB): some hundreds of tasks
-_arenas: list[np.ndarray] = []
+_arena_now: list[np.ndarray] = []  # the arena being filled (held), and how much of it is taken
 _arena_used = [0]
+_arenas: weakref.WeakValueDictionary[int, np.ndarray] = weakref.WeakValueDictionary()  # (an arena lives while
+# a task's parameters view it)
 
 
 def param_array(n: int) -> np.ndarray:
     """A task's parameter array: n zeros (float64), a view into a shared arena that is never moved, so that a
     compiled row program whose tasks' parameters all lie in one arena reads them there, in place, instead of
     copying them every tick (`tasks.program.RowProgram`). `arena_offset` finds it."""
-    if not _arenas or _arena_used[0] + n > _arenas[-1].shape[0]:
-        _arenas.append(np.zeros(max(_ARENA_FLOATS, n)))
+    if not _arena_now or _arena_used[0] + n > _arena_now[0].shape[0]:
+        arena = np.zeros(max(_ARENA_FLOATS, n))
+        _arenas[id(arena)] = arena
+        _arena_now[:] = [arena]
         _arena_used[0] = 0
     start = _arena_used[0]
     _arena_used[0] = start + n
-    return _arenas[-1][start : start + n]
+    return _arena_now[0][start : start + n]
 
 
 def arena_offset(params: np.ndarray) -> tuple[np.ndarray, int] | None:
     """(arena, offset) of an array `param_array` made (its first element is arena[offset]), or None for any
     other array (a copy, a task's own array)."""
-    base = next((a for a in _arenas if params.base is a), None)
-    if base is None or params.ndim != 1 or not params.flags.c_contiguous:
+    base = params.base
+    if base is None or _arenas.get(id(base)) is not base or params.ndim != 1 or not params.flags.c_contiguous:
         return None
     return base, (params.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // 8
 

@@ -268,6 +268,82 @@ def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stac
     assert len(seen) >= 6  # (the edits change the answer)
 
 
+def _cog_posture_stack(robot: RobotModel, dtheta: float) -> tuple[KinematicState, TaskStack]:
+    """Both soles held at the nominal posture moved by dtheta [rad], the CoG (weight 10) and a posture task over
+    every joint (weight 1, its target 0.3 rad away on two joints: their rate bounds active), the pair of bounds."""
+    state, feet = _held_feet(robot, dtheta)
+    stack = TaskStack(bounds=[JointPositionLimits(robot, 0.002), JointVelocityLimits(robot)])
+    stack.hard_contacts = feet
+    stack.add(CoGTask(gain=10.0), weight=10.0)
+    posture = PostureTask(robot, gain=1.0 / 0.002)
+    target = robot.q_nominal[7:].copy()
+    target[[14, 20]] += 0.3
+    posture.set_target(target)
+    stack.add(posture, weight=1.0)
+    return state, stack
+
+
+def test_a_copied_or_pickled_solver_makes_its_fused_call_again() -> None:
+    """A deep copy or a pickle of a stack and its solver after a tick: the copy's tasks are its own (its fused call
+    is not the original's, which would pass the identity check and read the original's parameters): a gain
+    changed on the copy reaches its answer, as a solver made afresh on the copied stack gives it."""
+    import copy
+    import pickle
+
+    robot = RobotModel("g1")
+    state, stack = _cog_posture_stack(robot, 0.05)
+    solver = QPSolver(stack)
+    solver.solve(state)
+    for twin in (copy.deepcopy((stack, solver)), pickle.loads(pickle.dumps((stack, solver)))):
+        stack_c, solver_c = twin
+        stack_c.entries[0].task.gain = 40.0
+        v = solver_c.solve(state)
+        assert np.array_equal(v, QPSolver(stack_c).solve(state))
+        assert not np.array_equal(v, solver.solve(state))  # (the original's gain is 10)
+
+
+def test_a_compiled_qp_that_did_not_settle_leaves_no_residual_in_the_info() -> None:
+    """The fused call's active set stopped before it settled (no iteration allowed): the Python path answers,
+    and the info holds that answer's residuals as without the fused call, not the unsettled iterate's."""
+    robot = RobotModel("g1")
+    state, stack = _cog_posture_stack(robot, 0.05)
+    infos = []
+    for fused in (True, False):
+        solver = QPSolver(stack, fused=fused)
+        solver.max_active_set_iterations = 0
+        v = solver.solve(state)
+        infos.append((v, solver.info.max_eq_residual, solver.info.max_bound_violation, solver.info.compiled))
+    (v_on, *info_on), (v_off, *info_off) = infos
+    assert np.array_equal(v_on, v_off) and info_on == info_off and not info_on[2]
+
+
+def test_a_weight_changed_in_place_reaches_the_kept_fused_call() -> None:
+    """A weight kept as a 0-d array and changed in place between ticks (the same object, another value)."""
+    robot = RobotModel("g1")
+    state, stack = _cog_posture_stack(robot, 0.05)
+    stack.entries[0].weight = np.array(10.0)
+    solver = QPSolver(stack)
+    solver.solve(state)
+    stack.entries[0].weight[...] = 2.0
+    assert np.array_equal(solver.solve(state), QPSolver(stack).solve(state))
+
+
+def test_an_arena_is_freed_with_its_last_task() -> None:
+    import gc
+    import weakref
+
+    from tasks import base
+
+    robot = RobotModel("g1")
+    base.param_array(base._ARENA_FLOATS)  # (a full arena: the tasks below start a new one)
+    tasks = [PostureTask(robot) for _ in range(3)]
+    arena = weakref.ref(base.arena_offset(tasks[0]._params)[0])
+    base.param_array(base._ARENA_FLOATS)  # (another: theirs is no longer the one being filled)
+    del tasks
+    gc.collect()
+    assert arena() is None
+
+
 def test_parameters_in_one_arena_are_read_in_place_and_any_others_copied() -> None:
     """Tasks made by the library keep their parameters in one arena, which the program reads in place (no copy
     per tick); tasks in two arenas, or one with a parameter array of its own, are copied in: the same rows

@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib.util
 import logging
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,7 +144,7 @@ class _FusedCall:
     def take(self, weights: list[float]) -> None:
         """This tick's weights (the entries', in order) copied in: w for the dense tasks, w² for the selection
         tasks (as `QPSolver._stacked`)."""
-        self.weights = weights
+        self.weights = list(map(float, weights))  # (values: a weight changed in place is seen as changed)
         self.ws[:] = [weights[i] for i in self.dense_at]
         self.w2s[:] = [weights[i] * weights[i] for i in self.sel_at]
 
@@ -224,6 +225,14 @@ class QPSolver:
         self._fused_calls: dict[tuple, _FusedCall | None] = {}  # per (entries, contacts, bounds): _fused_call
         self._last_fused: _FusedCall | None = None
         self._programs: dict[tuple, RowProgram] = {}  # per (selection, tasks' ids): see _program
+
+    def __getstate__(self) -> dict:
+        # A copy (deepcopy, pickle) has its own stack and tasks, compared by identity: the last tick's fused call,
+        # whose program reads the original tasks' parameters, would pass that check and go stale. It is made
+        # again on the copy's first tick (the id-keyed caches miss: the copy's objects have other ids).
+        state = self.__dict__.copy()
+        state["_last_fused"] = None
+        return state
 
     # -- problem data ------------------------------------------------------------------------------
 
@@ -452,11 +461,14 @@ class QPSolver:
         entries = stack.entries
         weights = [en.weight for en in entries]
         last = self._last_fused
+        contacts, bounds = stack.hard_contacts, stack.bounds
         if (
             last is not None
-            and last.entries == entries
-            and last.contacts == stack.hard_contacts
-            and last.bounds == stack.bounds
+            and last.entries == entries  # (StackEntry compares by identity)
+            and len(last.contacts) == len(contacts)
+            and all(map(operator.is_, last.contacts, contacts))  # (a task's own __eq__ is not asked)
+            and len(last.bounds) == len(bounds)
+            and all(map(operator.is_, last.bounds, bounds))
             and (state.frame_poses is None) is last.no_poses
             and last.epoch == layout_epoch()
         ):
@@ -470,9 +482,9 @@ class QPSolver:
             state.frame_poses is None,
             *map(id, active),
             0,
-            *map(id, stack.hard_contacts),
+            *map(id, contacts),
             0,
-            *map(id, stack.bounds),
+            *map(id, bounds),
         )
         calls = self._fused_calls
         call = calls.get(key)
@@ -505,13 +517,15 @@ class QPSolver:
         status, _, eq_res, viol = fastqp.solve_program(  # type: ignore[call-arg]
             call.lay, call.fp, *call.prog.tick_args(state), self.damping, self.tol, self.max_active_set_iterations, v
         )  # fmt: skip
+        if status < 0:  # (not settled: its residuals are not the answer's)
+            return None
         info = self.info
         if eq_res > info.max_eq_residual:  # (as `_accept`: a NaN is not recorded, and refused below)
             info.max_eq_residual = eq_res
         if viol > info.max_bound_violation:
             info.max_bound_violation = viol
         slack = max(1e-6, 1e3 * self.tol)  # (`_slack`)
-        if status < 0 or not (eq_res <= slack and viol <= slack):
+        if not (eq_res <= slack and viol <= slack):
             return None
         info.shortcut_hits += status == 0
         info.active_set_hits += status == 1
