@@ -15,7 +15,7 @@ from tasks.program import RowProgram
 from wbc import fastqp
 from wbc.controller import QPConfig, QPController
 from wbc.model import RobotModel
-from wbc.qp import QPSolver, TaskStack
+from wbc.qp import QPSolver, StackEntry, TaskStack
 from wbc.reference import Reference
 from wbc.state import KinematicState
 
@@ -229,8 +229,9 @@ def test_a_task_without_a_program_or_other_bounds_take_the_calls_one_by_one(monk
 def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stack(robot_name) -> None:
     """The last tick's fused call is reused only for the same entries, contacts, bounds and row layout: with an
     entry switched off and on, weights changed in place, an entry added and removed, the contacts list and the
-    bounds list edited in place and a task's mask changed, each tick's joint rates are those of a solver made
-    afresh for that tick."""
+    bounds list edited in place (an item removed and put back, an item replaced by another object: the same
+    lengths and weights) and a task's mask changed, each tick's joint rates are those of a solver made afresh
+    for that tick."""
     robot = RobotModel(robot_name)
     state, feet = _held_feet(robot, 0.05)
     hand = FrameTask(robot, robot.model.getFrameId(robot.model.frames[-1].name), gain=50.0)
@@ -243,6 +244,10 @@ def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stac
     e_cog = stack.add(CoGTask(gain=10.0), level=1, weight=10.0)
     e_hand = stack.add(hand, level=1, weight=3.0)
     stack.add(posture, level=1, weight=1.0)
+    other_posture = PostureTask(robot, gain=1.0 / 0.002)
+    other_posture.set_target(robot.q_nominal[7:] - 0.3)
+    other_foot = FootContactTask(robot, "right")
+    other_foot.set_target(pin.SE3(feet[1].T_des.rotation, feet[1].T_des.translation + 0.01))
     kept = QPSolver(stack)
     edits = [
         lambda: None,
@@ -255,6 +260,10 @@ def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stac
         lambda: stack.hard_contacts.append(feet[1]),
         lambda: stack.bounds.pop(),
         lambda: stack.bounds.append(pair[1]),
+        # the same lengths and weights, other objects
+        lambda: stack.entries.__setitem__(2, StackEntry(other_posture, level=1, weight=1.0)),
+        lambda: stack.hard_contacts.__setitem__(1, other_foot),
+        lambda: stack.bounds.__setitem__(1, JointVelocityLimits(robot, scale=0.5)),
         lambda: hand.set_mask(np.array([True, True, True, False, False, False])),
         lambda: None,
     ]
@@ -265,7 +274,7 @@ def test_the_fused_call_kept_from_the_last_tick_follows_every_change_of_the_stac
         fresh = QPSolver(stack).solve(state)
         assert np.array_equal(v, fresh), (k, np.abs(v - fresh).max())
         seen.add(v.tobytes())
-    assert len(seen) >= 6  # (the edits change the answer)
+    assert len(seen) >= 9  # (the edits change the answer)
 
 
 def _cog_posture_stack(robot: RobotModel, dtheta: float) -> tuple[KinematicState, TaskStack]:
