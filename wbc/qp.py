@@ -524,7 +524,7 @@ class QPSolver:
             info.max_eq_residual = eq_res
         if viol > info.max_bound_violation:
             info.max_bound_violation = viol
-        slack = max(1e-6, 1e3 * self.tol)  # (`_slack`)
+        slack = self._slack
         if not (eq_res <= slack and viol <= slack):
             return None
         info.shortcut_hits += status == 0
@@ -931,7 +931,7 @@ class QPSolver:
                 self.info.backend_calls += 1
                 try:
                     y = self._backend(H, f, None, None, None, None, Gy, hy)
-                    if Gy is not None and not (float((Gy @ y - hy).max()) <= max(1e-6, 1e3 * self.tol)):
+                    if Gy is not None and not (float((Gy @ y - hy).max()) <= self._slack):
                         raise SolverError(
                             f"{self.backend} returned a point that violates the constraints of level {k + 1}"
                         )
@@ -1069,7 +1069,7 @@ class QPSolver:
         if G is not None:
             viol = max(viol, (G @ x - h).max())
         info.max_bound_violation = float(viol)
-        slack = max(1e-6, 1e3 * self.tol)
+        slack = self._slack
         if not (viol <= slack and info.max_eq_residual <= slack):  # also catches NaN
             raise SolverError(
                 f"the QP solution violates its constraints or is not finite (bounds/inequalities by {viol:.2e}, "
